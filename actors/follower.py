@@ -79,7 +79,7 @@ class FollowerActor(Actor):
         self.session.declare_queryable(self.keys.rpc(self.name, "reset_scene"), self._on_reset_scene)
         self.session.declare_queryable(self.keys.rpc(self.name, "outcome"), self._on_outcome)
         self._reset_requested = False
-        self._scene_request: tuple[pin.SE3, threading.Event, list] | None = None
+        self._scene_request: tuple[pin.SE3, int, threading.Event, list] | None = None
         self._wake = sub if lockstep else None
         camera_every = int(round(params.rate_hz / params.camera_rate_hz)) if params.camera_rate_hz > 0 else 0
         self.camera_every = camera_every
@@ -121,8 +121,11 @@ class FollowerActor(Actor):
                     raise ValueError("reset_scene exists only for the sim backend")
                 req = msgpack.unpackb(query.payload.to_bytes()) if query.payload is not None else {}
                 pose = pin.SE3(pin.exp3(np.array(req["rotvec"], float)), np.array(req["position"], float))
+                noise_run = req.get("noise_run", 0)
+                if not isinstance(noise_run, int) or isinstance(noise_run, bool) or not 0 <= noise_run < 2**32:
+                    raise ValueError(f"reset_scene: noise_run must be an integer in [0, 2**32), got {noise_run!r}")
                 done, answer = threading.Event(), []
-                self._scene_request = (pose, done, answer)
+                self._scene_request = (pose, noise_run, done, answer)
                 if self._wake is not None:
                     self._wake.put(b"")  # wake the lockstep loop
                 if not done.wait(10.0):
@@ -144,11 +147,11 @@ class FollowerActor(Actor):
                 query.reply(query.key_expr, msgpack.packb(self._sim.outcome()))
 
     def _serve_scene_request(self) -> None:
-        pose, done, answer = self._scene_request
+        pose, noise_run, done, answer = self._scene_request
         self._scene_request = None
         try:
             q = self.controller.kin.ik(pose, self.controller.q)
-            self._sim.reset(q)
+            self._sim.reset(q, noise_run=noise_run)
             self.controller.filter.reset()
             self.controller.fdcc.reset(self._sim.q())
             self.controller.pose = self.controller.kin.fk(self._sim.q())

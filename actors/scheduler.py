@@ -140,7 +140,13 @@ class SchedulerActor(Actor):
         if self.stopping.is_set():
             raise InterruptedError("stopping")
         first = reference.pose(0)
-        payload = msgpack.packb({"position": first.translation.tolist(), "rotvec": pin.log3(first.rotation).tolist()})
+        payload = msgpack.packb(
+            {
+                "position": first.translation.tolist(),
+                "rotvec": pin.log3(first.rotation).tolist(),
+                "noise_run": reference.noise_run(),  # the sensor noise of this reference, as in-process
+            }
+        )
         replies = list(self.session.get(self.keys.rpc("follower", "reset_scene"), payload=payload, timeout=15.0))
         if not replies or replies[0].ok is None:
             err = replies[0].err.payload.to_bytes() if replies and replies[0].err is not None else b"no reply"

@@ -79,7 +79,13 @@ class Supervisor:
         router = None
         z = self.config.zenoh
         if z.embedded_router and (not z.router_host or self.host in (None, z.router_host)):
-            router = zenoh.open(router_config(self.config.zenoh.embedded_router))
+            try:
+                router = zenoh.open(router_config(self.config.zenoh.embedded_router))
+            except zenoh.ZError as exc:
+                raise SystemExit(
+                    f"{self.config.path}: [zenoh] embedded_router = {z.embedded_router!r} could not listen ({exc}); "
+                    "is another rig with this config running? Stop it, or give this rig another endpoint"
+                ) from None
             self.log("router", endpoint=self.config.zenoh.embedded_router)
         exit_code = 0
         try:

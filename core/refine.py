@@ -15,7 +15,6 @@ in-process simulator and the follower over Zenoh.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Callable, Iterator
@@ -349,10 +348,7 @@ class CheckpointedExecute:
 
     @staticmethod
     def key(reference: PoseTrajectory) -> str:
-        h = hashlib.sha1()
-        h.update(np.ascontiguousarray(reference.positions).tobytes())
-        h.update(np.ascontiguousarray(reference.rotations).tobytes())
-        return h.hexdigest()[:20]
+        return reference.digest()[:20]
 
     def __call__(self, reference: PoseTrajectory) -> ExecutionLike:
         k = self.key(reference)

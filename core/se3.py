@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,18 @@ class PoseTrajectory:
             raise ValueError(f"speed-up must be a positive integer, got {n}")
         idx = np.arange(n - 1, len(self), n)
         return PoseTrajectory(self.positions[idx], self.rotations[idx], self.rate_hz)
+
+    def digest(self) -> str:
+        """A stable content hash (hex): names a reference for checkpoints and noise seeds."""
+        h = hashlib.sha1()
+        h.update(np.ascontiguousarray(self.positions, dtype=float).tobytes())
+        h.update(np.ascontiguousarray(self.rotations, dtype=float).tobytes())
+        return h.hexdigest()
+
+    def noise_run(self) -> int:
+        """A 32-bit number from the digest: the simulator's noise realisation for playing this
+        reference (different references, independent noise; the same one, the same noise)."""
+        return int(self.digest()[:8], 16)
 
     def as_vectors(self) -> np.ndarray:
         """(T, 6): translation and rotation vector (log3), the form ACT and the wire use."""

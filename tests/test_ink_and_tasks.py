@@ -72,3 +72,20 @@ def test_offset_moves_the_task():
     assert run_speed("peg-in-hole", 1, offset=(0.03, 0.0)).report["inserted"]
     with pytest.raises(ValueError, match="offset"):
         build_scene("peg-in-hole", (0.5, 0.0))
+
+
+def test_sensor_noise_is_drawn_per_run_and_reproducible():
+    """Noise repeated exactly across runs would be a disturbance iterative learning can learn away."""
+    from core.robot import HOME_Q
+
+    arm = SimArm(build_scene("peg-in-hole"))
+
+    def readings(run: int) -> np.ndarray:
+        arm.reset(HOME_Q, noise_run=run)
+        return np.array([arm.wrench() for _ in range(200)])
+
+    a, b, a_again = readings(1), readings(2), readings(1)
+    np.testing.assert_array_equal(a, a_again)
+    assert np.abs(a - b)[:, :3].std() > 0.5  # independent 1 N noise: the difference has std ~1.4 N
+    assert abs(np.corrcoef(a[:, 0], b[:, 0])[0, 1]) < 0.3
+    arm.close()

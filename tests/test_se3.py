@@ -34,3 +34,11 @@ def test_bad_trajectories_are_rejected():
         PoseTrajectory(np.full((1, 3), np.nan), np.eye(3)[None])
     with pytest.raises(ValueError, match="speed-up"):
         trajectory(3).downsample(0)
+
+
+def test_digest_names_the_content_and_noise_runs_differ():
+    a = PoseTrajectory(np.zeros((5, 3)), np.repeat(np.eye(3)[None], 5, axis=0))
+    b = PoseTrajectory(a.positions + 1e-9, a.rotations)
+    assert a.digest() == PoseTrajectory(a.positions.copy(), a.rotations.copy()).digest()
+    assert a.digest() != b.digest() and a.noise_run() != b.noise_run()
+    assert 0 <= a.noise_run() < 2**32

@@ -69,8 +69,13 @@ class SimArm:
         self._tick = 0
 
     # --- state -----------------------------------------------------------------------------------
-    def reset(self, q: np.ndarray) -> None:
-        """Put the arm at `q` at rest, settle the tool, and zero the F/T sensor there."""
+    def reset(self, q: np.ndarray, noise_run: int = 0) -> None:
+        """Put the arm at `q` at rest, settle the tool, and zero the F/T sensor there.
+
+        `noise_run` picks the sensor-noise realisation of this run: a real sensor's noise differs
+        from run to run, and noise that repeated exactly would be a disturbance an iterative
+        learner could learn away (it favoured the method with more iterations at one speed).
+        The same (seed, run) gives the same noise, so runs stay reproducible."""
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._qadr] = q
         self.data.ctrl[:6] = q
@@ -80,7 +85,7 @@ class SimArm:
         self._tare = self._raw_wrench().copy()
         self.time = 0.0
         self._tick = 0
-        self._rng = np.random.default_rng(self.noise.seed)  # same noise every run: reproducible
+        self._rng = np.random.default_rng([self.noise.seed, noise_run])
         if self.noise.force_std_n or self.noise.torque_std_nm:
             self._noise_block = np.zeros((0, 6))
             self._noise_next = 0

@@ -42,9 +42,9 @@ class SimFollower:
         self.ticks_per_reference = 10
 
     def start_at(self, reference: PoseTrajectory) -> None:
-        """Reset the scene with the TCP at the reference's first pose."""
+        """Reset the scene with the TCP at the reference's first pose (sensor noise of this reference)."""
         q0 = self.kin.ik(reference.pose(0), HOME_Q)
-        self.arm.reset(q0)
+        self.arm.reset(q0, noise_run=reference.noise_run())
         self.fdcc.reset(self.arm.q())
         self.filter.reset()
 
