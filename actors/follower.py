@@ -211,7 +211,8 @@ class FollowerActor(Actor):
         )
         self.state_pub.put(encode(state))
         self.seq += 1
-        if self.camera_every and self._sim is not None and self.step_index % self.camera_every == 0:
+        # The frame of the tick's last step: it shows the scene the tick's end-of-tick state describes.
+        if self.camera_every and self._sim is not None and (self.step_index + 1) % self.camera_every == 0:
             img = self._sim.render(self.params.camera, size=(self.params.camera_width, self.params.camera_height))
             frame = CameraFrame(width=img.shape[1], height=img.shape[0], rgb=img.tobytes(), header=header)
             frame.header = Header(seq=self.cam_seq, t_ns=header.t_ns, tick=header.tick)

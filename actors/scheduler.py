@@ -25,8 +25,17 @@ import pinocchio as pin
 from actors.runtime import Actor
 from core.config import SchedulerParams
 from core.messages import Episode, FollowerState, Header, LeaderJoints, PoseCommand, decode, encode, ends_tick, is_end_of_tick
-from core.refine import CheckpointedExecute, Demonstration, RefinementConfig, compare_methods, results_table_md
+from core.refine import (
+    CheckpointedExecute,
+    Demonstration,
+    RefinementConfig,
+    compare_methods,
+    load_reference,
+    results_table_md,
+    save_references,
+)
 from core.robot import Kinematics
+from core.rollouts import RolloutNoise, noisy_reference
 from core.se3 import PoseTrajectory
 from core.sim.playback import Execution
 from core.sim.scenes import build_scene
@@ -84,15 +93,36 @@ class SchedulerActor(Actor):
         rig = self.config.rig
         if rig.clock != "lockstep":
             self.log("warning", note="realtime refinement streams references at 50 Hz on the wall clock")
-        session = Path(params.session) if params.session else newest_session(rig.out_dir, rig.task, exclude=self.session_id)
+        if params.mode == "rollouts":
+            if params.references:
+                references = Path(params.references)
+            else:
+                session = self._session(params)
+                references = session.parent / rig.task / "references.npz"
+            reference, speed = load_reference(references, params.method, params.rollout_speed)
+            out = Path(params.out) if params.out else references.parent
+            out.mkdir(parents=True, exist_ok=True)
+            self.log("rollouts", references=str(references), method=params.method, speed=speed, count=params.rollouts)
+            self._connect(params)
+            return self._rollouts(params, reference, speed, out)
+        session = self._session(params)
+        out = Path(params.out) if params.out else session.parent / rig.task
+        out.mkdir(parents=True, exist_ok=True)
         scene = build_scene(rig.task, rig.offset)
         kin = Kinematics(scene.tcp_offset)
         demo, ep = load_demonstration(session, params.episode, kin)
         if ep["task"] != rig.task:
             raise ValueError(f"{session}: the demonstration is of {ep['task']!r}, the rig is set for {rig.task!r}")
-        out = Path(params.out) if params.out else session.parent / rig.task
-        out.mkdir(parents=True, exist_ok=True)
         self.log("demonstration", session=str(session), ticks=len(demo.reference), out=str(out))
+        self._connect(params)
+        return self._refine(params, demo, out)
+
+    def _session(self, params: SchedulerParams) -> Path:
+        rig = self.config.rig
+        return Path(params.session) if params.session else newest_session(rig.out_dir, rig.task, exclude=self.session_id)
+
+    def _connect(self, params: SchedulerParams) -> None:
+        rig = self.config.rig
         self.wait_alive(params.wait_for, params.start_timeout_s)
         self.states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 14, keep=is_end_of_tick)
         self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=rig.clock != "lockstep")
@@ -100,8 +130,42 @@ class SchedulerActor(Actor):
         time.sleep(0.3)
         self.tick = 0
         self.episodes = 0
+        self.episode_kind = "playback"
         self.label = {"method": "", "speed": 1, "iteration": 0}
         self.lockstep = rig.clock == "lockstep"
+
+    def _rollouts(self, params: SchedulerParams, reference: PoseTrajectory, speed: int, out: Path) -> int:
+        """`rollouts` noisy executions of the refined reference, each a recorded episode of kind rollout."""
+        rig = self.config.rig
+        noise = RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
+        rng = np.random.default_rng(params.seed)
+        self.episode_kind = "rollout"
+        summary = []
+        for k in range(params.rollouts):
+            noisy = noisy_reference(reference, noise, rng)
+            self.label.update(method=params.method, speed=speed, iteration=k + 1)
+            ex = self._execute(noisy)
+            row = {
+                "rollout": k + 1,
+                **(ex.outcome or {}),
+                "protective_stop": ex.protective_stop,
+                "peak_force_n": round(ex.peak_force_n, 3),
+            }
+            summary.append(row)
+            self.log("rollout", **row)
+            bar = "#" * int(30 * (k + 1) / params.rollouts)
+            print(
+                f"\r[{rig.task}] rollouts {bar:<30} {k + 1:>3}/{params.rollouts}",
+                end="" if k + 1 < params.rollouts else "\n",
+                flush=True,
+            )
+        (out / "rollouts.json").write_text(
+            json.dumps({"task": rig.task, "method": params.method, "speed": speed, "rollouts": summary}, indent=1)
+        )
+        return 0
+
+    def _refine(self, params: SchedulerParams, demo: Demonstration, out: Path) -> int:
+        rig = self.config.rig
         bound = (params.max_deviation_m, params.max_deviation_rad) if params.max_deviation_m > 0 else None
         config = RefinementConfig(speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound)
         execute = CheckpointedExecute(self._execute, out / "checkpoint.npz")
@@ -129,6 +193,7 @@ class SchedulerActor(Actor):
         from tools.plots import write_plots
 
         plots = write_plots(results, demo.measured, finals, out)
+        save_references(out / "references.npz", {key: it.reference for key, it in finals.items()})
         (out / "results.json").write_text(json.dumps(results, indent=1))
         table = results_table_md(results)
         (out / "table.md").write_text(table)
@@ -161,7 +226,7 @@ class SchedulerActor(Actor):
         start = Episode(
             event="start",
             episode=ep_id,
-            kind="playback",
+            kind=self.episode_kind,
             task=self.config.rig.task,
             header=Header(t_ns=self._t_ns()),
             **self.label,
@@ -198,7 +263,12 @@ class SchedulerActor(Actor):
         if stop_at is not None:
             meas_p, meas_r, forces = meas_p[: stop_at + 1], meas_r[: stop_at + 1], forces[: stop_at + 1]
         end = Episode(
-            event="end", episode=ep_id, kind="playback", task=self.config.rig.task, header=Header(t_ns=self._t_ns()), **self.label
+            event="end",
+            episode=ep_id,
+            kind=self.episode_kind,
+            task=self.config.rig.task,
+            header=Header(t_ns=self._t_ns()),
+            **self.label,
         )
         self.episode_pub.put(encode(end))
         peak = float(np.linalg.norm(forces, axis=1).max()) if len(forces) else 0.0

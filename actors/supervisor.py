@@ -18,7 +18,7 @@ import zenoh
 from actors.runtime import router_config
 from core.config import ActorConfig, LaunchConfig
 
-START_ORDER = {"recorder": 0, "follower": 1, "leader": 2, "scheduler": 2}  # data sinks first, producers last
+START_ORDER = {"recorder": 0, "follower": 1, "leader": 2, "scheduler": 2, "policy": 2}  # data sinks first, producers last
 
 
 @dataclass

@@ -101,9 +101,42 @@ class SchedulerParams:
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
+    # mode "rollouts": noisy executions of a refined reference, the IL dataset (core/rollouts.py)
+    mode: str = "refine"  # refine | rollouts
+    references: str = ""  # references.npz of a refinement ("" = <session dir>/<task>/references.npz)
+    method: str = "i2rlc"
+    rollout_speed: int = 0  # 0 = the highest speed refined
+    rollouts: int = 30
+    noise_m: float = 0.002
+    noise_rad: float = 0.01
+    noise_cutoff_hz: float = 2.0
+    start_noise_m: float = 0.0
+    fade_fraction: float = 0.3
+    seed: int = 0
 
 
-PARAMS_BY_KIND = {"follower": FollowerParams, "leader": LeaderParams, "recorder": RecorderParams, "scheduler": SchedulerParams}
+@dataclass(frozen=True)
+class PolicyParams:
+    checkpoint: str = ""  # policy.pt from `hasten train`
+    mode: str = "ensemble"  # ensemble | queue
+    ensemble_m: float = 0.01  # temporal ensembling w_i = exp(-m i)
+    n_action_steps: int = 0  # queue mode: actions per query (0 = the whole chunk)
+    duration_s: float = 0.0  # how long to run (0 = 1.5x the training episodes, + 0.5 s)
+    camera: str = "front"
+    start_offset: tuple[float, float] = (0.0, 0.0)  # lockstep sim: start pose offset from the demo's, m
+    max_obs_age_s: float = 0.1  # realtime: older observations stop the stream (the follower holds)
+    out: str = ""  # write the run's report (ticks, outcome, rejections) here
+    wait_for: tuple[str, ...] = ("follower",)
+    start_timeout_s: float = 60.0
+
+
+PARAMS_BY_KIND = {
+    "follower": FollowerParams,
+    "leader": LeaderParams,
+    "recorder": RecorderParams,
+    "scheduler": SchedulerParams,
+    "policy": PolicyParams,
+}
 RESTART_POLICIES = ("never", "on-failure", "always")
 
 
@@ -236,18 +269,28 @@ def parse_config(data: dict, path: Path) -> LaunchConfig:
                 raise ConfigError(f"{where}.backend: lockstep clock needs the sim backend, not {params.backend!r}")
         if kind == "leader":
             _choice(params.backend, ("sim", "dynamixel"), f"{where}.backend")
+        if kind == "policy":
+            _choice(params.mode, ("ensemble", "queue"), f"{where}.mode")
+            if not params.checkpoint:
+                raise ConfigError(f"{where}.checkpoint: missing (a policy.pt from hasten train)")
         if kind == "scheduler":
+            _choice(params.mode, ("refine", "rollouts"), f"{where}.mode")
+            _choice(params.method, ("playback", "irlc", "i2rlc"), f"{where}.method")
             try:
                 from core.refine import RefinementConfig
+                from core.rollouts import RolloutNoise
 
                 RefinementConfig(speeds=list(params.speeds), iterations=params.iterations, gain=params.gain)
+                RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
+                if params.rollouts < 1:
+                    raise ValueError(f"rollouts must be >= 1, got {params.rollouts}")
             except ValueError as exc:
                 raise ConfigError(f"{where}: {exc}") from None
         actors[name] = actor
     if sup.exit_with and sup.exit_with not in actors:
         raise ConfigError(f"{p}: supervisor.exit_with: no actor named {sup.exit_with!r}")
     for a in actors.values():
-        if a.kind in ("leader", "scheduler"):
+        if a.kind in ("leader", "scheduler", "policy"):
             for dep in a.params.wait_for:
                 if dep not in actors:
                     raise ConfigError(f"{p}: actors.{a.name}.wait_for: no actor named {dep!r}")

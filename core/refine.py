@@ -381,3 +381,33 @@ class _Replayed:
     forces: np.ndarray
     protective_stop: bool
     outcome: dict | None = None
+
+
+def save_references(path: str | Path, references: dict[tuple[str, int], PoseTrajectory]) -> Path:
+    """The final reference of each (method, speed), so that rollouts and policies can use them."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {}
+    for (method, speed), ref in references.items():
+        arrays[f"{method}.{speed}.p"] = ref.positions
+        arrays[f"{method}.{speed}.r"] = ref.rotations
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def load_reference(path: str | Path, method: str, speed: int = 0) -> tuple[PoseTrajectory, int]:
+    """(reference, speed) of `method` from `save_references`' file; speed 0 = the highest there."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no refined references; run the refinement first (hasten demo / hasten refine)")
+    with np.load(path) as data:
+        speeds = sorted({int(n.split(".")[1]) for n in data.files if n.split(".")[0] == method})
+        if not speeds:
+            methods = sorted({n.split(".")[0] for n in data.files})
+            raise ValueError(f"{path}: no {method!r} reference (methods there: {', '.join(methods)})")
+        speed = speed or speeds[-1]
+        if speed not in speeds:
+            raise ValueError(f"{path}: no {method} reference at {speed}x (speeds there: {speeds})")
+        return PoseTrajectory(data[f"{method}.{speed}.p"], data[f"{method}.{speed}.r"]), speed

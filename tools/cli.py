@@ -83,7 +83,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     """In-process refinement on the simulator: the fast path for experiments (no Zenoh)."""
     import sys as _sys
 
-    from core.refine import Demonstration, RefinementConfig, compare_methods, results_table_md
+    from core.refine import Demonstration, RefinementConfig, compare_methods, results_table_md, save_references
     from core.sim.demos import demo_reference
     from core.sim.env import SimArm
     from core.sim.playback import SimFollower
@@ -106,8 +106,16 @@ def cmd_refine(args: argparse.Namespace) -> int:
                 file=_sys.stderr,
             )
 
-        results = compare_methods(follower.execute, demo, config, task, progress=None if args.quiet else progress)
+        finals: dict = {}
+
+        def keep_final(it, progress=progress, finals=finals) -> None:
+            finals[(it.method, it.speed)] = it.reference  # the last one per method and speed is the final
+            if not args.quiet:
+                progress(it)
+
+        results = compare_methods(follower.execute, demo, config, task, progress=keep_final)
         (out / task).mkdir(parents=True, exist_ok=True)
+        save_references(out / task / "references.npz", finals)
         (out / task / "results.json").write_text(json.dumps(results, indent=1))
         table = results_table_md(results)
         (out / task / "table.md").write_text(table)
@@ -160,6 +168,7 @@ ACTOR_CLASSES = {
     "leader": "actors.leader:LeaderActor",
     "recorder": "actors.recorder:RecorderActor",
     "scheduler": "actors.scheduler:SchedulerActor",
+    "policy": "actors.policy:PolicyActor",
 }
 
 
@@ -339,6 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("--json", action="store_true")
     insp.set_defaults(func=cmd_inspect)
 
+    from tools.il import add_parsers, cmd_bench_act
+
+    add_parsers(sub, TASKS, _positive_int)
+
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     bench_sim_p = bench_sub.add_parser("sim", help="MuJoCo vs MuJoCo + FDCC + sensing, per scene")
@@ -354,6 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench_zenoh_p.add_argument("--duration", type=float, default=60.0, help="seconds of follower loop to measure")
     bench_zenoh_p.add_argument("--repeats", type=_positive_int, default=3)
     bench_zenoh_p.set_defaults(func=cmd_bench_zenoh)
+    bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
+    bench_act_p.add_argument("--json", action="store_true")
+    bench_act_p.add_argument("--repeats", type=_positive_int, default=200)
+    bench_act_p.set_defaults(func=cmd_bench_act)
     return parser
 
 
@@ -361,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         print(f"hasten: error: {exc}", file=sys.stderr)
         return 2
 

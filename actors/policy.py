@@ -1,0 +1,184 @@
+"""The policy actor: a trained ACT checkpoint driving the follower with pose references at 50 Hz.
+
+Per tick it takes the follower's newest end-of-tick state and camera frame, asks the runner
+(temporal ensembling, m = 0.01, or a chunk queue) for the next reference and publishes it on the
+follower's pose-command key. It is a producer like any other: the follower's reference gate (jump
+and speed limits, workspace box, watchdog, protective stop) applies to it unchanged.
+
+lockstep (sim): the scene is reset with the arm at the task's demonstration start (plus
+`start_offset`), the first tick holds that pose, and each later tick waits for the state and frame
+of the one before. realtime: a 50 Hz loop on the wall clock with the newest observation; a stale
+observation (older than `max_obs_age_s`) makes it stop publishing, so the follower's watchdog holds.
+Each run is one recorded episode (kind rollout, method "act").
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pinocchio as pin
+
+from actors.runtime import Actor
+from core.act.policy import Observation, Policy, PolicyRunner
+from core.config import PolicyParams
+from core.messages import CameraFrame, Episode, FollowerState, Header, PoseCommand, decode, encode, is_end_of_tick
+from core.sim.demos import demo_reference
+from core.sim.scenes import build_scene
+
+TICK_TIMEOUT_S = 10.0
+
+
+class PolicyActor(Actor):
+    kind = "policy"
+
+    def run(self) -> int:
+        params: PolicyParams = self.config.actors[self.name].params
+        rig = self.config.rig
+        self.params = params
+        policy = Policy.load(params.checkpoint)
+        self.runner = PolicyRunner(policy, mode=params.mode, m=params.ensemble_m, n_action_steps=params.n_action_steps)
+        self.image_hw = policy.config.image_size
+        ticks = int(params.duration_s * 50) if params.duration_s > 0 else int((policy.episode_ticks or 100) * 1.5) + 25
+        self.lockstep = rig.clock == "lockstep"
+        self.wait_alive(params.wait_for, params.start_timeout_s)
+        self.states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 12, keep=is_end_of_tick)
+        self.frames = self.subscribe_queue(self.keys.follower_camera(params.camera), maxsize=256)
+        self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
+        self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
+        time.sleep(0.3)
+        self.latest_state: FollowerState | None = None
+        self.latest_frame: CameraFrame | None = None
+        self.log("ready", checkpoint=params.checkpoint, mode=params.mode, ticks=ticks, clock=rig.clock)
+        start = self._start_pose() if self.lockstep else None
+        if start is not None:
+            self._reset_scene(start)
+        self._drain()  # what arrived before this run is not its observation
+        self.latest_state = self.latest_frame = None
+        self.tick = 0
+        start_ep = Episode(
+            event="start", episode=0, kind="rollout", task=rig.task, method="act", header=Header(t_ns=self._t_ns())
+        )
+        self.episode_pub.put(encode(start_ep))
+        published = self._run_lockstep(start, ticks) if self.lockstep else self._run_realtime(ticks)
+        self.episode_pub.put(
+            encode(Episode(event="end", episode=0, kind="rollout", task=rig.task, method="act", header=Header(t_ns=self._t_ns())))
+        )
+        outcome = self._outcome()
+        report = {"ticks": published, "outcome": outcome, "rejected": dict(self.rejected)}
+        self.log("done", **report)
+        if params.out:
+            Path(params.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(params.out).write_text(json.dumps(report, indent=1))
+        return 0
+
+    # --- set-up (sim) ----------------------------------------------------------------------------
+    def _start_pose(self) -> pin.SE3:
+        scene = build_scene(self.config.rig.task, self.config.rig.offset)
+        start = demo_reference(scene).pose(0)
+        dx, dy = self.params.start_offset
+        return pin.SE3(start.rotation, start.translation + np.array([dx, dy, 0.0]))
+
+    def _reset_scene(self, pose: pin.SE3) -> None:
+        payload = msgpack.packb({"position": pose.translation.tolist(), "rotvec": pin.log3(pose.rotation).tolist()})
+        replies = list(self.session.get(self.keys.rpc("follower", "reset_scene"), payload=payload, timeout=15.0))
+        if not replies or replies[0].ok is None:
+            err = replies[0].err.payload.to_bytes() if replies and replies[0].err is not None else b"no reply"
+            raise RuntimeError(f"follower reset_scene failed: {err!r}")
+
+    def _outcome(self) -> dict | None:
+        replies = list(self.session.get(self.keys.rpc("follower", "outcome"), timeout=5.0))
+        if replies and replies[0].ok is not None:
+            return msgpack.unpackb(replies[0].ok.payload.to_bytes())
+        return None
+
+    # --- observations ------------------------------------------------------------------------------
+    def _drain(self) -> None:
+        """Take everything received: the newest valid state and frame win; bad messages are counted."""
+        for q, key in ((self.states, self.keys.follower_state), (self.frames, self.keys.follower_camera(self.params.camera))):
+            while True:
+                try:
+                    payload = q.get_nowait()
+                except queue.Empty:
+                    break
+                try:
+                    msg = decode(payload)
+                    if isinstance(msg, FollowerState):
+                        self.latest_state = msg
+                    elif isinstance(msg, CameraFrame):
+                        if (msg.height, msg.width) != tuple(self.image_hw):
+                            h, w = self.image_hw
+                            raise ValueError(f"camera frame is {msg.width}x{msg.height}, the policy needs {w}x{h}")
+                        self.latest_frame = msg
+                except ValueError as exc:
+                    self.reject(key, exc)
+
+    def _observation(self) -> Observation:
+        s, f = self.latest_state, self.latest_frame
+        return Observation(
+            image=np.frombuffer(f.rgb, np.uint8).reshape(f.height, f.width, 3),
+            position=np.array(s.position),
+            rotation=pin.exp3(np.array(s.rotvec)),
+            wrench=np.array(s.wrench),
+        )
+
+    def _wait_tick(self, tick: int) -> None:
+        """Lockstep: until the state and the frame of `tick` are in."""
+        deadline = time.monotonic() + TICK_TIMEOUT_S
+        while time.monotonic() < deadline and not self.stopping.is_set():
+            self._drain()
+            s, f = self.latest_state, self.latest_frame
+            if s is not None and f is not None and s.header.tick >= tick and f.header.tick >= tick:
+                return
+            time.sleep(0.0005)
+        if not self.stopping.is_set():
+            raise TimeoutError(f"no follower state and camera frame for tick {tick} within {TICK_TIMEOUT_S} s")
+
+    # --- loops -------------------------------------------------------------------------------------
+    def _t_ns(self) -> int:
+        return self.tick * 20_000_000 if self.lockstep else time.time_ns()
+
+    def _publish(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        cmd = PoseCommand(
+            position=np.asarray(position, float).tolist(),
+            rotvec=pin.log3(rotation).tolist(),
+            header=Header(seq=self.tick, t_ns=self._t_ns(), tick=self.tick),
+        )
+        self.cmd_pub.put(encode(cmd))
+        self.tick += 1
+
+    def _run_lockstep(self, start: pin.SE3, ticks: int) -> int:
+        self.tick = 0
+        self.runner.reset()
+        self._publish(start.translation, start.rotation)  # tick 0 holds the start, as the rollouts began
+        for _ in range(ticks - 1):
+            if self.stopping.is_set():
+                break
+            self._wait_tick(self.tick - 1)
+            if self.latest_state.status == "protective_stop":
+                self.log("protective_stop", tick=self.tick)
+                break
+            self._publish(*self.runner.step(self._observation()))
+        if not self.stopping.is_set():
+            self._wait_tick(self.tick - 1)
+        return self.tick
+
+    def _run_realtime(self, ticks: int) -> int:
+        self.tick = 0
+        self.runner.reset()
+        period = 1.0 / 50.0
+        next_t = time.perf_counter()
+        while self.tick < ticks and not self.stopping.is_set():
+            self._drain()
+            s, f = self.latest_state, self.latest_frame
+            max_age_ns = self.params.max_obs_age_s * 1e9
+            fresh = s is not None and f is not None and time.time_ns() - min(s.header.t_ns, f.header.t_ns) < max_age_ns
+            if fresh and s.status != "protective_stop":
+                self._publish(*self.runner.step(self._observation()))
+            next_t += period
+            time.sleep(max(0.0, next_t - time.perf_counter()))
+        return self.tick

@@ -1,0 +1,65 @@
+"""Noisy rollouts of a refined reference: the IL dataset's episodes (paper §IV-D).
+
+The paper executes the final-stage refined reference with additive Gaussian noise, 10 times per
+demonstration for erasing (6x) and 30 times for the peg (10x). White noise on a 50 Hz pose stream
+would be a 25 Hz rattle the compliance controller filters anyway, so the noise here is Gaussian
+noise low-passed to `cutoff_hz` and rescaled to the requested standard deviation: the reference
+wanders smoothly, and the observations the policy is trained on cover poses around the refined path
+with the references that lead back to it. `start_sigma_m` adds a Gaussian offset of the start in
+the horizontal plane that fades out (cosine) over the first `fade_fraction` of the reference, so
+that the data also shows how to reach the path from a displaced start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.signal import butter, filtfilt
+
+from core.se3 import PoseTrajectory
+
+
+@dataclass(frozen=True)
+class RolloutNoise:
+    sigma_m: float = 0.002  # std of the smooth position noise, per axis
+    sigma_rad: float = 0.01  # std of the smooth rotation noise, per axis
+    cutoff_hz: float = 2.0
+    start_sigma_m: float = 0.0  # std of the start offset in x and y
+    fade_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_m", "sigma_rad", "start_sigma_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"rollout noise {name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.fade_fraction <= 1.0:
+            raise ValueError(f"rollout noise fade_fraction must be in (0, 1], got {self.fade_fraction}")
+        if self.cutoff_hz <= 0:
+            raise ValueError(f"rollout noise cutoff_hz must be > 0, got {self.cutoff_hz}")
+
+
+def smooth_gaussian(n: int, dims: int, sigma: float, cutoff_hz: float, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, dims) zero-mean noise, low-passed (zero-phase 2nd-order Butterworth), std `sigma` per dim."""
+    if sigma == 0 or n == 0:
+        return np.zeros((n, dims))
+    pad = 3 * int(rate_hz / cutoff_hz)
+    white = rng.standard_normal((n + 2 * pad, dims))
+    wn = min(cutoff_hz / (rate_hz / 2), 0.99)
+    b, a = butter(2, wn)
+    smooth = filtfilt(b, a, white, axis=0)[pad : pad + n]
+    return smooth * (sigma / np.maximum(smooth.std(axis=0), 1e-12))
+
+
+def noisy_reference(reference: PoseTrajectory, noise: RolloutNoise, rng: np.random.Generator) -> PoseTrajectory:
+    n, rate = len(reference), reference.rate_hz
+    dp = smooth_gaussian(n, 3, noise.sigma_m, noise.cutoff_hz, rate, rng)
+    dr = smooth_gaussian(n, 3, noise.sigma_rad, noise.cutoff_hz, rate, rng)
+    if noise.start_sigma_m > 0:
+        offset = np.zeros(3)
+        offset[:2] = rng.normal(0.0, noise.start_sigma_m, 2)
+        s = np.arange(n) / max(noise.fade_fraction * n, 1.0)
+        weight = np.where(s < 1.0, 0.5 * (1 + np.cos(np.pi * np.clip(s, 0, 1))), 0.0)
+        dp = dp + weight[:, None] * offset
+    rot = np.array([pin.exp3(dr[k]) @ reference.rotations[k] for k in range(n)])
+    return PoseTrajectory(reference.positions + dp, rot, rate)

@@ -1,0 +1,232 @@
+"""The imitation-learning commands: `hasten dataset`, `hasten train`, `hasten eval`, `hasten bench act`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _bar(done: int, total: int, text: str) -> None:
+    bar = "#" * int(30 * done / total)
+    print(f"\r{bar:<30} {done:>6}/{total} {text}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    from tools.dataset import build_dataset
+
+    ds = build_dataset([Path(p) for p in args.sessions], camera=args.camera, method=args.method, speed=args.speed)
+    out = ds.save(args.out)
+    h, w = ds.image_shape
+    print(f"dataset {out}/: {len(ds.episodes)} episodes, {len(ds)} samples, images {w}x{h}, tasks {', '.join(ds.info['tasks'])}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from core.act.data import Dataset
+    from core.act.train import RECIPES, train
+
+    ds = Dataset.load(args.dataset)
+    recipe = RECIPES[args.recipe]
+    changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed), ("batch_size", args.batch_size)) if v is not None}
+    recipe = replace(recipe, **changes)
+    t0 = time.perf_counter()
+    last = [t0]
+
+    def progress(step: int, parts: dict) -> None:
+        now = time.perf_counter()
+        if now - last[0] > 1.0 or step == recipe.steps:
+            last[0] = now
+            rate = step / (now - t0) if now > t0 else 0.0
+            _bar(step, recipe.steps, f"loss {parts['loss']:.4f} (L1 {parts['l1']:.4f}, KL {parts['kl']:.4f})  {rate:.1f} steps/s")
+
+    summary = train(ds, args.out, recipe, resume=not args.no_resume, progress=progress)
+    if summary["finished"]:
+        print(
+            f"\ntrained {summary['steps']} steps ({summary['parameters']:,} parameters, {summary['device']}):"
+            f" loss {summary['first_loss']:.4f} -> {summary['final_loss_mean_last_50']:.4f}; {Path(args.out) / 'policy.pt'}"
+        )
+    return 0
+
+
+def evaluate(
+    checkpoint: str | Path,
+    task: str,
+    offsets: list[float] | None,
+    rollouts: int,
+    mode: str = "ensemble",
+    m: float = 0.01,
+    seed: int = 0,
+    quiet: bool = False,
+) -> dict:
+    from core.act.policy import Policy, PolicyRunner
+    from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN, demo_time_to_insert, run_policy_rollout, summarise
+
+    policy = Policy.load(checkpoint)
+    runner = PolicyRunner(policy, mode=mode, m=m)
+    base = policy.episode_ticks or 100
+    ticks = int(base * 1.5) + 25  # room to finish later than the training episodes did
+    if task == "peg-in-hole":
+        positions = {f"{o:+.3f}": (0.0, o) for o in (offsets if offsets is not None else [-0.03, 0.0, 0.03])}
+    elif task == "flat-erase":
+        chosen = ERASE_PATTERNS if offsets is None else {i + 1: o for i, o in enumerate(offsets)}
+        positions = {
+            f"pattern {k} ({'S' if offsets is None and k in ERASE_SEEN else 'U' if offsets is None else '?'}) {o:+.3f}": (0.0, o)
+            for k, o in chosen.items()
+        }
+    else:
+        raise ValueError(f"hasten eval: task {task!r} is not evaluated (peg-in-hole or flat-erase)")
+    results: dict = {}
+    total, done = len(positions) * rollouts, 0
+    for key, off in positions.items():
+        results[key] = []
+        for _ in range(rollouts):
+            rollout_seed = seed * 100_000 + done
+            if task == "peg-in-hole":
+                res = run_policy_rollout(runner, task, (0.0, 0.0), off, ticks, rollout_seed)
+            else:
+                res = run_policy_rollout(runner, task, off, (0.0, 0.0), ticks, rollout_seed)
+            results[key].append(res)
+            done += 1
+            if not quiet:
+                what = f"inserted {res.success}" if res.success is not None else f"erased {res.erased_fraction:.2f}"
+                _bar(done, total, f"{key}: {what}")
+    demo_s, demo_in = demo_time_to_insert() if task == "peg-in-hole" else (26.0, None)
+    return summarise(task, results, demo_s, demo_in)
+
+
+def eval_table_md(report: dict) -> str:
+    """The paper's IL tables for one run (peg: success and RMS force per position; erasing: rate per pattern)."""
+    pos = report["positions"]
+    keys = list(pos)
+    if report["task"] == "peg-in-hole":
+        lines = [
+            "| position (y offset of the start) | " + " | ".join(keys) + " |",
+            "|---|" + "---|" * len(keys),
+            "| success rate | " + " | ".join(f"{100 * pos[k]['success_rate']:.0f} %" for k in keys) + " |",
+            "| RMS force [N] | " + " | ".join("{:.2f} ± {:.2f}".format(*pos[k]["rms_force_n"]) for k in keys) + " |",
+            "| time to insert [s] | " + " | ".join(f"{pos[k]['duration_s']}" for k in keys) + " |",
+        ]
+        demo_t = report.get("demo_time_to_insert_s")
+        lines.append(f"\nThe demonstration ({report['demo_duration_s']} s) inserted the peg after {demo_t} s.")
+    else:
+        lines = [
+            "| pattern | " + " | ".join(k.split(" +")[0].split(" -")[0] for k in keys) + " |",
+            "|---|" + "---|" * len(keys),
+            "| erased [%] | "
+            + " | ".join(f"{100 * pos[k]['erased_fraction'][0]:.0f} ± {100 * pos[k]['erased_fraction'][1]:.0f}" for k in keys)
+            + " |",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    offsets = [float(x) for x in args.offsets.split(",")] if args.offsets else None
+    report = evaluate(args.checkpoint, args.task, offsets, args.rollouts, args.mode, args.m, args.seed, quiet=args.json)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(eval_table_md(report))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=1))
+    return 0
+
+
+def bench_act(repeats: int = 200, train_steps: int = 20) -> dict:
+    """Chunk inference latency (batch 1) and training steps per second of the default model."""
+    import torch
+
+    from core.act.model import Act, ActConfig, act_loss, count_parameters
+
+    torch.manual_seed(0)
+    config = ActConfig()
+    model = Act(config)
+    h, w = config.image_size
+    img, pose, wrench = torch.rand(1, 3, h, w), torch.randn(1, 6), torch.randn(1, 6)
+    model.eval()
+    lat = []
+    with torch.inference_mode():
+        for _ in range(10):
+            model(img, pose, wrench)
+        for _ in range(repeats):
+            t = time.perf_counter()
+            model(img, pose, wrench)
+            lat.append(time.perf_counter() - t)
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    b = 16
+    bi, bp, bw = torch.rand(b, 3, h, w), torch.randn(b, 6), torch.randn(b, 6)
+    ba, pad = torch.randn(b, config.chunk_size, 6), torch.zeros(b, config.chunk_size, dtype=torch.bool)
+    times = []
+    for _ in range(train_steps + 3):
+        t = time.perf_counter()
+        pred, mu, lv = model(bi, bp, bw, ba, pad)
+        loss, _ = act_loss(pred, ba, pad, mu, lv, config.kl_weight)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    lat_ms = np.array(lat) * 1000
+    return {
+        "chunk_latency_ms_median": round(float(np.median(lat_ms)), 3),
+        "chunk_latency_ms_p99": round(float(np.percentile(lat_ms, 99)), 3),
+        "train_steps_per_s": round(1.0 / float(np.median(times[3:])), 3),
+        "train_batch_size": b,
+        "parameters": count_parameters(model),
+        "threads": torch.get_num_threads(),
+        "device": "cpu",
+        "image": f"{w}x{h}",
+        "chunk_size": config.chunk_size,
+    }
+
+
+def cmd_bench_act(args: argparse.Namespace) -> int:
+    r = bench_act(repeats=args.repeats)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(
+            f"ACT chunk inference ({r['image']} image, chunk {r['chunk_size']}, batch 1, {r['threads']} threads):"
+            f" median {r['chunk_latency_ms_median']:.2f} ms, p99 {r['chunk_latency_ms_p99']:.2f} ms (target <= 15 ms)"
+        )
+        print(f"training: {r['train_steps_per_s']:.2f} steps/s at batch {r['train_batch_size']}; {r['parameters']:,} parameters")
+    return 0
+
+
+def add_parsers(sub, tasks: tuple[str, ...], positive_int) -> None:
+    ds = sub.add_parser("dataset", help="recorded rollout episodes (MCAP) -> ACT training data")
+    ds.add_argument("sessions", nargs="+", help="MCAP files with rollout episodes")
+    ds.add_argument("--out", required=True, help="dataset folder (data.npz, stats.json, info.json)")
+    ds.add_argument("--camera", default="front")
+    ds.add_argument("--method", help="only rollouts of this method (e.g. i2rlc)")
+    ds.add_argument("--speed", type=positive_int, help="only rollouts at this speed")
+    ds.set_defaults(func=cmd_dataset)
+
+    tr = sub.add_parser("train", help="train ACT on a dataset (checkpoints, resumes, seeded)")
+    tr.add_argument("dataset")
+    tr.add_argument("--out", required=True, help="folder for checkpoint.pt (latest) and policy.pt (final)")
+    tr.add_argument("--recipe", choices=["default", "short", "tiny"], default="default")
+    tr.add_argument("--steps", type=positive_int)
+    tr.add_argument("--batch-size", type=positive_int)
+    tr.add_argument("--seed", type=int)
+    tr.add_argument("--no-resume", action="store_true", help="start over even if OUT/checkpoint.pt exists")
+    tr.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="roll a trained policy out in the simulator")
+    ev.add_argument("checkpoint")
+    ev.add_argument("--task", choices=["peg-in-hole", "flat-erase"], default="peg-in-hole")
+    ev.add_argument("--offsets", help="comma-separated y offsets in m (peg: of the start; erasing: of the line)")
+    ev.add_argument("--rollouts", type=positive_int, default=20)
+    ev.add_argument("--mode", choices=["ensemble", "queue"], default="ensemble")
+    ev.add_argument("--m", type=float, default=0.01, help="temporal ensembling coefficient")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", help="also write the JSON report here")
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(func=cmd_eval)
