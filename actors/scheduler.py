@@ -167,13 +167,20 @@ class SchedulerActor(Actor):
     def _refine(self, params: SchedulerParams, demo: Demonstration, out: Path) -> int:
         rig = self.config.rig
         bound = (params.max_deviation_m, params.max_deviation_rad) if params.max_deviation_m > 0 else None
-        config = RefinementConfig(speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound)
+        config = RefinementConfig(
+            speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound, methods=params.methods
+        )
         execute = CheckpointedExecute(self._execute, out / "checkpoint.npz")
         execute.label = lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration)
         finals: dict = {}
         speeds = list(params.speeds)
         stages = range(2, max(speeds) + 1)
-        total = len(speeds) + params.iterations * len(stages) + sum(params.iterations * (n - 1) for n in speeds)
+        per_method = {
+            "playback": len(speeds),
+            "i2rlc": params.iterations * len(stages),
+            "irlc": sum(params.iterations * (n - 1) for n in speeds),
+        }
+        total = sum(per_method[m] for m in params.methods)
         done = [0]
 
         def progress(it) -> None:

@@ -101,6 +101,7 @@ class SchedulerParams:
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
+    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")
     # mode "rollouts": noisy executions of a refined reference, the IL dataset (core/rollouts.py)
     mode: str = "refine"  # refine | rollouts
     references: str = ""  # references.npz of a refinement ("" = <session dir>/<task>/references.npz)
@@ -280,7 +281,9 @@ def parse_config(data: dict, path: Path) -> LaunchConfig:
                 from core.refine import RefinementConfig
                 from core.rollouts import RolloutNoise
 
-                RefinementConfig(speeds=list(params.speeds), iterations=params.iterations, gain=params.gain)
+                RefinementConfig(
+                    speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, methods=params.methods
+                )
                 RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
                 if params.rollouts < 1:
                     raise ValueError(f"rollouts must be >= 1, got {params.rollouts}")

@@ -205,8 +205,12 @@ class RefinementConfig:
     # Largest deviation of a refined reference from the demonstration's (m, rad); None: unbounded,
     # as in the paper.
     bound: tuple[float, float] | None = (0.03, 0.3)
+    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")  # which to run (an IL dataset needs only one)
 
     def __post_init__(self) -> None:
+        unknown = [m for m in self.methods if m not in ("playback", "irlc", "i2rlc")]
+        if unknown or not self.methods:
+            raise ValueError(f"methods must be some of playback, irlc, i2rlc, got {list(self.methods)}")
         if not self.speeds or min(self.speeds) < 2 or sorted(self.speeds) != self.speeds:
             raise ValueError(f"speeds must be increasing integers >= 2, got {self.speeds}")
         if self.iterations < 1:
@@ -237,13 +241,15 @@ def compare_methods(
         for key, value in (it.outcome or {}).items():
             methods[method].setdefault(key, {})[str(it.speed)] = value
 
-    for it in playback(execute, demo, speeds):
+    for it in playback(execute, demo, speeds) if "playback" in config.methods else ():
         report(it)
         methods["playback"]["dtw_mm"][str(it.speed)] = it.dtw_mm
         methods["playback"]["rms_force_n"][str(it.speed)] = it.rms_force_n
         outcome("playback", it)
     curve: list[float] = []
-    for it in i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound):
+    for it in (
+        i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound) if "i2rlc" in config.methods else ()
+    ):
         report(it)
         curve.append(it.dtw_mm)
         m = methods["i2rlc"]
@@ -254,7 +260,7 @@ def compare_methods(
             outcome("i2rlc", it)
         if it.protective_stop:
             m["protective_stops"].append({"speed": it.speed, "iteration": it.iteration, "update": it.update})
-    for n in speeds:
+    for n in speeds if "irlc" in config.methods else ():
         last = None
         irlc_curve = []
         for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations), config.gain, config.bound):
@@ -279,6 +285,7 @@ def compare_methods(
         "iterations": config.iterations,
         "speeds": speeds,
         "bound": list(config.bound) if config.bound else None,
+        "methods_run": list(config.methods),
         "methods": methods,
     }
 
@@ -287,9 +294,11 @@ def results_table_md(results: dict) -> str:
     """The paper's two tables for one run: DTW per method and speed, RMS contact force IRLC vs I2RLC."""
     speeds = [n for n in results["speeds"] if n >= 3] or results["speeds"]
     m = results["methods"]
+    ran = results.get("methods_run", ["playback", "irlc", "i2rlc"])
 
     def row(name: str, values: dict) -> str:
-        cells = [f"{values[str(n)]:.3f}" if str(n) in values else "stop" for n in speeds]
+        missing = "stop" if name.lower() in ran else "-"
+        cells = [f"{values[str(n)]:.3f}" if str(n) in values else missing for n in speeds]
         return f"| {name} | " + " | ".join(cells) + " |"
 
     head = "| speed | " + " | ".join(f"{n}x" for n in speeds) + " |\n|---|" + "---|" * len(speeds)

@@ -210,45 +210,71 @@ def cmd_launch(args: argparse.Namespace) -> int:
 ROOT_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
 
+def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
+    """One supervisor run of a deploy config with overrides, its actors' logs under out/logs/."""
+    from actors.supervisor import Supervisor
+    from core.config import load_config, parse_set
+
+    log = out / "logs" / f"{label}-{config_path.stem}.jsonl"
+    print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
+    config = load_config(config_path, parse_set(sets))
+    extra = [x for item in sets for x in ("--set", item)]
+    code = Supervisor(config, None, out.name, extra, log_path=log).run()
+    if code != 0:
+        print(f"hasten: {config_path.name} for {label} failed (exit {code}); see {log}", file=sys.stderr)
+    return code
+
+
+def record_and_refine(
+    task: str, task_dir: Path, demo_mcap: Path, out: Path, speeds: list[int], iters: int, gain: float,
+    offset: tuple[float, float] = (0.0, 0.0), methods: tuple[str, ...] = ("playback", "irlc", "i2rlc"), label: str = "",
+) -> int:  # fmt: skip
+    """A teleoperated demonstration (sim-teleop.toml) refined over the actors (sim-refine.toml)."""
+    task_dir.mkdir(parents=True, exist_ok=True)
+    rig = [f'rig.task="{task}"', f"rig.offset=[{offset[0]}, {offset[1]}]"]
+    methods_toml = "[" + ", ".join(f'"{m}"' for m in methods) + "]"
+    runs = [
+        (ROOT_DEPLOY / "sim-teleop.toml", [*rig, f'actors.recorder.path="{demo_mcap}"']),
+        (
+            ROOT_DEPLOY / "sim-refine.toml",
+            [
+                *rig,
+                f'actors.recorder.path="{task_dir / "refine.mcap"}"',
+                f'actors.scheduler.session="{demo_mcap}"',
+                f'actors.scheduler.out="{task_dir}"',
+                "actors.scheduler.speeds=[" + ", ".join(str(n) for n in speeds) + "]",
+                f"actors.scheduler.iterations={iters}",
+                f"actors.scheduler.gain={gain}",
+                f"actors.scheduler.methods={methods_toml}",
+            ],
+        ),
+    ]
+    for config_path, sets in runs:
+        code = run_rig(config_path, sets, out, label or task)
+        if code != 0:
+            return code
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: a teleoperated demonstration in the simulator, refined with playback, IRLC and
-    I2RLC through the actors, for one task or all three."""
-    from actors.supervisor import Supervisor, new_session_id
-    from core.config import load_config, parse_set
+    I2RLC through the actors, for one task or all three; with --with-policy also the IL pipeline."""
+    from actors.supervisor import new_session_id
 
     out = Path(args.out) if args.out else Path("runs") / new_session_id("runs")
     tasks = list(TASKS) if args.task == "all" else [args.task]
-    speeds = "[" + ", ".join(str(n) for n in args.speeds) + "]"
     for task in tasks:
         task_dir = out / task
-        task_dir.mkdir(parents=True, exist_ok=True)
         demo_mcap = out / "session.mcap" if len(tasks) == 1 else task_dir / "session.mcap"
-        runs = [
-            (ROOT_DEPLOY / "sim-teleop.toml", [f'rig.task="{task}"', f'actors.recorder.path="{demo_mcap}"']),
-            (
-                ROOT_DEPLOY / "sim-refine.toml",
-                [
-                    f'rig.task="{task}"',
-                    f'actors.recorder.path="{task_dir / "refine.mcap"}"',
-                    f'actors.scheduler.session="{demo_mcap}"',
-                    f'actors.scheduler.out="{task_dir}"',
-                    f"actors.scheduler.speeds={speeds}",
-                    f"actors.scheduler.iterations={args.iters}",
-                    f"actors.scheduler.gain={args.gain}",
-                ],
-            ),
-        ]
-        for config_path, sets in runs:
-            log = out / "logs" / f"{task}-{config_path.stem}.jsonl"
-            print(f"[{task}] {config_path.name} (actor logs: {log})", flush=True)
-            config = load_config(config_path, parse_set(sets))
-            extra = [x for item in sets for x in ("--set", item)]
-            code = Supervisor(config, None, out.name, extra, log_path=log).run()
-            if code != 0:
-                print(f"hasten demo: {config_path.name} for {task} failed (exit {code}); see {log}", file=sys.stderr)
-                return code
+        code = record_and_refine(task, task_dir, demo_mcap, out, args.speeds, args.iters, args.gain)
+        if code != 0:
+            return code
         # (the scheduler has printed this task's tables)
     print(f"recorded and refined: {out}/")
+    if args.with_policy:
+        from tools.il_pipeline import with_policy
+
+        return with_policy(args, out, tasks)
     return 0
 
 
@@ -306,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--speeds", type=_speeds, default=list(range(2, 11)), help="e.g. 2-10 (default) or 2,4,6")
     demo.add_argument("--iters", type=_positive_int, default=3, help="iterations per speed (I)")
     demo.add_argument("--gain", type=float, default=0.4, help="learning gain l")
+    demo.add_argument("--with-policy", action="store_true", help="then rollouts -> dataset -> ACT training -> evaluation")
+    demo.add_argument("--recipe", choices=["default", "short", "tiny"], default="short", help="--with-policy: training recipe")
+    demo.add_argument("--eval-rollouts", type=_positive_int, default=5, help="--with-policy: rollouts per position")
     demo.set_defaults(func=cmd_demo)
 
     refine = sub.add_parser("refine", help="playback, IRLC and I2RLC of a task's demonstration, in-process on the simulator")

@@ -53,10 +53,14 @@ def episodes_from_mcap(path: Path, camera: str, method: str | None, speed: int |
         if isinstance(f, CameraFrame):
             frames[f.header.tick] = f
     raw, metas = [], []
+    skipped = []
     for n, ep in enumerate(wanted):
         ticks = [c for c in cmds if ep["start_ns"] <= c.header.t_ns < ep["end_ns"]]
         if len(ticks) < 2:
             raise ValueError(f"{path}: rollout episode {n} has {len(ticks)} commanded ticks")
+        if any(states[c.header.tick].status == "protective_stop" for c in ticks if c.header.tick in states):
+            skipped.append(n)  # a rollout that tripped the force limit is not a demonstration to imitate
+            continue
         for c in ticks:
             t = c.header.tick
             if t not in states:
@@ -86,6 +90,9 @@ def episodes_from_mcap(path: Path, camera: str, method: str | None, speed: int |
         metas.append(
             {"source": str(path), "task": ep["task"], "method": ep.get("method"), "speed": ep.get("speed"), "rollout": n}
         )
+    if not raw:
+        raise ValueError(f"{path}: every rollout episode ended in a protective stop ({len(skipped)})")
+    metas[0]["skipped_protective_stop"] = skipped
     return raw, metas
 
 
@@ -109,5 +116,12 @@ def build_dataset(paths: list[Path], camera: str = "front", method: str | None =
         for r, meta in zip(raw, metas, strict=True)
     ]
     tasks = sorted({m["task"] for m in metas})
-    info = {"source": [str(p) for p in paths], "tasks": tasks, "camera": camera, "rate_hz": 50.0}
+    skipped = sum(len(m.pop("skipped_protective_stop", [])) for m in metas)
+    info = {
+        "source": [str(p) for p in paths],
+        "tasks": tasks,
+        "camera": camera,
+        "rate_hz": 50.0,
+        "skipped_protective_stop": skipped,
+    }
     return Dataset(episodes, Stats.compute(episodes, origin), info)

@@ -22,7 +22,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     ds = build_dataset([Path(p) for p in args.sessions], camera=args.camera, method=args.method, speed=args.speed)
     out = ds.save(args.out)
     h, w = ds.image_shape
-    print(f"dataset {out}/: {len(ds.episodes)} episodes, {len(ds)} samples, images {w}x{h}, tasks {', '.join(ds.info['tasks'])}")
+    skipped = ds.info["skipped_protective_stop"]
+    print(
+        f"dataset {out}/: {len(ds.episodes)} episodes ({skipped} skipped: protective stop), {len(ds)} samples,"
+        f" images {w}x{h}, tasks {', '.join(ds.info['tasks'])}"
+    )
     return 0
 
 

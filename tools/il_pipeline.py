@@ -1,0 +1,149 @@
+"""`hasten demo --with-policy`: after recording and refining, the paper's IL pipeline (§IV-D).
+
+peg-in-hole: 30 noisy rollouts at 10x of the I2RLC and of the IRLC reference (recorded through the
+actors), a dataset and an ACT policy per method, each evaluated at the start position it was trained
+on and 3 cm either side.
+flat-erase: the demonstrated line (pattern 4) plus two more demonstrations at patterns 2 and 6 (the
+board moved 3 cm either way), each refined with I2RLC up to 6x; 20 noisy rollouts of each at 6x,
+one dataset, one policy, evaluated on all seven patterns (three seen, four unseen).
+curved-erase has no IL part, as in the paper.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from tools.cli import ROOT_DEPLOY, record_and_refine, run_rig
+from tools.il import _bar, eval_table_md, evaluate
+
+PEG_ROLLOUTS = 30
+ERASE_ROLLOUTS_PER_PATTERN = 20
+ERASE_SPEED = 6
+
+
+def _train(dataset_dir: Path, policy_dir: Path, recipe_name: str) -> dict:
+    from core.act.data import Dataset
+    from core.act.train import RECIPES, train
+
+    ds = Dataset.load(dataset_dir)
+    recipe = RECIPES[recipe_name]
+    t0 = time.perf_counter()
+
+    def progress(step: int, parts: dict) -> None:
+        if step % 20 == 0 or step == recipe.steps:
+            rate = step / (time.perf_counter() - t0)
+            _bar(step, recipe.steps, f"train loss {parts['loss']:.3f} (L1 {parts['l1']:.3f})  {rate:.1f} steps/s")
+
+    return train(ds, policy_dir, recipe, progress=progress)
+
+
+def _rollouts(
+    task: str, references: Path, method: str, speed: int, count: int, mcap: Path, out: Path, label: str, **noise
+) -> int:
+    sets = [
+        f'rig.task="{task}"',
+        f'actors.recorder.path="{mcap}"',
+        f'actors.scheduler.references="{references}"',
+        f'actors.scheduler.out="{mcap.parent / mcap.stem}"',
+        f'actors.scheduler.method="{method}"',
+        f"actors.scheduler.rollout_speed={speed}",
+        f"actors.scheduler.rollouts={count}",
+        *(f"actors.scheduler.{k}={v}" for k, v in noise.items() if k != "offset"),
+    ]
+    if "offset" in noise:
+        sets.append(f"rig.offset=[{noise['offset'][0]}, {noise['offset'][1]}]")
+    return run_rig(ROOT_DEPLOY / "sim-rollouts.toml", sets, out, label)
+
+
+def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
+    from tools.dataset import build_dataset
+
+    reports = {}
+    for method in ("i2rlc", "irlc"):
+        mcap = task_dir / f"rollouts_{method}.mcap"
+        code = _rollouts("peg-in-hole", task_dir / "references.npz", method, 0, PEG_ROLLOUTS, mcap, out, f"peg-in-hole {method}")
+        if code != 0:
+            raise RuntimeError(f"rollouts of {method} failed (exit {code})")
+        ds = build_dataset([mcap], method=method)
+        ds.save(task_dir / f"dataset_{method}")
+        print(f"[peg-in-hole {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
+        _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
+        rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", "peg-in-hole", None, args.eval_rollouts)
+        (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
+        reports[method] = rep
+    return reports
+
+
+def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
+    from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN
+    from tools.dataset import build_dataset
+
+    mcaps = []
+    for pattern in ERASE_SEEN:
+        offset = (0.0, ERASE_PATTERNS[pattern])
+        label = f"flat-erase pattern {pattern}"
+        if offset == (0.0, 0.0):
+            pdir, references = task_dir, task_dir / "references.npz"  # the main job's demonstration
+        else:
+            pdir = task_dir / f"pattern{pattern}"
+            speeds = list(range(2, ERASE_SPEED + 1))
+            code = record_and_refine(
+                "flat-erase", pdir, pdir / "session.mcap", out, speeds, args.iters, args.gain, offset, ("i2rlc",), label
+            )
+            if code != 0:
+                raise RuntimeError(f"{label}: recording or refinement failed (exit {code})")
+            references = pdir / "references.npz"
+        mcap = pdir / f"rollouts_pattern{pattern}.mcap"
+        code = _rollouts(
+            "flat-erase", references, "i2rlc", ERASE_SPEED, ERASE_ROLLOUTS_PER_PATTERN, mcap, out, label,
+            noise_m=0.002, start_noise_m=0.01, fade_fraction=0.15, offset=offset,
+        )  # fmt: skip
+        if code != 0:
+            raise RuntimeError(f"{label}: rollouts failed (exit {code})")
+        mcaps.append(mcap)
+    ds = build_dataset(mcaps, method="i2rlc")
+    ds.save(task_dir / "dataset_i2rlc")
+    print(f"[flat-erase] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
+    _train(task_dir / "dataset_i2rlc", task_dir / "policy_i2rlc", args.recipe)
+    rep = evaluate(task_dir / "policy_i2rlc" / "policy.pt", "flat-erase", None, args.eval_rollouts)
+    (task_dir / "eval_i2rlc.json").write_text(json.dumps(rep, indent=1))
+    return {"i2rlc": rep}
+
+
+def il_tables_md(reports: dict) -> str:
+    lines = []
+    if "flat-erase" in reports:
+        lines += [
+            "## Erased-area rate with ACT [%] (S: seen pattern, U: unseen)",
+            "",
+            eval_table_md(reports["flat-erase"]["i2rlc"]),
+        ]
+    if "peg-in-hole" in reports:
+        lines += ["## Peg-in-hole with ACT: success and RMS contact force (start 3 cm either side unseen)", ""]
+        for method, rep in reports["peg-in-hole"].items():
+            lines += [f"**{method.upper()}-trained**", "", eval_table_md(rep)]
+    return "\n".join(lines)
+
+
+def with_policy(args: argparse.Namespace, out: Path, tasks: list[str]) -> int:
+    reports: dict = {}
+    try:
+        for task in tasks:
+            if task == "peg-in-hole":
+                reports[task] = peg(args, out, out / task)
+            elif task == "flat-erase":
+                reports[task] = erase(args, out, out / task)
+            else:
+                print(f"[{task}] no imitation-learning part (the paper trains on flat-erase and peg-in-hole)", flush=True)
+    except (RuntimeError, ValueError, FileNotFoundError) as exc:
+        print(f"hasten demo --with-policy: {exc}", file=sys.stderr)
+        return 1
+    tables = il_tables_md(reports)
+    (out / "il_tables.md").write_text(tables)
+    print(tables)
+    print(f"imitation learning: {out}/il_tables.md")
+    return 0
