@@ -253,7 +253,7 @@ class SchedulerActor(Actor):
                     PoseCommand(
                         position=reference.positions[k].tolist(),
                         rotvec=rv.tolist(),
-                        header=Header(seq=tick, t_ns=self._t_ns(), tick=tick),
+                        header=Header(seq=tick, t_ns=tick * 20_000_000 if self.lockstep else time.time_ns(), tick=tick),
                     )
                 )
             )

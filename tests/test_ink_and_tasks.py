@@ -18,9 +18,13 @@ def test_image_erased_rate_agrees_with_the_ink_model(task):
     before = arm.render("board_top", show_robot=False)
     assert blue_mask(before).sum() > 500  # the camera sees the line
     # Wipe the first ~40 % of the arc with the pad footprint.
-    for phase in np.linspace(0.0, 0.4, 40):
+    for i, phase in enumerate(np.linspace(0.0, 0.4, 40)):
         u, v = scene.arc.points(phase)
         scene.ink.erase(u, v, 0.3, scene.pad_half)
+        if i % 10 == 0:
+            # A second camera at another size (a policy's observation) renders in between: each
+            # renderer's GL context must get the wiped texture, not just the current one.
+            arm.render("front", size=(128, 96))
     after = arm.render("board_top", show_robot=False)
     from_images = erased_fraction_from_images(before, after)
     assert 0.2 < scene.ink.erased_fraction < 0.8

@@ -215,7 +215,7 @@ def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
     from actors.supervisor import Supervisor
     from core.config import load_config, parse_set
 
-    log = out / "logs" / f"{label}-{config_path.stem}.jsonl"
+    log = out / "logs" / f"{label.replace(' ', '-')}-{config_path.stem}.jsonl"
     print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
     config = load_config(config_path, parse_set(sets))
     extra = [x for item in sets for x in ("--set", item)]

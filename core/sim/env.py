@@ -65,6 +65,8 @@ class SimArm:
         self._noise_block: np.ndarray | None = None
         self._noise_next = 0
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+        self._ink_uploaded: dict[tuple[int, int], int] = {}  # per renderer: the ink version it shows
+        self._ink_version = 0
         self.time = 0.0
         self._tick = 0
 
@@ -173,12 +175,17 @@ class SimArm:
         renderer = self._renderers.get(size)
         if renderer is None:
             renderer = self._renderers[size] = mujoco.Renderer(self.model, size[1], size[0])
-            if self.scene.ink is not None:
-                self.scene.ink.dirty = True  # a new GL context has the compiled (initial) texture
-        if self.scene.ink is not None and self.scene.ink.dirty:
-            for r in self._renderers.values():
-                self._upload_ink(r)
-            self.scene.ink.dirty = False
+            self._ink_uploaded[size] = -1  # a new GL context has the compiled (initial) texture
+        ink = self.scene.ink
+        if ink is not None:
+            if ink.dirty:
+                self._ink_version += 1
+                ink.dirty = False
+            if self._ink_uploaded[size] != self._ink_version:
+                # Each renderer has its own GL context: upload into this one, made current first
+                # (an upload while another context is current lands in that other one).
+                self._upload_ink(renderer)
+                self._ink_uploaded[size] = self._ink_version
         opt = mujoco.MjvOption()
         opt.geomgroup[ARM_GROUP] = int(show_robot)
         opt.geomgroup[TOOL_GROUP] = int(show_robot)
@@ -190,9 +197,12 @@ class SimArm:
         adr = self.model.tex_adr[tid]
         img = self.scene.ink.texture_rgb()
         self.model.tex_data[adr : adr + img.size] = img.ravel()
+        if renderer._gl_context is not None:
+            renderer._gl_context.make_current()
         mujoco.mjr_uploadTexture(self.model, renderer._mjr_context, tid)
 
     def close(self) -> None:
         for r in self._renderers.values():
             r.close()
         self._renderers.clear()
+        self._ink_uploaded.clear()

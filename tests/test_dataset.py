@@ -1,0 +1,82 @@
+"""Noisy rollouts through the actors, recorded, turned into ACT training data."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from actors.runtime import free_local_port
+from core.act.data import pose_features
+from core.refine import save_references
+from core.sim.demos import demo_reference
+from core.sim.scenes import build_scene
+from tools.dataset import build_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:
+    ref = demo_reference(build_scene("peg-in-hole")).downsample(10)
+    references = save_references(tmp_path / "references.npz", {("i2rlc", 10): ref})
+    mcap = tmp_path / "rollouts.mcap"
+    sets = {
+        "rig.out_dir": f'"{tmp_path}"',
+        "zenoh.embedded_router": f'"tcp/127.0.0.1:{free_local_port()}"',
+        "actors.recorder.path": f'"{mcap}"',
+        "actors.scheduler.references": f'"{references}"',
+        "actors.scheduler.rollouts": "2",
+        "actors.follower.camera_rate_hz": str(camera_rate_hz),
+        "actors.follower.camera_width": "32",
+        "actors.follower.camera_height": "32",
+    }
+    args = [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
+    config = ROOT / "deploy" / "sim-rollouts.toml"
+    run = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "launch", str(config), "--session", "r1", "--quiet", *args],
+        cwd=ROOT,
+        env=dict(os.environ, MUJOCO_GL="egl"),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    return mcap
+
+
+def test_rollouts_are_recorded_and_become_training_samples(tmp_path):
+    mcap = run_rollouts(tmp_path, camera_rate_hz=50.0)
+    ref = demo_reference(build_scene("peg-in-hole")).downsample(10)
+    summary = json.loads((tmp_path / "rollouts.json").read_text())  # beside the references it played
+    assert [r["rollout"] for r in summary["rollouts"]] == [1, 2] and summary["speed"] == 10
+    ds = build_dataset([mcap])
+    assert len(ds.episodes) == 2 and ds.image_shape == (32, 32)
+    a, b = ds.episodes
+    assert len(a.pose) == len(ref) and len(b.pose) == len(ref)
+    # The actions are the noisy references: near the refined one (1 mm noise, 2 cm start offset
+    # fading out), different between the two rollouts, and they start where the arm was reset.
+    origin = ds.stats.rotation_origin
+    clean = pose_features(ref.positions, ref.rotations, origin)
+    late = slice(len(ref) // 2, None)
+    assert np.abs(a.action[late, :3] - clean[late, :3]).max() < 0.006
+    assert np.abs(a.action[:, :3] - b.action[:, :3]).max() > 0.001
+    np.testing.assert_allclose(a.pose[0, :3], a.action[0, :3], atol=0.002)
+    # The observation at tick t is the follower after tick t: it trails the references it was given.
+    assert np.linalg.norm(a.pose[-1, :3] - a.action[-1, :3]) < 0.02
+    assert ds.episodes[0].image.dtype == np.uint8 and ds.episodes[0].image.std() > 1.0
+    rv = pin.log3(origin.T @ pin.exp3(np.zeros(3)))  # the origin is a real rotation, the tool's
+    assert np.isfinite(rv).all() and np.allclose(origin @ origin.T, np.eye(3), atol=1e-9)
+    saved = ds.save(tmp_path / "ds")
+    assert json.loads((saved / "info.json").read_text())["samples"] == len(ds)
+
+
+def test_rollouts_without_a_frame_per_tick_are_refused_with_the_tick(tmp_path):
+    mcap = run_rollouts(tmp_path, camera_rate_hz=10.0)
+    with pytest.raises(ValueError, match=r"rollout episode 0: no front camera frame for tick \d+"):
+        build_dataset([mcap])
+    with pytest.raises(ValueError, match="no finished rollout episodes of irlc"):
+        build_dataset([mcap], method="irlc")
