@@ -93,16 +93,19 @@ def evaluate(
         for _ in range(rollouts):
             rollout_seed = seed * 100_000 + done
             if task == "peg-in-hole":
-                res = run_policy_rollout(runner, task, (0.0, 0.0), off, ticks, rollout_seed)
+                res = run_policy_rollout(runner, task, (0.0, 0.0), off, ticks, rollout_seed, episode_ticks=policy.episode_ticks)
             else:
-                res = run_policy_rollout(runner, task, off, (0.0, 0.0), ticks, rollout_seed)
+                res = run_policy_rollout(runner, task, off, (0.0, 0.0), ticks, rollout_seed, episode_ticks=policy.episode_ticks)
             results[key].append(res)
             done += 1
             if not quiet:
                 what = f"inserted {res.success}" if res.success is not None else f"erased {res.erased_fraction:.2f}"
                 _bar(done, total, f"{key}: {what}")
     demo_s, demo_in = demo_time_to_insert() if task == "peg-in-hole" else (26.0, None)
-    return summarise(task, results, demo_s, demo_in)
+    report = summarise(task, results, demo_s, demo_in)
+    report["episode_ticks"] = policy.episode_ticks
+    report["rollout_ticks"] = ticks
+    return report
 
 
 def eval_table_md(report: dict) -> str:
@@ -117,6 +120,9 @@ def eval_table_md(report: dict) -> str:
             "| RMS force [N] | " + " | ".join("{:.2f} ± {:.2f}".format(*pos[k]["rms_force_n"]) for k in keys) + " |",
             "| time to insert [s] | " + " | ".join(f"{pos[k]['duration_s']}" for k in keys) + " |",
         ]
+        if all("rms_force_episode_n" in pos[k] for k in keys):
+            cells = " | ".join("{:.2f} ± {:.2f}".format(*pos[k]["rms_force_episode_n"]) for k in keys)
+            lines.insert(4, f"| RMS force, first {report.get('episode_ticks', '')} ticks [N] | {cells} |")
         demo_t = report.get("demo_time_to_insert_s")
         lines.append(f"\nThe demonstration ({report['demo_duration_s']} s) inserted the peg after {demo_t} s.")
     else:
@@ -127,6 +133,12 @@ def eval_table_md(report: dict) -> str:
             + " | ".join(f"{100 * pos[k]['erased_fraction'][0]:.0f} ± {100 * pos[k]['erased_fraction'][1]:.0f}" for k in keys)
             + " |",
         ]
+        if all("path_dtw_xy_mm" in pos[k] for k in keys):
+            lines.append(
+                "| path vs the line's demo, DTW XY [mm] | "
+                + " | ".join("{:.1f} ± {:.1f}".format(*pos[k]["path_dtw_xy_mm"]) for k in keys)
+                + " |"
+            )
     return "\n".join(lines) + "\n"
 
 

@@ -24,7 +24,7 @@ import pinocchio as pin
 from core.act.policy import Observation, PolicyRunner
 from core.follower import FollowerController
 from core.messages import STEPS_PER_TICK
-from core.metrics import rms_force
+from core.metrics import dtw, rms_force
 from core.robot import HOME_Q, Kinematics
 from core.safety import SafetyLimits
 from core.sim.demos import demo_reference
@@ -47,6 +47,8 @@ class RolloutResult:
     erased_fraction: float | None
     protective_stop: bool
     insertion_depth_mm: float | None
+    path_dtw_xy_mm: float | None = None  # erasing: executed XY path against the line's demonstration
+    rms_force_episode_n: float | None = None  # over the first `episode_ticks` (the training episodes' length)
 
 
 def run_policy_rollout(
@@ -58,6 +60,7 @@ def run_policy_rollout(
     rollout_seed: int,
     image_camera: str = "front",
     limits: SafetyLimits | None = None,
+    episode_ticks: int = 0,
 ) -> RolloutResult:
     scene = build_scene(task, scene_offset)
     arm = SimArm(scene)
@@ -74,6 +77,7 @@ def run_policy_rollout(
     before = arm.render("board_top", show_robot=False) if erasing else None
     runner.reset()
     forces = []
+    path = []
     inserted_at = None
     step = 0
     for k in range(ticks):
@@ -90,6 +94,7 @@ def run_policy_rollout(
             controller.step(step * CONTROL_DT, watchdog=False)
             step += 1
         forces.append(controller.wrench_base[:3].copy())
+        path.append(controller.pose.translation.copy())
         if controller.gate.stopped:
             break
         if not erasing and inserted_at is None and arm.insertion_depth() >= INSERTED_MIN_DEPTH_M:
@@ -102,11 +107,15 @@ def run_policy_rollout(
         erased_fraction=None,
         protective_stop=stop,
         insertion_depth_mm=None,
+        rms_force_episode_n=rms_force(np.array(forces[:episode_ticks])) if episode_ticks else None,
     )
     if erasing:
         after = arm.render("board_top", show_robot=False)
         result.erased_fraction = erased_fraction_from_images(before, after)
         result.duration_s = len(forces) / 50.0
+        # Mean distance per aligned pair between where the pad went and where the line's own
+        # demonstration went (XY): finer than the erased rate, which a 40 x 24 mm pad saturates.
+        result.path_dtw_xy_mm = dtw(np.array(path)[:, :2], demo.positions[:, :2]).mean * 1000
     else:
         depth = arm.insertion_depth()
         result.insertion_depth_mm = depth * 1000
@@ -142,6 +151,9 @@ def summarise(task: str, per_position: dict[str, list[RolloutResult]], demo_dura
         f = np.array([r.rms_force_n for r in results])
         entry: dict = {"rollouts": len(results), "rms_force_n": [round(float(f.mean()), 3), round(float(f.std()), 3)]}
         entry["protective_stops"] = sum(r.protective_stop for r in results)
+        if all(r.rms_force_episode_n is not None for r in results):
+            fe = np.array([r.rms_force_episode_n for r in results])
+            entry["rms_force_episode_n"] = [round(float(fe.mean()), 3), round(float(fe.std()), 3)]
         if task == "peg-in-hole":
             ok = [r for r in results if r.success]
             entry["success_rate"] = round(len(ok) / len(results), 3)
@@ -152,6 +164,8 @@ def summarise(task: str, per_position: dict[str, list[RolloutResult]], demo_dura
         else:
             e = np.array([r.erased_fraction for r in results])
             entry["erased_fraction"] = [round(float(e.mean()), 4), round(float(e.std()), 4)]
+            d = np.array([r.path_dtw_xy_mm for r in results])
+            entry["path_dtw_xy_mm"] = [round(float(d.mean()), 3), round(float(d.std()), 3)]
             entry["duration_s"] = round(float(np.mean([r.duration_s for r in results])), 3)
         positions[key] = entry
     out = {"task": task, "demo_duration_s": round(demo_duration_s, 3), "positions": positions}
