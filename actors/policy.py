@@ -19,7 +19,6 @@ import queue
 import time
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pinocchio as pin
 
@@ -43,7 +42,7 @@ class PolicyActor(Actor):
         policy = Policy.load(params.checkpoint)
         self.runner = PolicyRunner(policy, mode=params.mode, m=params.ensemble_m, n_action_steps=params.n_action_steps)
         self.image_hw = policy.config.image_size
-        ticks = int(params.duration_s * 50) if params.duration_s > 0 else int((policy.episode_ticks or 100) * 1.5) + 25
+        ticks = int(params.duration_s * 50) if params.duration_s > 0 else (policy.episode_ticks or 100) + 10
         self.lockstep = rig.clock == "lockstep"
         self.wait_alive(params.wait_for, params.start_timeout_s)
         self.states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 12, keep=is_end_of_tick)
@@ -56,7 +55,7 @@ class PolicyActor(Actor):
         self.log("ready", checkpoint=params.checkpoint, mode=params.mode, ticks=ticks, clock=rig.clock)
         start = self._start_pose() if self.lockstep else None
         if start is not None:
-            self._reset_scene(start)
+            self.reset_sim_scene(start.translation, start.rotation)
         self._drain()  # what arrived before this run is not its observation
         self.latest_state = self.latest_frame = None
         self.tick = 0
@@ -68,7 +67,7 @@ class PolicyActor(Actor):
         self.episode_pub.put(
             encode(Episode(event="end", episode=0, kind="rollout", task=rig.task, method="act", header=Header(t_ns=self._t_ns())))
         )
-        outcome = self._outcome()
+        outcome = self.sim_outcome()
         report = {"ticks": published, "outcome": outcome, "rejected": dict(self.rejected)}
         self.log("done", **report)
         if params.out:
@@ -82,19 +81,6 @@ class PolicyActor(Actor):
         start = demo_reference(scene).pose(0)
         dx, dy = self.params.start_offset
         return pin.SE3(start.rotation, start.translation + np.array([dx, dy, 0.0]))
-
-    def _reset_scene(self, pose: pin.SE3) -> None:
-        payload = msgpack.packb({"position": pose.translation.tolist(), "rotvec": pin.log3(pose.rotation).tolist()})
-        replies = list(self.session.get(self.keys.rpc("follower", "reset_scene"), payload=payload, timeout=15.0))
-        if not replies or replies[0].ok is None:
-            err = replies[0].err.payload.to_bytes() if replies and replies[0].err is not None else b"no reply"
-            raise RuntimeError(f"follower reset_scene failed: {err!r}")
-
-    def _outcome(self) -> dict | None:
-        replies = list(self.session.get(self.keys.rpc("follower", "outcome"), timeout=5.0))
-        if replies and replies[0].ok is not None:
-            return msgpack.unpackb(replies[0].ok.payload.to_bytes())
-        return None
 
     # --- observations ------------------------------------------------------------------------------
     def _drain(self) -> None:

@@ -15,6 +15,9 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+import msgpack
+import numpy as np
+import pinocchio as pin
 import zenoh
 
 from core.config import LaunchConfig, ZenohConfig
@@ -153,6 +156,32 @@ class Actor:
 
         self.session.declare_subscriber(key, on_sample)
         return q
+
+    def call(self, actor: str, verb: str, request: dict | None = None, timeout_s: float = 15.0) -> Any:
+        """Query `<ns>/<actor>/@rpc/<verb>` with a msgpack request; the decoded reply, or
+        RuntimeError naming the RPC and the error the actor replied with."""
+        payload = msgpack.packb(request) if request is not None else None
+        replies = list(self.session.get(self.keys.rpc(actor, verb), payload=payload, timeout=timeout_s))
+        if not replies or replies[0].ok is None:
+            err = replies[0].err.payload.to_bytes() if replies and replies[0].err is not None else b"no reply"
+            raise RuntimeError(f"{actor} {verb} failed: {err!r}")
+        return msgpack.unpackb(replies[0].ok.payload.to_bytes())
+
+    def reset_sim_scene(self, position: np.ndarray, rotation: np.ndarray, noise_run: int = 0) -> None:
+        """Sim: fresh scene, arm settled at this TCP pose, this F/T noise realisation."""
+        request = {
+            "position": np.asarray(position, float).tolist(),
+            "rotvec": pin.log3(rotation).tolist(),
+            "noise_run": noise_run,
+        }
+        self.call("follower", "reset_scene", request)
+
+    def sim_outcome(self) -> dict | None:
+        """Sim: the task's result now (the follower's outcome RPC), None if it has none."""
+        try:
+            return self.call("follower", "outcome", timeout_s=5.0)
+        except RuntimeError:
+            return None
 
     def wait_alive(self, actors: tuple[str, ...], timeout_s: float) -> None:
         """Block until every named actor's liveliness token is seen; raises on timeout."""

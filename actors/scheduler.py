@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pinocchio as pin
 
@@ -212,17 +211,8 @@ class SchedulerActor(Actor):
         if self.stopping.is_set():
             raise InterruptedError("stopping")
         first = reference.pose(0)
-        payload = msgpack.packb(
-            {
-                "position": first.translation.tolist(),
-                "rotvec": pin.log3(first.rotation).tolist(),
-                "noise_run": reference.noise_run(),  # the sensor noise of this reference, as in-process
-            }
-        )
-        replies = list(self.session.get(self.keys.rpc("follower", "reset_scene"), payload=payload, timeout=15.0))
-        if not replies or replies[0].ok is None:
-            err = replies[0].err.payload.to_bytes() if replies and replies[0].err is not None else b"no reply"
-            raise RuntimeError(f"follower reset_scene failed: {err!r}")
+        # the sensor noise of this reference, as in-process
+        self.reset_sim_scene(first.translation, first.rotation, noise_run=reference.noise_run())
         while True:  # states from before the reset are not this playback's
             try:
                 self.states.get_nowait()
@@ -279,10 +269,7 @@ class SchedulerActor(Actor):
         )
         self.episode_pub.put(encode(end))
         peak = float(np.linalg.norm(forces, axis=1).max()) if len(forces) else 0.0
-        outcome = None
-        replies = list(self.session.get(self.keys.rpc("follower", "outcome"), timeout=5.0))
-        if replies and replies[0].ok is not None:
-            outcome = msgpack.unpackb(replies[0].ok.payload.to_bytes())
+        outcome = self.sim_outcome()
         return Execution(PoseTrajectory(meas_p, meas_r, reference.rate_hz), forces, peak, stop_at is not None, stop_at, outcome)
 
     def _t_ns(self) -> int:

@@ -122,7 +122,7 @@ class PolicyParams:
     mode: str = "ensemble"  # ensemble | queue
     ensemble_m: float = 0.01  # temporal ensembling w_i = exp(-m i)
     n_action_steps: int = 0  # queue mode: actions per query (0 = the whole chunk)
-    duration_s: float = 0.0  # how long to run (0 = 1.5x the training episodes, + 0.5 s)
+    duration_s: float = 0.0  # how long to run (0 = the training episodes' length + 0.2 s)
     camera: str = "front"
     start_offset: tuple[float, float] = (0.0, 0.0)  # lockstep sim: start pose offset from the demo's, m
     max_obs_age_s: float = 0.1  # realtime: older observations stop the stream (the follower holds)

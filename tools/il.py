@@ -68,14 +68,16 @@ def evaluate(
     m: float = 0.01,
     seed: int = 0,
     quiet: bool = False,
+    extra_ticks: int = 10,
 ) -> dict:
     from core.act.policy import Policy, PolicyRunner
     from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN, demo_time_to_insert, run_policy_rollout, summarise
 
     policy = Policy.load(checkpoint)
     runner = PolicyRunner(policy, mode=mode, m=m)
-    base = policy.episode_ticks or 100
-    ticks = int(base * 1.5) + 25  # room to finish later than the training episodes did
+    # As long as the episodes it learnt from, plus 0.2 s: past the demonstrated horizon an ACT policy
+    # has seen nothing (on the board it starts a second pass along the line).
+    ticks = extra_ticks + (policy.episode_ticks or 100)
     if task == "peg-in-hole":
         positions = {f"{o:+.3f}": (0.0, o) for o in (offsets if offsets is not None else [-0.03, 0.0, 0.03])}
     elif task == "flat-erase":
@@ -144,7 +146,17 @@ def eval_table_md(report: dict) -> str:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     offsets = [float(x) for x in args.offsets.split(",")] if args.offsets else None
-    report = evaluate(args.checkpoint, args.task, offsets, args.rollouts, args.mode, args.m, args.seed, quiet=args.json)
+    report = evaluate(
+        args.checkpoint,
+        args.task,
+        offsets,
+        args.rollouts,
+        args.mode,
+        args.m,
+        args.seed,
+        quiet=args.json,
+        extra_ticks=args.extra_ticks,
+    )
     if args.json:
         print(json.dumps(report))
     else:
@@ -243,6 +255,7 @@ def add_parsers(sub, tasks: tuple[str, ...], positive_int) -> None:
     ev.add_argument("--mode", choices=["ensemble", "queue"], default="ensemble")
     ev.add_argument("--m", type=float, default=0.01, help="temporal ensembling coefficient")
     ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--extra-ticks", type=int, default=10, help="rollout length = the training episodes' + this many 50 Hz ticks")
     ev.add_argument("--out", help="also write the JSON report here")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=cmd_eval)

@@ -12,6 +12,7 @@ least 20 mm into the hole at the end and no protective stop; its time = the firs
 flat-erase: a position offset moves the board and its line (the paper's line patterns); the arm
 starts hovering over the start of that line; the result is the erased-area rate from images.
 Rollouts differ by their F/T noise and a small start jitter (uniform +-2 mm in x and y).
+A rollout lasts as long as the training episodes plus a margin (the caller's `ticks`).
 """
 
 from __future__ import annotations
