@@ -23,7 +23,7 @@ from core.act.model import Act, ActConfig, act_loss, count_parameters
 
 @dataclass(frozen=True)
 class Recipe:
-    steps: int = 5000
+    steps: int = 4000
     batch_size: int = 16
     lr: float = 1e-4  # higher than ACT's 1e-5: a small model from scratch, a few thousand steps
     weight_decay: float = 1e-4
@@ -34,7 +34,7 @@ class Recipe:
 
 
 RECIPES = {
-    "default": Recipe(),  # ~20 min on a 2-core CPU
+    "default": Recipe(),  # 13-27 min on this 2-core VM (2.5-5.4 steps/s measured)
     "short": Recipe(steps=1200, checkpoint_every=300),  # ~4 min: `hasten demo --with-policy`
     "tiny": Recipe(steps=30, batch_size=4, checkpoint_every=10),  # tests
 }
