@@ -1,14 +1,12 @@
 """Noisy rollouts through the actors, recorded, turned into ACT training data."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from rig import ROOT, launch_to_end
 
 from actors.runtime import free_local_port
 from core.act.data import pose_features
@@ -16,8 +14,6 @@ from core.refine import save_references
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 from tools.dataset import build_dataset
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:
@@ -36,15 +32,7 @@ def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:
     }
     args = [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
     config = ROOT / "deploy" / "sim-rollouts.toml"
-    run = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "launch", str(config), "--session", "r1", "--quiet", *args],
-        cwd=ROOT,
-        env=dict(os.environ, MUJOCO_GL="egl"),
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
+    launch_to_end(config, "r1", *args)
     return mcap
 
 

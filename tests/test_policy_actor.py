@@ -2,14 +2,12 @@
 and its references reach the arm through the follower's gate."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import torch
+from rig import launch_to_end
 
 from actors.runtime import free_local_port
 from core.act.data import Stats, pose_features
@@ -20,7 +18,6 @@ from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 from tools.inspect_mcap import read_recording
 
-ROOT = Path(__file__).resolve().parents[1]
 OFFSET = np.array([0.0, 0.03, 0.01])  # where the constructed policy sends the arm, from the demo's start
 
 
@@ -82,15 +79,7 @@ out = "{tmp_path / "report.json"}"
 wait_for = ["follower", "recorder"]
 restart = "never"
 """)
-    run = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "launch", str(config), "--session", "p1", "--quiet"],
-        cwd=ROOT,
-        env=dict(os.environ, MUJOCO_GL="egl"),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
+    launch_to_end(config, "p1", timeout=120)
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["ticks"] == 50 and report["rejected"] == {}
     rec = read_recording(tmp_path / "runs" / "p1" / "session.mcap", keep_messages=True)
