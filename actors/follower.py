@@ -1,10 +1,15 @@
 """The follower actor: FDCC at 500 Hz on an arm, state every tick, camera frames, safety.
 
 Clock modes (DESIGN.md §3):
-- realtime: its own 500 Hz loop on the wall clock; the newest reference is taken from a small ring
-  channel each tick, a stale stream (> watchdog) makes it hold.
-- lockstep (sim only): for each reference of tick k it simulates 10 control steps of 2 ms and
-  publishes their states (tick k, steps 10k..10k+9); the producer sends tick k+1 after the last.
+- realtime: its own 500 Hz loop on the wall clock; each step takes the commands validated since the
+  last one (in order, each through the gate); a stale stream (> watchdog) makes it hold.
+- lockstep (sim only): for the command of tick k it simulates 10 control steps of 2 ms and publishes
+  their states (tick k, steps 10k..10k+9, t_ns = step x 2 ms); the producer sends tick k+1 after the
+  last. Only a valid command for the expected tick (the one after the last stepped, or the `tick` a
+  scene reset named) advances the simulation: anything else is rejected and changes nothing.
+
+Commands are decoded and validated off the control thread (core/inbox.py); the RPCs that change the
+controller (`reset`, `reset_scene`) are run by the control loop between steps, their caller waiting.
 """
 
 from __future__ import annotations
@@ -12,11 +17,11 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
-import msgpack
 import numpy as np
 import pinocchio as pin
-import zenoh
 
 from actors.runtime import Actor
 from core.config import FollowerParams
@@ -27,9 +32,9 @@ from core.messages import (
     FollowerState,
     Header,
     LeaderJoints,
-    MessageError,
     PoseCommand,
-    decode,
+    decode_empty_request,
+    decode_reset_scene,
     encode,
 )
 from core.robot import HOME_Q, Kinematics
@@ -38,10 +43,13 @@ from core.sim.env import CONTROL_DT, FtNoise, SimArm
 from core.sim.scenes import build_scene
 
 START_HEIGHT_M = 0.06  # the arm starts above the task centre, tool down
+REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
+IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 
 
 class FollowerActor(Actor):
     kind = "follower"
+    announce_when_ready = True  # the command key and the RPCs exist before anyone sees it alive
 
     def run(self) -> int:
         params: FollowerParams = self.config.actors[self.name].params
@@ -61,34 +69,32 @@ class FollowerActor(Actor):
             self._sim = None
         self.params = params
         self.arm = arm
-        lockstep = rig.clock == "lockstep"
+        self.lockstep = rig.clock == "lockstep"
         self.controller = FollowerController(arm, tcp, params.safety, self._now(0), rate_hz=params.rate_hz)
         self.step_index = 0
         self.ref_tick = 0
+        # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0).
+        self.expected_tick: int | None = 0 if self.lockstep else None
+        self.last_tick: int | None = None  # realtime: tick of the last accepted command of the stream
         self.seq = 0
         self.cam_seq = 0
-        key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
-        self.source_key = key
-        if lockstep:
-            sub = self.subscribe_queue(key)
-        else:
-            sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(8))
+        self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
+        self.command_type = LeaderJoints if params.source == "leader" else PoseCommand
+        self.commands = self.inbox(self.source_key, self.command_type, capacity=64)
         self.state_pub = self.publisher(self.keys.follower_state, recorded=True)
         self.camera_pub = self.publisher(self.keys.follower_camera(params.camera), realtime=False)
-        self.session.declare_queryable(self.keys.rpc(self.name, "reset"), self._on_reset)
-        self.session.declare_queryable(self.keys.rpc(self.name, "reset_scene"), self._on_reset_scene)
-        self.session.declare_queryable(self.keys.rpc(self.name, "outcome"), self._on_outcome)
-        self._reset_requested = False
-        self._scene_request: tuple[pin.SE3, int, threading.Event, list] | None = None
-        self._wake = sub if lockstep else None
-        camera_every = int(round(params.rate_hz / params.camera_rate_hz)) if params.camera_rate_hz > 0 else 0
-        self.camera_every = camera_every
-        self.log("ready", source=key, clock=rig.clock, backend=params.backend)
+        self._requests: queue.Queue = queue.Queue()
+        self.serve("reset", self._rpc_reset)
+        self.serve("reset_scene", self._rpc_reset_scene)
+        self.serve("outcome", self._rpc_outcome)
+        self.camera_every = int(round(params.rate_hz / params.camera_rate_hz)) if params.camera_rate_hz > 0 else 0
+        self.announce()
+        self.log("ready", source=self.source_key, clock=rig.clock, backend=params.backend)
         try:
-            if lockstep:
-                self._run_lockstep(sub)
+            if self.lockstep:
+                self._run_lockstep()
             else:
-                self._run_realtime(sub)
+                self._run_realtime()
         finally:
             if hasattr(arm, "close"):
                 arm.close()
@@ -102,96 +108,100 @@ class FollowerActor(Actor):
         return time.monotonic()
 
     def _t_ns(self) -> int:
-        if self.config.rig.clock == "lockstep":
+        if self.lockstep:
             return self.step_index * 2_000_000
         return time.time_ns()
 
-    # --- inputs -----------------------------------------------------------------------------------
-    def _on_reset(self, query: zenoh.Query) -> None:
-        with query:
-            self._reset_requested = True
-            query.reply(query.key_expr, b'{"ok": true}')
+    # --- RPCs (served on the RPC thread; what changes the controller runs on the control thread) ---
+    def _on_control_thread(self, fn: Callable[[], Any]) -> Any:
+        done, result = threading.Event(), []
+        self._requests.put((fn, done, result))
+        self.commands.wake()  # a lockstep loop waiting for a command
+        if not done.wait(REQUEST_WAIT_S):
+            raise TimeoutError("the control loop did not take the request")
+        if isinstance(result[0], Exception):
+            raise result[0]
+        return result[0]
 
-    def _on_reset_scene(self, query: zenoh.Query) -> None:
-        """Sim only: fresh ink / peg back, the arm settled at the given TCP pose, stop cleared.
-        Runs on the control thread; this handler waits for it and replies."""
-        with query:
+    def _serve_requests(self) -> None:
+        while True:
             try:
-                if self._sim is None:
-                    raise ValueError("reset_scene exists only for the sim backend")
-                req = msgpack.unpackb(query.payload.to_bytes()) if query.payload is not None else {}
-                pose = pin.SE3(pin.exp3(np.array(req["rotvec"], float)), np.array(req["position"], float))
-                noise_run = req.get("noise_run", 0)
-                if not isinstance(noise_run, int) or isinstance(noise_run, bool) or not 0 <= noise_run < 2**32:
-                    raise ValueError(f"reset_scene: noise_run must be an integer in [0, 2**32), got {noise_run!r}")
-                done, answer = threading.Event(), []
-                self._scene_request = (pose, noise_run, done, answer)
-                if self._wake is not None:
-                    self._wake.put(b"")  # wake the lockstep loop
-                if not done.wait(10.0):
-                    raise TimeoutError("the control loop did not take the reset")
-                if answer and answer[0] is not None:
-                    raise ValueError(answer[0])
-                query.reply(query.key_expr, msgpack.packb({"ok": True}))
-            except (ValueError, KeyError, TypeError, TimeoutError, RuntimeError) as exc:
-                self.reject(self.keys.rpc(self.name, "reset_scene"), exc)
-                query.reply_err(msgpack.packb({"ok": False, "error": str(exc)}))
+                fn, done, result = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                result.append(fn())
+            except Exception as exc:  # reported to the caller; the loop goes on
+                result.append(exc if isinstance(exc, ValueError) else ValueError(f"{exc.__class__.__name__}: {exc}"))
+            done.set()
 
-    def _on_outcome(self, query: zenoh.Query) -> None:
-        """Sim only: the task's result now (erased fraction, or insertion depth). A read; in
-        lockstep the control loop is idle between references."""
-        with query:
-            if self._sim is None:
-                query.reply_err(msgpack.packb({"ok": False, "error": "outcome exists only for the sim backend"}))
-            else:
-                query.reply(query.key_expr, msgpack.packb(self._sim.outcome()))
+    def _rpc_reset(self, payload: bytes | None) -> dict:
+        """Clear a protective stop: hold the current pose, accept references again."""
+        decode_empty_request("reset", payload)
+        self._on_control_thread(self._reset_stop)
+        return {}
 
-    def _serve_scene_request(self) -> None:
-        pose, noise_run, done, answer = self._scene_request
-        self._scene_request = None
-        try:
-            q = self.controller.kin.ik(pose, self.controller.q)
-            self._sim.reset(q, noise_run=noise_run)
-            self.controller.filter.reset()
-            self.controller.fdcc.reset(self._sim.q())
-            self.controller.pose = self.controller.kin.fk(self._sim.q())
-            self.controller.q = self._sim.q()
-            self.controller.gate.reset(
-                self.controller.pose.translation, self.controller.pose.rotation, self._now(self.step_index)
+    def _reset_stop(self) -> None:
+        self.controller.reset_stop(self._now(self.step_index))
+        self.last_tick = None
+        self.log("reset")
+
+    def _rpc_reset_scene(self, payload: bytes | None) -> dict:
+        """Sim only: fresh ink / peg back, the arm settled at the given TCP pose (inside the workspace
+        box), the F/T noise realisation, the next tick. Refused during a protective stop."""
+        if self._sim is None:
+            raise ValueError("reset_scene exists only for the sim backend")
+        req = decode_reset_scene(payload)
+        position = np.array(req.position)
+        limits = self.params.safety
+        if np.any(position < limits.workspace_min) or np.any(position > limits.workspace_max):
+            raise ValueError(
+                f"reset_scene: position {np.round(position, 4).tolist()} is outside the workspace box "
+                f"{list(limits.workspace_min)}..{list(limits.workspace_max)}"
             )
-            answer.append(None)
-            self.log("scene_reset", position=np.round(pose.translation, 4).tolist())
-        except Exception as exc:  # reported to the caller, the actor keeps running
-            answer.append(f"{exc.__class__.__name__}: {exc}")
-        done.set()
+        pose = pin.SE3(pin.exp3(np.array(req.rotvec)), position)
+        self._on_control_thread(lambda: self._reset_scene(pose, req.noise_run, req.tick))
+        return {}
 
-    def _take(self, payload: bytes, now_s: float) -> None:
-        """Validate one incoming reference and offer it to the gate; count what is rejected."""
-        try:
-            msg = decode(payload)
-            # The tick is the producer's clock: states carry it whether or not the gate accepts
-            # the reference (a lockstep producer waits for exactly that tick).
-            self.ref_tick = msg.header.tick
-            if self.params.source == "leader":
-                if not isinstance(msg, LeaderJoints):
-                    raise MessageError(LeaderJoints.TYPE, "type", f"expected leader_joints, got {msg.TYPE}")
-                reason = self.controller.offer_joints(np.array(msg.q), now_s)
-            else:
-                if not isinstance(msg, PoseCommand):
-                    raise MessageError(PoseCommand.TYPE, "type", f"expected pose_command, got {msg.TYPE}")
-                reason = self.controller.offer(np.array(msg.position), pin.exp3(np.array(msg.rotvec)), now_s)
-            if reason is not None:
-                raise ValueError(reason)
-        except ValueError as exc:
-            self.reject(self.source_key, exc)
+    def _reset_scene(self, pose: pin.SE3, noise_run: int, tick: int | None) -> None:
+        c = self.controller
+        if c.gate.stopped:
+            raise ValueError("reset_scene: a protective stop is active; clear it first with @rpc/reset")
+        # From a fixed seed, not the current joints: the same request gives the same arm whatever
+        # the follower did before (or whether it was restarted).
+        q = c.kin.ik(pose, HOME_Q)
+        reached = c.kin.fk(q)
+        if np.linalg.norm(reached.translation - pose.translation) > IK_TOLERANCE_M:
+            raise ValueError(f"reset_scene: the arm cannot reach {np.round(pose.translation, 4).tolist()}")
+        self._sim.reset(q, noise_run=noise_run)
+        c.filter.reset()
+        c.fdcc.reset(self._sim.q())
+        c.q = self._sim.q()
+        c.pose = c.kin.fk(c.q)
+        c.gate.reset(c.pose.translation, c.pose.rotation, self._now(self.step_index))
+        if self.lockstep:
+            self.expected_tick = tick
+        self.last_tick = None
+        self.log("scene_reset", position=np.round(pose.translation, 4).tolist(), tick=tick)
+
+    def _rpc_outcome(self, payload: bytes | None) -> dict:
+        """Sim only: the task's result now (erased fraction, or insertion depth). A read; in lockstep
+        the control loop is idle between references."""
+        decode_empty_request("outcome", payload)
+        if self._sim is None:
+            raise ValueError("outcome exists only for the sim backend")
+        return self._sim.outcome()
+
+    # --- commands ---------------------------------------------------------------------------------
+    def _offer(self, msg: LeaderJoints | PoseCommand, now_s: float) -> str | None:
+        """The gate's verdict on a valid command: None (accepted) or why it is refused."""
+        if isinstance(msg, LeaderJoints):
+            return self.controller.offer_joints(np.array(msg.q), now_s)
+        return self.controller.offer(np.array(msg.position), pin.exp3(np.array(msg.rotvec)), now_s)
 
     # --- one control step -------------------------------------------------------------------------
     def _control_step(self, watchdog: bool) -> None:
         c = self.controller
-        if self._reset_requested:
-            self._reset_requested = False
-            c.reset_stop(self._now(self.step_index))
-            self.log("reset")
         c.step(self._now(self.step_index), watchdog=watchdog)
         if c.just_stopped:
             self.log("protective_stop", force_n=float(np.linalg.norm(c.wrench_base[:3])))
@@ -206,7 +216,7 @@ class FollowerActor(Actor):
             ref_position=c.gate.target_p.tolist(),
             ref_rotvec=pin.log3(c.gate.target_r).tolist(),
             status=c.status,
-            rejected=sum(self.rejected.values()),
+            rejected=self.commands.counts.rejected,
             header=header,
         )
         self.state_pub.put(encode(state))
@@ -220,30 +230,51 @@ class FollowerActor(Actor):
             self.cam_seq += 1
         self.step_index += 1
 
-    def _run_lockstep(self, sub: queue.Queue) -> None:
+    def _run_lockstep(self) -> None:
         while not self.stopping.is_set():
-            try:
-                payload = sub.get(timeout=0.1)
-            except queue.Empty:
+            self._serve_requests()
+            msg = self.commands.get(timeout=0.1)
+            if msg is None:
                 continue
-            if self._scene_request is not None:
-                self._serve_scene_request()
-            if not payload:  # only a wake-up
+            tick = msg.header.tick
+            if self.expected_tick is not None and tick != self.expected_tick:
+                self.commands.reject(f"tick {tick} is not the expected tick {self.expected_tick}")
                 continue
-            self._take(payload, self._now(self.step_index))
+            # The simulated time is the producer's: steps 10k..10k+9 for tick k, whatever this
+            # process did before, so a restarted follower continues the same clock.
+            self.step_index = tick * STEPS_PER_TICK
+            reason = self._offer(msg, self._now(self.step_index))
+            if reason is None:
+                self.commands.accept()
+            else:
+                self.commands.reject(reason)  # the producer's tick still passes, holding the last target
+            self.ref_tick, self.expected_tick = tick, tick + 1
             for _ in range(STEPS_PER_TICK):
                 self._control_step(watchdog=False)
 
-    def _run_realtime(self, sub: zenoh.Subscriber) -> None:
+    def _run_realtime(self) -> None:
         period = 1.0 / self.params.rate_hz
         next_t = time.perf_counter()
         late = 0
+        gate = self.controller.gate
         while not self.stopping.is_set():
+            self._serve_requests()
             now = self._now(self.step_index)
-            if self._scene_request is not None:
-                self._serve_scene_request()
-            while (sample := sub.try_recv()) is not None:
-                self._take(sample.payload.to_bytes(), now)
+            for msg in self.commands.take_all():
+                tick = msg.header.tick
+                # Within a live stream ticks only go forward; a stale stream (or a reset) ends it
+                # and the next command starts a new one, whatever its tick.
+                if gate.stale:
+                    self.last_tick = None
+                if self.last_tick is not None and tick <= self.last_tick:
+                    self.commands.reject(f"tick {tick} is not after the stream's last tick {self.last_tick}")
+                    continue
+                reason = self._offer(msg, now)
+                if reason is None:
+                    self.commands.accept()
+                    self.ref_tick = self.last_tick = tick
+                else:
+                    self.commands.reject(reason)
             self._control_step(watchdog=True)
             next_t += period
             delay = next_t - time.perf_counter()

@@ -1,5 +1,9 @@
 """The leader actor: joint angles at 50 Hz, force feedback K_f J^T F_ext from the follower's wrench.
 
+The feedback is bounded (core/safety.py FeedbackGuard): a follower state whose wrench is not one the
+follower could report is rejected and the last plausible wrench kept; no state for `max_age_s`
+renders none; the rendered torque is clipped per joint to `feedback_torque_limit_nm`.
+
 Backends:
 - sim: a simulated operator performs the task's demonstration at human speed through the leader
   (the scripted reference of core/sim/demos.py, mapped to joints with the shared kinematics) and
@@ -10,7 +14,6 @@ Backends:
 
 from __future__ import annotations
 
-import queue
 import time
 
 import numpy as np
@@ -18,6 +21,7 @@ import pinocchio as pin
 
 from actors.runtime import Actor
 from core.config import LeaderParams
+from core.inbox import Inbox
 from core.messages import (
     STEPS_PER_TICK,
     Episode,
@@ -25,11 +29,11 @@ from core.messages import (
     Header,
     LeaderFeedback,
     LeaderJoints,
-    decode,
     encode,
-    is_end_of_tick,
+    ends_tick,
 )
 from core.robot import HOME_Q, Kinematics
+from core.safety import FeedbackGuard
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 
@@ -59,8 +63,9 @@ class LeaderActor(Actor):
         self.log("waiting_for", actors=list(params.wait_for))
         self.wait_alive(params.wait_for, params.start_timeout_s)
         # Lockstep: only the last state of each tick matters here; realtime: every state (newest wins).
-        keep = is_end_of_tick if lockstep else None
-        states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 16, keep=keep)
+        keep = (lambda m: ends_tick(m.step)) if lockstep else None
+        states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 16, keep=keep)
+        self.guard = FeedbackGuard(params.feedback)
         joints_pub = self.publisher(self.keys.leader_joints, realtime=not lockstep)
         feedback_pub = self.publisher(self.keys.leader_feedback, realtime=not lockstep)
         episode_pub = self.publisher(self.keys.episodes, realtime=False)
@@ -88,6 +93,8 @@ class LeaderActor(Actor):
                 if delay > 0:
                     time.sleep(delay)
                 last_step, wrench = self._latest_state(states, last_step, wrench)
+                if not lockstep:
+                    wrench = self.guard.wrench(time.monotonic())
 
         # Pre-roll, as an operator aligns the arms before demonstrating: hold the start pose until
         # the follower has reached it. Not part of the episode.
@@ -118,7 +125,7 @@ class LeaderActor(Actor):
             q = kin.ik(target, q, tol=1e-12, max_iter=20)
             header = Header(seq=tick, t_ns=t_ns(tick), tick=tick)
             joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=header)))
-            tau = feedback_torque(kin, q, wrench, params.force_feedback_gain)
+            tau = self.guard.clip(feedback_torque(kin, q, wrench, params.force_feedback_gain))
             feedback_pub.put(encode(LeaderFeedback(torque=tau.tolist(), wrench=wrench.tolist(), header=header)))
             tick += 1
         if lockstep:
@@ -142,7 +149,8 @@ class LeaderActor(Actor):
         arm = DynamixelLeaderArm(params.port, params.baudrate, cal)
         try:
             self.wait_alive(params.wait_for, params.start_timeout_s)
-            states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 12)
+            states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 12)
+            self.guard = FeedbackGuard(params.feedback)
             joints_pub = self.publisher(self.keys.leader_joints)
             feedback_pub = self.publisher(self.keys.leader_feedback)
             period = 1.0 / params.rate_hz
@@ -152,7 +160,8 @@ class LeaderActor(Actor):
             while not self.stopping.is_set():
                 q = arm.read()
                 last_step, wrench = self._latest_state(states, last_step, wrench)
-                feedback = feedback_torque(kin, q, wrench, params.force_feedback_gain)
+                wrench = self.guard.wrench(time.monotonic())  # none if the follower went quiet
+                feedback = self.guard.clip(feedback_torque(kin, q, wrench, params.force_feedback_gain))
                 arm.command_torque(arm.compensation_torque(q, arm.qd) + feedback)
                 header = Header(seq=k, t_ns=time.time_ns(), tick=k)
                 joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=header)))
@@ -165,35 +174,34 @@ class LeaderActor(Actor):
             arm.close()
         return 0
 
-    def _handle(self, payload: bytes, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
-        try:
-            msg = decode(payload)
-        except ValueError as exc:
-            self.reject(self.keys.follower_state, exc)
-            return last_step, wrench
-        if isinstance(msg, FollowerState):
+    def _handle(self, msg: FollowerState, states: Inbox, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
+        reason = self.guard.offer(np.array(msg.wrench), time.monotonic())
+        if reason is not None:
+            states.reject(reason)  # not rendered: the last plausible wrench stays
+        else:
+            states.accept()
             self._last_position = np.array(msg.position)
-            return msg.step, np.array(msg.wrench)
+        return msg.step, self.guard.last
+
+    def _latest_state(self, states: Inbox, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
+        for msg in states.take_all():
+            last_step, wrench = self._handle(msg, states, last_step, wrench)
         return last_step, wrench
 
-    def _latest_state(self, states: queue.Queue, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
-        while True:
-            try:
-                payload = states.get_nowait()
-            except queue.Empty:
-                return last_step, wrench
-            last_step, wrench = self._handle(payload, last_step, wrench)
-
-    def _wait_state(self, states: queue.Queue, step: int, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
-        """Lockstep: block until the follower has published the state of control step `step`."""
+    def _wait_state(self, states: Inbox, step: int, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
+        """Lockstep: block until the follower has published the state of control step `step`
+        (exactly that step: in lockstep the follower's steps are the producer's ticks x 10)."""
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
-        while last_step < step:
+        while last_step != step:
             if self.stopping.is_set():
                 return last_step, wrench
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no follower state for step {step} within {LOCKSTEP_WAIT_S} s")
-            try:
-                last_step, wrench = self._handle(states.get(timeout=0.1), last_step, wrench)
-            except queue.Empty:
+            msg = states.get(timeout=0.1)
+            if msg is None:
                 continue
+            if msg.step != step:
+                states.accept()  # valid, but not the step awaited: an older one, or not the follower's
+                continue
+            last_step, wrench = self._handle(msg, states, last_step, wrench)
         return last_step, wrench

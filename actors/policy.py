@@ -15,7 +15,6 @@ Each run is one recorded episode (kind rollout, method "act").
 from __future__ import annotations
 
 import json
-import queue
 import time
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import pinocchio as pin
 from actors.runtime import Actor
 from core.act.policy import Observation, Policy, PolicyRunner
 from core.config import PolicyParams
-from core.messages import CameraFrame, Episode, FollowerState, Header, PoseCommand, decode, encode, is_end_of_tick
+from core.messages import CameraFrame, Episode, FollowerState, Header, PoseCommand, encode, ends_tick
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 
@@ -45,8 +44,8 @@ class PolicyActor(Actor):
         ticks = int(params.duration_s * 50) if params.duration_s > 0 else (policy.episode_ticks or 100) + 10
         self.lockstep = rig.clock == "lockstep"
         self.wait_alive(params.wait_for, params.start_timeout_s)
-        self.states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 12, keep=is_end_of_tick)
-        self.frames = self.subscribe_queue(self.keys.follower_camera(params.camera), maxsize=256)
+        self.states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 12, keep=lambda s: ends_tick(s.step))
+        self.frames = self.inbox(self.keys.follower_camera(params.camera), CameraFrame, capacity=256)
         self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
         self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
         time.sleep(0.3)
@@ -54,21 +53,22 @@ class PolicyActor(Actor):
         self.latest_frame: CameraFrame | None = None
         self.log("ready", checkpoint=params.checkpoint, mode=params.mode, ticks=ticks, clock=rig.clock)
         start = self._start_pose() if self.lockstep else None
+        self.tick = 0
         if start is not None:
-            self.reset_sim_scene(start.translation, start.rotation)
+            self.reset_sim_scene(start.translation, start.rotation, tick=0)
         self._drain()  # what arrived before this run is not its observation
         self.latest_state = self.latest_frame = None
         self.tick = 0
-        start_ep = Episode(
-            event="start", episode=0, kind="rollout", task=rig.task, method="act", header=Header(t_ns=self._t_ns())
-        )
-        self.episode_pub.put(encode(start_ep))
+
+        def marker(event: str) -> bytes:
+            header = Header(t_ns=self._t_ns(), tick=self.tick)
+            return encode(Episode(event=event, episode=0, kind="rollout", task=rig.task, method="act", header=header))
+
+        self.episode_pub.put(marker("start"))
         published = self._run_lockstep(start, ticks) if self.lockstep else self._run_realtime(ticks)
-        self.episode_pub.put(
-            encode(Episode(event="end", episode=0, kind="rollout", task=rig.task, method="act", header=Header(t_ns=self._t_ns())))
-        )
+        self.episode_pub.put(marker("end"))
         outcome = self.sim_outcome()
-        report = {"ticks": published, "outcome": outcome, "rejected": dict(self.rejected)}
+        report = {"ticks": published, "outcome": outcome, "inputs": self.input_counts()}
         self.log("done", **report)
         if params.out:
             Path(params.out).parent.mkdir(parents=True, exist_ok=True)
@@ -84,24 +84,21 @@ class PolicyActor(Actor):
 
     # --- observations ------------------------------------------------------------------------------
     def _drain(self) -> None:
-        """Take everything received: the newest valid state and frame win; bad messages are counted."""
-        for q, key in ((self.states, self.keys.follower_state), (self.frames, self.keys.follower_camera(self.params.camera))):
-            while True:
-                try:
-                    payload = q.get_nowait()
-                except queue.Empty:
-                    break
-                try:
-                    msg = decode(payload)
-                    if isinstance(msg, FollowerState):
-                        self.latest_state = msg
-                    elif isinstance(msg, CameraFrame):
-                        if (msg.height, msg.width) != tuple(self.image_hw):
-                            h, w = self.image_hw
-                            raise ValueError(f"camera frame is {msg.width}x{msg.height}, the policy needs {w}x{h}")
-                        self.latest_frame = msg
-                except ValueError as exc:
-                    self.reject(key, exc)
+        """Take everything received (validated by the inboxes): the newest state and frame win. In
+        lockstep a state or frame of a tick not yet published cannot be the follower's: skipped."""
+        for inbox in (self.states, self.frames):
+            for msg in inbox.take_all():
+                if isinstance(msg, CameraFrame) and (msg.height, msg.width) != tuple(self.image_hw):
+                    h, w = self.image_hw
+                    inbox.reject(f"camera frame is {msg.width}x{msg.height}, the policy needs {w}x{h}")
+                    continue
+                inbox.accept()
+                if self.lockstep and msg.header.tick >= self.tick:
+                    continue
+                if isinstance(msg, FollowerState):
+                    self.latest_state = msg
+                else:
+                    self.latest_frame = msg
 
     def _observation(self) -> Observation:
         s, f = self.latest_state, self.latest_frame
@@ -118,7 +115,7 @@ class PolicyActor(Actor):
         while time.monotonic() < deadline and not self.stopping.is_set():
             self._drain()
             s, f = self.latest_state, self.latest_frame
-            if s is not None and f is not None and s.header.tick >= tick and f.header.tick >= tick:
+            if s is not None and f is not None and s.header.tick == tick and f.header.tick == tick:
                 return
             time.sleep(0.0005)
         if not self.stopping.is_set():

@@ -1,15 +1,28 @@
-"""The recorder (dataset writer): every data key of the rig into one MCAP file per session.
+"""The recorder: every data key of the rig into the session's MCAP recording.
 
 One MCAP channel per Zenoh key (topic = key, message encoding msgpack, payload bytes as received:
 lossless), zstd chunks, session metadata, one metadata record per finished episode. `log_time` is
-the receive time; `publish_time` and `sequence` are the sender's `t_ns` and `seq`. The file is
-flushed at least every `flush_s` and finished on SIGTERM/SIGINT, so a killed recorder loses at
-most the last second, and `hasten inspect` recovers a file without a footer.
+the receive time; `publish_time` and `sequence` are the sender's `t_ns` and `seq` (low 32 bits).
+
+Nothing a process sends can erase or corrupt the recording:
+- a restart never truncates: the file is created exclusively, and a recorder restarted within the
+  same launch writes the next part (`session.1.mcap`, ...; core/recording.py reads them as one). A
+  recording of another launch at the same path is an error, never overwritten;
+- every message is validated as the type its key carries (size first, then core/messages) before it
+  is written; what fails goes to the `_rejected` channel (key, reason, the first bytes) instead, and
+  nothing a message holds can break the writer;
+- the file is flushed every `flush_s` (a killed recorder loses at most that), and on `@rpc/sync`:
+  a producer asks, after an episode, what was recorded of it (flushed to disk before the reply), and
+  runs the episode again if anything is missing.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgpack
@@ -18,103 +31,268 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from actors.runtime import Actor
 from core.config import RecorderParams
-from core.messages import Episode, decode
+from core.inbox import Counts
+from core.messages import (
+    MESSAGE_TYPES,
+    CameraFrame,
+    Episode,
+    FollowerState,
+    LeaderJoints,
+    MessageError,
+    PoseCommand,
+    decode,
+    decode_sync,
+    ends_tick,
+    max_payload_bytes,
+)
+from core.recording import REJECTED_TOPIC, next_part_path, part_paths, session_metadata
 
-LIBRARY = "hasten-recorder/0.1"
+LIBRARY = "hasten-recorder/0.2"
+MAX_KEY_LENGTH = 256
+MAX_CHANNELS = 64  # distinct keys; more (a key-spraying sender) are refused
+MAX_COUNTED_KEYS = 48  # per-key accounting; the rest is summed under "<other keys>"
+REJECTED_HEAD_BYTES = 1024
+SYNC_WAIT_S = 10.0
+TALLIES_KEPT = 16
+
+
+class RecordingExists(RuntimeError):
+    pass
 
 
 def session_path(out_dir: str, session_id: str) -> Path:
     return Path(out_dir) / session_id / "session.mcap"
 
 
+@dataclass
+class EpisodeTally:
+    """What was recorded of one episode: per topic, the messages of its ticks (follower states: the
+    end-of-tick ones), counted as they are written."""
+
+    start_tick: int
+    end_tick: int | None = None
+    ended: bool = False
+    aborted: bool = False
+    counts: Counter = field(default_factory=Counter)
+
+    def covers(self, tick: int) -> bool:
+        return tick >= self.start_tick and (self.end_tick is None or tick < self.end_tick)
+
+
+def open_part(path: Path, launch_id: str) -> tuple[Path, int]:
+    """The file this recorder writes: `path` if new, else the next part if the recording there is
+    this launch's (a restart). Anything else is refused: a recording is never overwritten."""
+    parts = part_paths(path)
+    if not parts:
+        return path, 0
+    meta = next((m for m in (session_metadata(p) for p in parts) if m is not None), None)
+    if not launch_id or meta is None or meta.get("launch") != launch_id:
+        who = f"session {meta.get('id')!r}, launch {meta.get('launch')!r}" if meta else "unreadable session metadata"
+        raise RecordingExists(
+            f"{path} already holds a recording ({who}, {len(parts)} part(s)); the recorder never overwrites one: "
+            "record to another path (actors.<recorder>.path, or a new session) or move it away"
+        )
+    return next_part_path(path), len(parts)
+
+
 class RecorderActor(Actor):
     kind = "recorder"
+    announce_when_ready = True  # subscribed before anyone sees it alive
 
     def run(self) -> int:
         params: RecorderParams = self.config.actors[self.name].params
         rig = self.config.rig
         session_id = self.session_id or time.strftime("%Y%m%d-%H%M%S")
-        path = Path(params.path) if params.path else session_path(rig.out_dir, session_id)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        stream = open(path, "wb")  # noqa: SIM115 - closed in finally, after finish()
-        writer = Writer(
+        base = Path(params.path) if params.path else session_path(rig.out_dir, session_id)
+        base.parent.mkdir(parents=True, exist_ok=True)
+        path, part = open_part(base, self.launch_id)
+        stream = open(path, "xb")  # noqa: SIM115 - exclusive: never truncates; closed in finally
+        self.writer = Writer(
             stream,
             chunk_size=256 * 1024,
             compression=CompressionType.ZSTD,
             # No ATTACHMENT index: mcap 1.6 writes an empty group for it, which doctors flag.
             index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
         )
-        writer.start(profile="", library=LIBRARY)
-        writer.add_metadata(
+        self.stream = stream
+        self.writer.start(profile="", library=LIBRARY)
+        self.writer.add_metadata(
             "session",
-            {"id": session_id, "namespace": rig.namespace, "task": rig.task, "clock": rig.clock, "config": str(self.config.path)},
+            {
+                "id": session_id,
+                "launch": self.launch_id,
+                "part": str(part),
+                "namespace": rig.namespace,
+                "task": rig.task,
+                "clock": rig.clock,
+                "config": str(self.config.path),
+            },
         )
-        channels: dict[str, int] = {}
-        open_episodes: dict[int, Episode] = {}
+        stream.flush()  # the session metadata is on disk before anything else: a restart can check it
+        self.channels: dict[str, int] = {}
+        self.counts: dict[str, Counts] = {}
+        self.open_episodes: dict[int, Episode] = {}
+        self.tallies: dict[int, EpisodeTally] = {}
+        self.written = 0
+        self._syncs: list[tuple[int, threading.Event, list]] = []
+        self._syncs_lock = threading.Lock()
         sub = self.session.declare_subscriber(self.keys.all_data, zenoh.handlers.FifoChannel(params.queue))
-        self.log("recording", path=str(path))
-        count = 0
+        self.serve("sync", self._rpc_sync)
+        self.announce()
+        self.log("recording", path=str(path), part=part)
         last_flush = time.monotonic()
         try:
             while not self.stopping.is_set():
                 sample = sub.try_recv()
                 if sample is None:
+                    self._answer_syncs()  # everything received so far is written
                     time.sleep(0.001)
                 else:
-                    self._write(writer, channels, open_episodes, sample)
-                    count += 1
+                    self._take(sample)
                 if time.monotonic() - last_flush >= params.flush_s:
-                    writer.flush()
-                    stream.flush()
+                    self.writer.flush()
                     last_flush = time.monotonic()
-            # Drain what already arrived before finishing.
-            while (sample := sub.try_recv()) is not None:
-                self._write(writer, channels, open_episodes, sample)
-                count += 1
+            while (sample := sub.try_recv()) is not None:  # drain what already arrived
+                self._take(sample)
+            self._answer_syncs()
         finally:
-            writer.finish()
+            self.writer.finish()
             stream.close()
-            self.log("finished", path=str(path), messages=count, channels=len(channels))
+            self.log("finished", path=str(path), messages=self.written, channels=len(self.channels))
         return 0
 
-    def _write(self, writer: Writer, channels: dict[str, int], episodes: dict[int, Episode], sample: zenoh.Sample) -> None:
+    # --- accounting ------------------------------------------------------------------------------
+    def input_counts(self) -> dict[str, list[int]]:
+        out = super().input_counts()
+        out.update({key: c.as_list() for key, c in list(getattr(self, "counts", {}).items())})
+        return out
+
+    def _counts_for(self, key: str) -> Counts:
+        c = self.counts.get(key)
+        if c is None:
+            key = key if len(self.counts) < MAX_COUNTED_KEYS else "<other keys>"
+            c = self.counts.setdefault(key, Counts())
+        return c
+
+    # --- one sample ------------------------------------------------------------------------------
+    def _take(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
-        data = sample.payload.to_bytes()
-        now = time.time_ns()
-        seq, t_ns = 0, now
+        counts = self._counts_for(key)
+        counts.received += 1
+        size = len(sample.payload)
         try:
-            head = msgpack.unpackb(data, raw=False)
-            if isinstance(head, dict):
-                seq = int(head.get("seq", 0)) & 0xFFFFFFFF
-                t_ns = int(head.get("t_ns", now))
-        except Exception:  # recorded as is: the recorder keeps even what it cannot parse
-            self.reject(key, "payload is not a msgpack map")
-        cid = channels.get(key)
+            mtype = self.keys.message_type(key) if len(key) <= MAX_KEY_LENGTH else None
+            if mtype is None:
+                raise MessageError("message", "key", f"{key[:MAX_KEY_LENGTH]!r} is not a data key of this rig")
+            if size > max_payload_bytes(mtype):
+                raise MessageError(mtype, "payload", f"{size} bytes exceed the limit of {max_payload_bytes(mtype)}")
+            data = sample.payload.to_bytes()
+            msg = decode(data)
+            if not isinstance(msg, MESSAGE_TYPES[mtype]):
+                raise MessageError(msg.TYPE, "type", f"{key} carries {mtype}, not {msg.TYPE}")
+            if key not in self.channels and len(self.channels) >= MAX_CHANNELS:
+                raise MessageError(mtype, "key", f"more than {MAX_CHANNELS} channels: {key} refused")
+        except MessageError as exc:
+            counts.rejected += 1
+            self.reject(key, exc)
+            self._quarantine(key, str(exc), sample, size)
+            return
+        try:
+            self._write(key, data, msg, sample)
+            counts.accepted += 1
+        except Exception as exc:  # nothing in a validated message should get here; if it does, it is refused
+            counts.rejected += 1
+            self.log("write_failed", key=key, error=f"{exc.__class__.__name__}: {exc}")
+
+    def _channel(self, topic: str, encoding: str) -> int:
+        cid = self.channels.get(topic)
         if cid is None:
-            cid = writer.register_channel(
-                topic=key, message_encoding="msgpack", schema_id=0, metadata={"encoding": str(sample.encoding)}
+            cid = self.writer.register_channel(
+                topic=topic, message_encoding="msgpack", schema_id=0, metadata={"encoding": encoding[:128]}
             )
-            channels[key] = cid
-        writer.add_message(cid, log_time=now, data=data, publish_time=max(t_ns, 0), sequence=seq)
-        if key == self.keys.episodes:
-            try:
-                ep = decode(data)
-            except ValueError as exc:
-                self.reject(key, exc)
-                return
-            if isinstance(ep, Episode) and ep.event == "start":
-                episodes[ep.episode] = ep
-            elif isinstance(ep, Episode) and ep.episode in episodes:
-                start = episodes.pop(ep.episode)
-                writer.add_metadata(
-                    f"episode-{ep.episode}",
-                    {
-                        "kind": start.kind,
-                        "task": start.task,
-                        "speed": str(start.speed),
-                        "method": start.method,
-                        "iteration": str(start.iteration),
-                        "start_ns": str(start.header.t_ns),
-                        "end_ns": str(ep.header.t_ns),
-                    },
-                )
+            self.channels[topic] = cid
+        return cid
+
+    def _write(self, key: str, data: bytes, msg, sample: zenoh.Sample) -> None:
+        cid = self._channel(key, str(sample.encoding))
+        h = msg.header
+        self.writer.add_message(cid, log_time=time.time_ns(), data=data, publish_time=h.t_ns, sequence=h.seq & 0xFFFFFFFF)
+        self.written += 1
+        if isinstance(msg, Episode):
+            self._episode(msg)
+        elif isinstance(msg, (PoseCommand, LeaderJoints, CameraFrame)) or (
+            isinstance(msg, FollowerState) and ends_tick(msg.step)
+        ):
+            for tally in self.tallies.values():
+                if tally.covers(h.tick):
+                    tally.counts[key] += 1
+
+    def _quarantine(self, key: str, reason: str, sample: zenoh.Sample, size: int) -> None:
+        head = sample.payload.to_bytes()[:REJECTED_HEAD_BYTES] if size <= 4 * 1024 * 1024 else b""
+        record = msgpack.packb({"key": key[:MAX_KEY_LENGTH], "error": reason[:300], "size": size, "head": head})
+        now = time.time_ns()
+        self.writer.add_message(self._channel(REJECTED_TOPIC, "application/msgpack"), log_time=now, data=record, publish_time=now)
+
+    def _episode(self, ep: Episode) -> None:
+        if ep.event == "start":
+            self.open_episodes[ep.episode] = ep
+            self.tallies[ep.episode] = EpisodeTally(start_tick=ep.header.tick)
+            while len(self.tallies) > TALLIES_KEPT:
+                self.tallies.pop(next(iter(self.tallies)))
+            return
+        tally = self.tallies.get(ep.episode)
+        if ep.event == "abort":
+            self.open_episodes.pop(ep.episode, None)
+            if tally is None:  # started before this process: the abort is recorded all the same
+                tally = self.tallies[ep.episode] = EpisodeTally(start_tick=ep.header.tick, end_tick=ep.header.tick)
+            tally.aborted = True
+            return
+        start = self.open_episodes.pop(ep.episode, None)
+        if tally is not None:
+            tally.end_tick, tally.ended = ep.header.tick, True
+        if start is not None:
+            self.writer.add_metadata(
+                f"episode-{ep.episode}",
+                {
+                    "kind": start.kind,
+                    "task": start.task,
+                    "speed": str(start.speed),
+                    "method": start.method,
+                    "iteration": str(start.iteration),
+                    "start_ns": str(start.header.t_ns),
+                    "end_ns": str(ep.header.t_ns),
+                    "start_tick": str(start.header.tick),
+                    "end_tick": str(ep.header.tick),
+                },
+            )
+
+    # --- @rpc/sync -------------------------------------------------------------------------------
+    def _rpc_sync(self, payload: bytes | None) -> dict:
+        """What this recorder process recorded of an episode, once it is on disk."""
+        req = decode_sync(payload)
+        done, answer = threading.Event(), []
+        with self._syncs_lock:
+            self._syncs.append((req.episode, done, answer))
+        if not done.wait(SYNC_WAIT_S):
+            raise TimeoutError("the recorder did not get to the sync request")
+        return answer[0]
+
+    def _answer_syncs(self) -> None:
+        with self._syncs_lock:
+            syncs, self._syncs = self._syncs, []
+        if not syncs:
+            return
+        self.writer.flush()
+        os.fsync(self.stream.fileno())
+        for episode, done, answer in syncs:
+            tally = self.tallies.get(episode)
+            answer.append(
+                {
+                    "episode": episode,
+                    "started": tally is not None,
+                    "ended": bool(tally and tally.ended),
+                    "aborted": bool(tally and tally.aborted),
+                    "counts": dict(tally.counts) if tally else {},
+                }
+            )
+            done.set()

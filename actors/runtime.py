@@ -1,5 +1,10 @@
 """The actor base: a Zenoh session from config, a liveliness token, clean shutdown, structured logs,
-and counted rejections. Actors are thin: they wire `core` to Zenoh and nothing more.
+and every input accounted for. Actors are thin: they wire `core` to Zenoh and nothing more.
+
+Inputs: each subscribed key is a `core.inbox.Inbox` fed from the Zenoh callback (size limit, decode,
+validation there, never on the actor's loop); each RPC verb is served on one worker thread, its
+request decoded by core/messages and counted. The counts go out as an `actor_status` message on
+`<ns>/<actor>/status` about once a second and in the `stopped` log line at exit.
 """
 
 from __future__ import annotations
@@ -11,7 +16,6 @@ import socket
 import sys
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
@@ -21,8 +25,12 @@ import pinocchio as pin
 import zenoh
 
 from core.config import LaunchConfig, ZenohConfig
+from core.inbox import Counts, Inbox
 from core.keys import RigKeys
-from core.messages import ENCODING
+from core.messages import ENCODING, ActorStatus, Header, Message, MessageError, encode, error_reply
+
+STATUS_PERIOD_S = 1.0
+RPC_WAIT_S = 15.0
 
 # Command streams: newest wins, a late one is useless, so DROP under back-pressure.
 REALTIME_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP)
@@ -60,21 +68,44 @@ def router_config(endpoint: str) -> zenoh.Config:
     return cfg
 
 
+def _error_text(payload: bytes) -> str:
+    """The `error` of an error reply, or its bytes shown as they are."""
+    try:
+        reply = msgpack.unpackb(payload)
+    except Exception:  # not msgpack: show what came
+        return repr(payload[:200])
+    return str(reply.get("error", reply)) if isinstance(reply, dict) else repr(reply)
+
+
+class RpcError(RuntimeError):
+    """An RPC that failed: no reply, or the actor replied with an error (the message names it)."""
+
+
 class Actor:
-    """Base class: `run()` is the actor's loop; it should return when `self.stopping` is set."""
+    """Base class: `run()` is the actor's loop; it should return when `self.stopping` is set.
+
+    An actor whose inputs or RPCs must exist before others may use it (the follower, the recorder)
+    sets `announce_when_ready` and calls `announce()` once they are declared; others are announced
+    (their liveliness token declared) as soon as their session is open."""
 
     kind = "actor"
+    announce_when_ready = False
 
-    def __init__(self, name: str, config: LaunchConfig, session_id: str = "") -> None:
+    def __init__(self, name: str, config: LaunchConfig, session_id: str = "", launch_id: str = "") -> None:
         self.name = name
         self.config = config
         self.session_id = session_id
+        self.launch_id = launch_id  # the supervisor run this process belongs to ("" = started by hand)
         self.keys = RigKeys(config.rig.namespace)
         self.stopping = threading.Event()
-        self.rejected: Counter[str] = Counter()
+        self.inboxes: dict[str, Inbox] = {}
+        self.rpc_counts: dict[str, Counts] = {}
+        self._counts_lock = threading.Lock()
         self._last_reject_log = 0.0
         self.session: zenoh.Session | None = None
         self._token = None
+        self._rpc_queue: queue.Queue = queue.Queue()
+        self._status_seq = 0
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -82,21 +113,38 @@ class Actor:
         signal.signal(signal.SIGINT, self._on_signal)
         zenoh.init_log_from_env_or("error")
         self.session = zenoh.open(zenoh_config(self.config.zenoh))
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+        self._status_pub = self.publisher(self.keys.status(self.name), realtime=False)
+        threading.Thread(target=self._serve_rpcs, name="rpc", daemon=True).start()
+        threading.Thread(target=self._publish_status_periodically, name="status", daemon=True).start()
+        if not self.announce_when_ready:
+            self.announce()
         self.log("started", kind=self.kind)
+
+    def announce(self) -> None:
+        """Declare this actor's liveliness token: from now on others may rely on its inputs."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.log("stopping", signal=signal.Signals(signum).name)
         self.stopping.set()
 
     def close(self) -> None:
+        for inbox in self.inboxes.values():
+            inbox.close()
+        final = self.input_counts()
+        if self.session is not None:
+            try:
+                self._publish_status(final=True)
+            except Exception as exc:  # the status is a courtesy; the log line below carries the same
+                self.log("status_failed", error=str(exc))
         if self._token is not None:
             self._token.undeclare()
             self._token = None
         if self.session is not None:
             self.session.close()
             self.session = None
-        self.log("stopped", rejected=sum(self.rejected.values()))
+        self.log("stopped", inputs=final)
 
     def main(self) -> int:
         """Start, run, close; the process exit code."""
@@ -124,12 +172,11 @@ class Actor:
         print(json.dumps(line, default=str), file=sys.stderr, flush=True)
 
     def reject(self, key: str, error: Exception | str) -> None:
-        """Count a rejected message; log it, at most 5 lines a second."""
-        self.rejected[key] += 1
+        """Log a rejection, at most 5 lines a second (the counting is the inbox's)."""
         now = time.monotonic()
         if now - self._last_reject_log > 0.2:
             self._last_reject_log = now
-            self.log("rejected", key=key, error=str(error), count=self.rejected[key])
+            self.log("rejected", key=key, error=str(error)[:300])
 
     def publisher(self, key: str, realtime: bool = True, recorded: bool = False) -> zenoh.Publisher:
         if recorded:
@@ -138,50 +185,128 @@ class Actor:
             qos = REALTIME_QOS if realtime else dict(congestion_control=zenoh.CongestionControl.BLOCK)
         return self.session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING), **qos)
 
-    def subscribe_queue(self, key: str, maxsize: int = 4096, keep: Callable[[bytes], bool] | None = None) -> queue.Queue:
-        """Samples of `key` in a queue.Queue: `get(timeout=...)` wakes as soon as one arrives and
-        stays interruptible, where polling `try_recv` with sleeps costs a sleep per message.
-        Used on the lockstep path, where every hop is on the critical path. `keep` filters in the
-        receiving thread, so the consumer wakes only for what it needs."""
-        q: queue.Queue = queue.Queue(maxsize)
+    # --- inputs -------------------------------------------------------------------------------
+    def inbox(
+        self,
+        key: str,
+        types: type | tuple[type, ...],
+        capacity: int = 4096,
+        keep: Callable[[Message], bool] | None = None,
+    ) -> Inbox:
+        """Subscribe `key` into a counted, validating Inbox (see core/inbox.py). The Zenoh callback
+        refuses an oversized payload by its length before copying it, then decodes and validates;
+        the actor's loop only ever sees valid messages of `types`."""
+        box = Inbox(key, types, capacity=capacity, keep=keep, on_reject=self.reject)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            payload = sample.payload.to_bytes()
-            if keep is not None and not keep(payload):
+            if box.oversized(len(sample.payload)):
                 return
-            try:
-                q.put_nowait(payload)
-            except queue.Full:
-                self.reject(key, "receive queue full")
+            box.offer(sample.payload.to_bytes())
 
         self.session.declare_subscriber(key, on_sample)
-        return q
+        self.inboxes[key] = box
+        return box
 
-    def call(self, actor: str, verb: str, request: dict | None = None, timeout_s: float = 15.0) -> Any:
-        """Query `<ns>/<actor>/@rpc/<verb>` with a msgpack request; the decoded reply, or
-        RuntimeError naming the RPC and the error the actor replied with."""
+    def serve(self, verb: str, handler: Callable[[bytes | None], dict]) -> None:
+        """Answer `<ns>/<name>/@rpc/<verb>`. `handler(payload)` runs on the RPC worker thread (it may
+        wait for the actor's loop) and returns the reply fields; a MessageError or ValueError it
+        raises becomes an error reply naming the problem. Every request is counted."""
+        key = self.keys.rpc(self.name, verb)
+        counts = self.rpc_counts.setdefault(key, Counts())
+
+        def on_query(query: zenoh.Query) -> None:
+            with self._counts_lock:
+                counts.received += 1
+            self._rpc_queue.put((query, key, handler, counts))
+
+        self.session.declare_queryable(key, on_query)
+
+    def _serve_rpcs(self) -> None:
+        while True:
+            query, key, handler, counts = self._rpc_queue.get()
+            with query:
+                try:
+                    payload = query.payload.to_bytes() if query.payload is not None else None
+                    reply = handler(payload)
+                    query.reply(query.key_expr, msgpack.packb({"ok": True, **reply}, use_bin_type=True))
+                    with self._counts_lock:
+                        counts.accepted += 1
+                except (MessageError, ValueError, TimeoutError) as exc:
+                    with self._counts_lock:
+                        counts.rejected += 1
+                    self.reject(key, exc)
+                    query.reply_err(error_reply(str(exc)[:500]))
+                except Exception as exc:  # a bug in a handler must not end the RPC thread
+                    with self._counts_lock:
+                        counts.rejected += 1
+                    self.log("rpc_failed", key=key, error=f"{exc.__class__.__name__}: {exc}")
+                    query.reply_err(error_reply(f"internal error: {exc.__class__.__name__}"))
+
+    def input_counts(self) -> dict[str, list[int]]:
+        """[received, accepted, rejected, dropped] per input key and RPC."""
+        out = {key: box.snapshot() for key, box in self.inboxes.items()}
+        with self._counts_lock:
+            out.update({key: c.as_list() for key, c in self.rpc_counts.items()})
+        return out
+
+    def _publish_status(self, final: bool = False) -> None:
+        status = ActorStatus(
+            actor=self.name,
+            inputs=self.input_counts(),
+            final=final,
+            header=Header(seq=self._status_seq, t_ns=time.time_ns()),
+        )
+        self._status_seq += 1
+        self._status_pub.put(encode(status))
+
+    def _publish_status_periodically(self) -> None:
+        while not self.stopping.wait(STATUS_PERIOD_S):
+            try:
+                self._publish_status()
+            except Exception:  # the session is closing
+                return
+
+    # --- outputs to other actors ---------------------------------------------------------------
+    def call(self, actor: str, verb: str, request: dict | None = None, timeout_s: float = RPC_WAIT_S) -> dict:
+        """Query `<ns>/<actor>/@rpc/<verb>` with a msgpack request; the decoded reply, or RpcError
+        naming the RPC and the error the actor replied with (or that none replied)."""
         payload = msgpack.packb(request) if request is not None else None
         replies = list(self.session.get(self.keys.rpc(actor, verb), payload=payload, timeout=timeout_s))
         if not replies or replies[0].ok is None:
-            err = replies[0].err.payload.to_bytes() if replies and replies[0].err is not None else b"no reply"
-            raise RuntimeError(f"{actor} {verb} failed: {err!r}")
-        return msgpack.unpackb(replies[0].ok.payload.to_bytes())
+            err = _error_text(replies[0].err.payload.to_bytes()) if replies and replies[0].err is not None else "no reply"
+            raise RpcError(f"{actor} {verb} failed: {err}")
+        reply = msgpack.unpackb(replies[0].ok.payload.to_bytes())
+        if not isinstance(reply, dict):
+            raise RpcError(f"{actor} {verb}: reply is not a map")
+        return reply
 
-    def reset_sim_scene(self, position: np.ndarray, rotation: np.ndarray, noise_run: int = 0) -> None:
-        """Sim: fresh scene, arm settled at this TCP pose, this F/T noise realisation."""
+    def reset_sim_scene(self, position: np.ndarray, rotation: np.ndarray, noise_run: int = 0, tick: int | None = None) -> None:
+        """Sim: fresh scene, arm settled at this TCP pose, this F/T noise realisation; `tick` = the
+        next tick this producer will send. A protective stop left by the last run is cleared first
+        (the scene reset itself refuses to clear one)."""
         request = {
             "position": np.asarray(position, float).tolist(),
             "rotvec": pin.log3(rotation).tolist(),
             "noise_run": noise_run,
         }
-        self.call("follower", "reset_scene", request)
+        if tick is not None:
+            request["tick"] = tick
+        try:
+            self.call("follower", "reset_scene", request)
+        except RpcError as exc:
+            if "protective stop" not in str(exc):
+                raise
+            self.call("follower", "reset")
+            self.call("follower", "reset_scene", request)
 
     def sim_outcome(self) -> dict | None:
         """Sim: the task's result now (the follower's outcome RPC), None if it has none."""
         try:
-            return self.call("follower", "outcome", timeout_s=5.0)
-        except RuntimeError:
+            reply = self.call("follower", "outcome", timeout_s=5.0)
+        except RpcError:
             return None
+        reply.pop("ok", None)
+        return reply
 
     def wait_alive(self, actors: tuple[str, ...], timeout_s: float) -> None:
         """Block until every named actor's liveliness token is seen; raises on timeout."""

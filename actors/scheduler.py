@@ -8,22 +8,32 @@ the follower's TCP at the end of each tick), then runs core/refine.py's comparis
 streams the reference tick by tick (lockstep: each tick waits for the follower's last state of
 it), and stops that playback at a protective stop. Every execution is checkpointed, so a
 restarted scheduler resumes with the same results. Writes results.json and table.md.
+
+Killed at any moment, it gives the same results: its run journal (core/journal.py) keeps the tick
+and episode counters and the episode in progress, so a restarted scheduler continues the clock,
+aborts the episode it left unfinished and runs it again. A playback during which the follower or
+the recorder went away (liveliness), or that the recorder did not record completely (`@rpc/sync`
+after each episode), is aborted and run again as well: the scene reset makes it the same run.
 """
 
 from __future__ import annotations
 
 import json
-import queue
 import sys
+import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+import zenoh
 
-from actors.runtime import Actor
+from actors.runtime import Actor, RpcError
 from core.config import SchedulerParams
-from core.messages import Episode, FollowerState, Header, LeaderJoints, PoseCommand, decode, encode, ends_tick, is_end_of_tick
+from core.journal import RunJournal
+from core.messages import STEPS_PER_TICK, Episode, FollowerState, Header, LeaderJoints, PoseCommand, encode, ends_tick
+from core.recording import decoded, read_recording
 from core.refine import (
     CheckpointedExecute,
     Demonstration,
@@ -38,9 +48,10 @@ from core.rollouts import RolloutNoise, noisy_reference
 from core.se3 import PoseTrajectory
 from core.sim.playback import Execution
 from core.sim.scenes import build_scene
-from tools.inspect_mcap import read_recording
 
 TICK_TIMEOUT_S = 10.0
+MAX_ATTEMPTS = 5  # runs of one playback that lost the follower or the recorder, before giving up
+SYNC_TRIES = 10  # the recorder's answer may trail the last messages by a moment
 
 
 def newest_session(out_dir: str, task: str, exclude: str = "") -> Path:
@@ -66,12 +77,10 @@ def load_demonstration(path: Path, episode: int, kin: Kinematics) -> tuple[Demon
     states = next((c.topic for c in rec.channels.values() if c.topic.endswith("/follower/state")), None)
     if joints is None or states is None:
         raise ValueError(f"{path}: needs leader/joints and follower/state channels")
-    lead = [decode(m.data) for m in rec.topic(joints)]
-    lead = [m for m in lead if isinstance(m, LeaderJoints) and ep["start_ns"] <= m.header.t_ns < ep["end_ns"]]
+    lead = [m for m in decoded(rec.topic(joints), LeaderJoints) if ep["start_ns"] <= m.header.t_ns < ep["end_ns"]]
     ends: dict[int, FollowerState] = {}
-    for m in rec.topic(states):
-        s = decode(m.data)
-        if isinstance(s, FollowerState) and ends_tick(s.step):
+    for s in decoded(rec.topic(states), FollowerState):
+        if ends_tick(s.step):
             ends[s.header.tick] = s
     ticks = [m.header.tick for m in lead if m.header.tick in ends]
     if len(ticks) < 10:
@@ -102,7 +111,7 @@ class SchedulerActor(Actor):
             out = Path(params.out) if params.out else references.parent
             out.mkdir(parents=True, exist_ok=True)
             self.log("rollouts", references=str(references), method=params.method, speed=speed, count=params.rollouts)
-            self._connect(params)
+            self._connect(params, out / "rollouts-journal.json")
             return self._rollouts(params, reference, speed, out)
         session = self._session(params)
         out = Path(params.out) if params.out else session.parent / rig.task
@@ -113,51 +122,137 @@ class SchedulerActor(Actor):
         if ep["task"] != rig.task:
             raise ValueError(f"{session}: the demonstration is of {ep['task']!r}, the rig is set for {rig.task!r}")
         self.log("demonstration", session=str(session), ticks=len(demo.reference), out=str(out))
-        self._connect(params)
+        self._connect(params, out / "refine-journal.json")
         return self._refine(params, demo, out)
 
     def _session(self, params: SchedulerParams) -> Path:
         rig = self.config.rig
         return Path(params.session) if params.session else newest_session(rig.out_dir, rig.task, exclude=self.session_id)
 
-    def _connect(self, params: SchedulerParams) -> None:
+    def _connect(self, params: SchedulerParams, journal: Path) -> None:
         rig = self.config.rig
+        self.params = params
+        self.lockstep = rig.clock == "lockstep"
+        recorders = [a.name for a in self.config.actors.values() if a.kind == "recorder"]
+        self.recorder = recorders[0] if recorders else None
+        follower = self.config.actors.get("follower")
+        fp = follower.params if follower is not None and follower.kind == "follower" else None
+        self.camera_key = self.keys.follower_camera(fp.camera) if fp is not None else None
+        self.camera_every = int(round(fp.rate_hz / fp.camera_rate_hz)) if fp is not None and fp.camera_rate_hz > 0 else 0
+        self.watched = ("follower",) + ((self.recorder,) if self.recorder else ())
+        self._alive: Counter[str] = Counter()  # appearances of each actor's liveliness token
+        self._present: set[str] = set()
+        self._alive_lock = threading.Lock()
+        self.session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True)
         self.wait_alive(params.wait_for, params.start_timeout_s)
-        self.states = self.subscribe_queue(self.keys.follower_state, maxsize=1 << 14, keep=is_end_of_tick)
-        self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=rig.clock != "lockstep")
+        # One state per tick is needed: the end-of-tick one (the others are validated and skipped).
+        self.states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 14, keep=lambda s: ends_tick(s.step))
+        self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
         self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
         time.sleep(0.3)
-        self.tick = 0
-        self.episodes = 0
+        self.journal = RunJournal(journal, self.launch_id)
         self.episode_kind = "playback"
         self.label = {"method": "", "speed": 1, "iteration": 0}
-        self.lockstep = rig.clock == "lockstep"
+        self.done_keys: set[str] = set()
 
+    # --- the rig's actors -------------------------------------------------------------------------
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._alive_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive[name] += 1
+                self._present.add(name)
+            else:
+                self._present.discard(name)
+
+    def _rig_state(self) -> tuple:
+        """Which watched actors are up, and how often each has appeared: a change is a loss."""
+        with self._alive_lock:
+            return tuple((name, self._alive[name], name in self._present) for name in self.watched)
+
+    def _check_rig(self, since: tuple) -> None:
+        now = self._rig_state()
+        if now != since:
+            lost = [a for (a, n0, up0), (_, n1, up1) in zip(since, now, strict=True) if (n0, up0) != (n1, up1)]
+            raise ActorLost(", ".join(lost))
+
+    def _recover(self) -> None:
+        """After a loss: wait until the rig is back, then abort the episode left unfinished."""
+        self.wait_alive(self.watched, self.params.start_timeout_s)
+        time.sleep(0.3)  # the restarted actors' subscriptions reach this session's routes
+        self._abort_open()
+
+    def _abort_open(self) -> None:
+        """Abort the journal's open episode (and make sure the recorder has the abort on disk)."""
+        ep = self.journal.open
+        if ep is None:
+            return
+        abort = Episode(
+            event="abort",
+            episode=ep.episode,
+            kind=self.episode_kind,
+            task=self.config.rig.task,
+            header=Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick),
+            **self.label,
+        )
+        self.episode_pub.put(encode(abort))
+        if self.recorder is not None:
+            self._sync(ep.episode, lambda r: r["aborted"])
+        self.log("episode_aborted", episode=ep.episode)
+        self.journal.finish()
+
+    def _sync(self, episode: int, complete) -> dict:
+        """The recorder's account of an episode, asked until `complete(reply)` (it may trail the
+        last messages by a moment); raises ActorLost if it never is."""
+        reply = {}
+        for _ in range(SYNC_TRIES):
+            try:
+                reply = self.call(self.recorder, "sync", {"episode": episode}, timeout_s=10.0)
+            except RpcError as exc:
+                raise ActorLost(f"{self.recorder} ({exc})") from None
+            if complete(reply):
+                return reply
+            time.sleep(0.05)
+        raise ActorLost(f"{self.recorder} (recorded {reply.get('counts')} of episode {episode})")
+
+    def _expected_counts(self, first: int, ticks: int) -> dict[str, int]:
+        """What a complete recording of ticks first .. first+ticks-1 holds, per key."""
+        want = {self.keys.follower_cmd_pose: ticks, self.keys.follower_state: ticks}
+        if self.camera_every:
+            steps = range(first * STEPS_PER_TICK, (first + ticks) * STEPS_PER_TICK)
+            want[self.camera_key] = sum(1 for s in steps if (s + 1) % self.camera_every == 0)
+        return want
+
+    # --- the two modes --------------------------------------------------------------------------------
     def _rollouts(self, params: SchedulerParams, reference: PoseTrajectory, speed: int, out: Path) -> int:
-        """`rollouts` noisy executions of the refined reference, each a recorded episode of kind rollout."""
+        """`rollouts` noisy executions of the refined reference, each a recorded episode of kind rollout;
+        a restarted scheduler skips the rollouts it finished (the same draws, from the seed)."""
         rig = self.config.rig
         noise = RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
         rng = np.random.default_rng(params.seed)
         self.episode_kind = "rollout"
-        summary = []
+        self.done_keys = {f"rollout-{k}" for k in self.journal.rows}
+        self._resume()
         for k in range(params.rollouts):
-            noisy = noisy_reference(reference, noise, rng)
-            self.label.update(method=params.method, speed=speed, iteration=k + 1)
-            ex = self._execute(noisy)
-            row = {
-                "rollout": k + 1,
-                **(ex.outcome or {}),
-                "protective_stop": ex.protective_stop,
-                "peak_force_n": round(ex.peak_force_n, 3),
-            }
-            summary.append(row)
-            self.log("rollout", **row)
+            noisy = noisy_reference(reference, noise, rng)  # drawn in order whether or not it runs again
+            if str(k) not in self.journal.rows:
+                self.label.update(method=params.method, speed=speed, iteration=k + 1)
+                ex = self._execute(noisy, key=f"rollout-{k}", keep_open=True)
+                row = {
+                    "rollout": k + 1,
+                    **(ex.outcome or {}),
+                    "protective_stop": ex.protective_stop,
+                    "peak_force_n": round(ex.peak_force_n, 3),
+                }
+                self.journal.finish(str(k), row)
+                self.log("rollout", **row)
             bar = "#" * int(30 * (k + 1) / params.rollouts)
             print(
                 f"\r[{rig.task}] rollouts {bar:<30} {k + 1:>3}/{params.rollouts}",
                 end="" if k + 1 < params.rollouts else "\n",
                 flush=True,
             )
+        summary = [self.journal.rows[str(k)] for k in range(params.rollouts)]
         (out / "rollouts.json").write_text(
             json.dumps({"task": rig.task, "method": params.method, "speed": speed, "rollouts": summary}, indent=1)
         )
@@ -169,8 +264,12 @@ class SchedulerActor(Actor):
         config = RefinementConfig(
             speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound, methods=params.methods
         )
-        execute = CheckpointedExecute(self._execute, out / "checkpoint.npz")
+        execute = CheckpointedExecute(
+            lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref), keep_open=False), out / "checkpoint.npz"
+        )
         execute.label = lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration)
+        self.done_keys = set(execute.cache)
+        self._resume()
         finals: dict = {}
         speeds = list(params.speeds)
         stages = range(2, max(speeds) + 1)
@@ -207,51 +306,74 @@ class SchedulerActor(Actor):
         print(table, flush=True)
         return 0
 
-    def _execute(self, reference: PoseTrajectory) -> Execution:
+    def _resume(self) -> None:
+        """A restarted scheduler: the episode it left open is aborted, unless it completed (its
+        execution is checkpointed, or its rollout row saved) and only its closing was lost."""
+        open_ep = self.journal.open
+        if self.journal.resumed:
+            self.log("resumed", next_tick=self.journal.next_tick, next_episode=self.journal.next_episode, open=open_ep)
+        if open_ep is not None and open_ep.key in self.done_keys:
+            self.journal.finish()
+        elif open_ep is not None:
+            self._abort_open()
+
+    # --- one playback ---------------------------------------------------------------------------------
+    def _execute(self, reference: PoseTrajectory, key: str, keep_open: bool) -> Execution:
+        """Play `reference` as one episode; a run that lost the follower or the recorder is aborted
+        and run again (the scene reset makes it the same run). `keep_open`: the caller closes the
+        journal's episode itself (with its row)."""
+        for attempt in range(1, MAX_ATTEMPTS + 1):
+            try:
+                ex = self._play(reference, key)
+                if not keep_open:
+                    self.journal.finish()
+                return ex
+            except ActorLost as exc:
+                self.log("playback_lost", lost=str(exc), attempt=attempt, episode=self.journal.open)
+                self._recover()
+        raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
+
+    def _play(self, reference: PoseTrajectory, key: str) -> Execution:
         if self.stopping.is_set():
             raise InterruptedError("stopping")
-        first = reference.pose(0)
-        # the sensor noise of this reference, as in-process
-        self.reset_sim_scene(first.translation, first.rotation, noise_run=reference.noise_run())
-        while True:  # states from before the reset are not this playback's
-            try:
-                self.states.get_nowait()
-            except queue.Empty:
-                break
-        ep_id = self.episodes
-        self.episodes += 1
-        start = Episode(
-            event="start",
-            episode=ep_id,
-            kind=self.episode_kind,
-            task=self.config.rig.task,
-            header=Header(t_ns=self._t_ns()),
-            **self.label,
-        )
-        self.episode_pub.put(encode(start))
         n = len(reference)
+        rig_state = self._rig_state()
+        ep = self.journal.begin(n, key)  # on disk before the episode starts
+        first = reference.pose(0)
+        # the sensor noise of this reference, as in-process; the follower steps from tick ep.first_tick
+        try:
+            self.reset_sim_scene(first.translation, first.rotation, noise_run=reference.noise_run(), tick=ep.first_tick)
+        except RpcError as exc:
+            raise ActorLost(f"follower ({exc})") from None
+        self._check_rig(rig_state)
+        self.states.accept(len(self.states.take_all()))  # states from before the reset are not this playback's
+        header = Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick)
+        task = self.config.rig.task
+        start = Episode(event="start", episode=ep.episode, kind=self.episode_kind, task=task, header=header, **self.label)
+        self.episode_pub.put(encode(start))
         meas_p, meas_r, forces = np.empty((n, 3)), np.empty((n, 3, 3)), np.zeros((n, 3))
         stop_at = None
         period = 1.0 / reference.rate_hz
         t0 = time.perf_counter()
+        sent = 0
         for k in range(n):
-            tick = self.tick
-            self.tick += 1
+            tick = ep.first_tick + k
             rv = pin.log3(reference.rotations[k])
             self.cmd_pub.put(
                 encode(
                     PoseCommand(
                         position=reference.positions[k].tolist(),
                         rotvec=rv.tolist(),
-                        header=Header(seq=tick, t_ns=tick * 20_000_000 if self.lockstep else time.time_ns(), tick=tick),
+                        header=Header(seq=tick, t_ns=self._t_ns(tick), tick=tick),
                     )
                 )
             )
+            sent += 1
             if not self.lockstep:
                 delay = t0 + (k + 1) * period - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            state = self._state_of(tick)
+            state = self._state_of(tick, rig_state)
             meas_p[k], meas_r[k] = state.position, pin.exp3(np.array(state.rotvec))
             forces[k] = state.wrench[:3]
             if state.status == "protective_stop":
@@ -259,36 +381,45 @@ class SchedulerActor(Actor):
                 break
         if stop_at is not None:
             meas_p, meas_r, forces = meas_p[: stop_at + 1], meas_r[: stop_at + 1], forces[: stop_at + 1]
+        end_tick = ep.first_tick + sent
         end = Episode(
             event="end",
-            episode=ep_id,
+            episode=ep.episode,
             kind=self.episode_kind,
             task=self.config.rig.task,
-            header=Header(t_ns=self._t_ns()),
+            header=Header(t_ns=self._t_ns(end_tick), tick=end_tick),
             **self.label,
         )
         self.episode_pub.put(encode(end))
         peak = float(np.linalg.norm(forces, axis=1).max()) if len(forces) else 0.0
         outcome = self.sim_outcome()
+        if self.recorder is not None and self.lockstep:
+            want = self._expected_counts(ep.first_tick, sent)
+            self._sync(ep.episode, lambda r: r["ended"] and all(r["counts"].get(k, 0) >= v for k, v in want.items()))
+        self._check_rig(rig_state)
         return Execution(PoseTrajectory(meas_p, meas_r, reference.rate_hz), forces, peak, stop_at is not None, stop_at, outcome)
 
-    def _t_ns(self) -> int:
-        return self.tick * 20_000_000 if self.lockstep else time.time_ns()
+    def _t_ns(self, tick: int) -> int:
+        return tick * 20_000_000 if self.lockstep else time.time_ns()
 
-    def _state_of(self, tick: int) -> FollowerState:
+    def _state_of(self, tick: int, rig_state: tuple) -> FollowerState:
+        """The follower's end-of-tick state of `tick` (lockstep: exactly that tick; realtime: that
+        one or a later one). Older states, and valid states of other ticks, are skipped."""
         deadline = time.monotonic() + TICK_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.stopping.is_set():
                 raise InterruptedError("stopping")
-            try:
-                payload = self.states.get(timeout=0.1)
-            except queue.Empty:
+            s = self.states.get(timeout=0.1)
+            if s is None:
+                self._check_rig(rig_state)
                 continue
-            try:
-                s = decode(payload)
-            except ValueError as exc:
-                self.reject(self.keys.follower_state, exc)
-                continue
-            if isinstance(s, FollowerState) and s.header.tick >= tick:
+            self.states.accept()
+            if s.header.tick == tick or (not self.lockstep and s.header.tick > tick):
                 return s
+        self._check_rig(rig_state)
         raise TimeoutError(f"no follower state for tick {tick} within {TICK_TIMEOUT_S} s")
+
+
+class ActorLost(RuntimeError):
+    """The follower or the recorder went away (or restarted) during a playback, or the recorder
+    did not record it completely."""

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +51,9 @@ class Supervisor:
         if not actors:
             raise ValueError(f"{config.path}: no actors are assigned to host {host!r}")
         self.children = [Child(a) for a in actors]
+        # One id for this supervisor run: a restarted actor gets the same, a new launch another
+        # (the recorder continues a recording of its own launch and refuses anyone else's).
+        self.launch_id = uuid.uuid4().hex[:16]
         self._stop = False
         # Actors' JSON log lines go to stderr, or all into one file (hasten demo keeps the terminal
         # for progress and tables).
@@ -64,7 +68,7 @@ class Supervisor:
 
     def _spawn(self, child: Child) -> None:
         cmd = [sys.executable, "-m", "tools.cli", "actor", child.actor.name, "--config", str(self.config.path)]
-        cmd += ["--session", self.session_id, *self.extra_args]
+        cmd += ["--session", self.session_id, "--launch", self.launch_id, *self.extra_args]
         child.proc = subprocess.Popen(cmd, env=dict(os.environ), stderr=self._log_file)
         child.restart_at = None
         self.log("spawned", name=child.actor.name, pid=child.proc.pid, restarts=child.restarts)

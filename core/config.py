@@ -16,7 +16,7 @@ from typing import Any
 import tomllib
 
 from core.keys import validate_namespace
-from core.safety import SafetyLimits
+from core.safety import FeedbackLimits, SafetyLimits
 from core.sim.scenes import TASKS
 
 
@@ -71,6 +71,7 @@ class LeaderParams:
     backend: str = "sim"  # sim | dynamixel
     rate_hz: float = 50.0
     force_feedback_gain: float = 0.3  # K_f
+    feedback: FeedbackLimits = field(default_factory=FeedbackLimits)  # [actors.<leader>.feedback]
     operator_stiffness_n_per_m: float = 2000.0  # how much the simulated hand yields to feedback
     wait_for: tuple[str, ...] = ("follower",)  # actors whose liveliness must be seen before starting
     start_timeout_s: float = 30.0

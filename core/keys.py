@@ -54,6 +54,31 @@ class RigKeys:
     def episodes(self) -> str:
         return f"{self.namespace}/episodes"
 
+    def status(self, actor: str) -> str:
+        """An actor's input accounting (actor_status), about once a second."""
+        return f"{self.namespace}/{actor}/status"
+
+    def message_type(self, key: str) -> str | None:
+        """The message type a data key of this rig carries; None for a key that is not one."""
+        fixed = {
+            self.leader_joints: "leader_joints",
+            self.leader_feedback: "leader_feedback",
+            self.follower_state: "follower_state",
+            self.follower_cmd_pose: "pose_command",
+            self.episodes: "episode",
+        }
+        if key in fixed:
+            return fixed[key]
+        prefix = self.namespace + "/"
+        if not key.startswith(prefix):
+            return None
+        chunks = key[len(prefix) :].split("/")
+        if len(chunks) == 3 and chunks[:2] == ["follower", "camera"] and _CHUNK.match(chunks[2]):
+            return "camera_frame"
+        if len(chunks) == 2 and chunks[1] == "status" and _CHUNK.match(chunks[0]):
+            return "actor_status"
+        return None
+
     @property
     def all_data(self) -> str:
         """What the recorder subscribes to: every data key, none of the `@` ones."""

@@ -10,7 +10,9 @@ plus the type's own fields. Vectors are msgpack arrays of floats; images are raw
 Units: m, rad, N, Nm, s; poses are in the robot base frame, rotations as rotation vectors.
 
 `decode(payload)` is the one entry point for incoming bytes: it raises `MessageError` naming the
-field at fault for anything malformed, wrongly typed, non-finite or out of range.
+field at fault for anything malformed, wrongly typed, non-finite or out of range. Receivers check
+`len(payload) <= max_payload_bytes(type)` before they decode anything, so an oversized payload costs
+no decoding. The RPC requests (`reset`, `reset_scene`, `outcome`, `sync`) are decoded here too.
 """
 
 from __future__ import annotations
@@ -27,7 +29,22 @@ STEPS_PER_TICK = 10  # 500 Hz control steps per 50 Hz reference tick
 
 FOLLOWER_STATUS = ("ok", "holding", "protective_stop", "rejected")
 EPISODE_KINDS = ("demo", "playback", "rollout")
-EPISODE_EVENTS = ("start", "end")
+# `abort` discards an episode (started, or even ended): its producer lost the follower or the
+# recorder part-way and will run it again as a new episode.
+EPISODE_EVENTS = ("start", "end", "abort")
+
+MAX_INT = 2**63 - 1  # integers fit an int64 (MCAP times are uint64, its sequence uint32)
+MAX_TEXT = 64  # characters of a free-text field (task, method, actor name)
+MAX_STATUS_INPUTS = 64
+# Largest payload per message type, checked before decoding: the biggest legitimate message plus
+# slack. A camera frame is at most 4096 x 4096 RGB8.
+MAX_PAYLOAD_BYTES = {"camera_frame": 4096 * 4096 * 3 + 1024, "actor_status": 32 * 1024}
+DEFAULT_MAX_PAYLOAD_BYTES = 4 * 1024
+RPC_MAX_PAYLOAD_BYTES = 4 * 1024
+
+
+def max_payload_bytes(message_type: str) -> int:
+    return MAX_PAYLOAD_BYTES.get(message_type, DEFAULT_MAX_PAYLOAD_BYTES)
 
 
 class MessageError(ValueError):
@@ -39,36 +56,42 @@ class MessageError(ValueError):
         self.field = field_name
 
 
-def _vector(mtype: str, name: str, value: Any, length: int, limit: float | None = None) -> list[float]:
+def _vector(mtype: str, name: str, value: Any, length: int, limit: float = math.inf) -> list[float]:
     if not isinstance(value, (list, tuple)):
         raise MessageError(mtype, name, f"expected an array of {length} numbers, got {type(value).__name__}")
     if len(value) != length:
         raise MessageError(mtype, name, f"expected {length} numbers, got {len(value)}")
     out = []
-    for i, x in enumerate(value):
+    for x in value:
+        # Fast path: a float or int within the limit (NaN and inf fail the comparison).
+        t = type(x)
+        if (t is float or t is int) and -limit <= x <= limit and x == x and abs(x) != math.inf:
+            out.append(float(x))
+            continue
+        i = len(out)
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             raise MessageError(mtype, f"{name}[{i}]", f"expected a number, got {type(x).__name__}")
         if not math.isfinite(x):
             raise MessageError(mtype, f"{name}[{i}]", f"non-finite value {x}")
-        if limit is not None and abs(x) > limit:
-            raise MessageError(mtype, f"{name}[{i}]", f"{x} is outside +-{limit}")
-        out.append(float(x))
+        raise MessageError(mtype, f"{name}[{i}]", f"{x} is outside +-{limit}")
     return out
 
 
-def _int(mtype: str, name: str, value: Any, lo: int = 0, hi: int | None = None) -> int:
+def _int(mtype: str, name: str, value: Any, lo: int = 0, hi: int = MAX_INT) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise MessageError(mtype, name, f"expected an integer, got {type(value).__name__}")
-    if value < lo or (hi is not None and value > hi):
-        raise MessageError(mtype, name, f"{value} is outside [{lo}, {hi if hi is not None else 'inf'}]")
+    if value < lo or value > hi:
+        raise MessageError(mtype, name, f"{value} is outside [{lo}, {hi}]")
     return value
 
 
-def _str(mtype: str, name: str, value: Any, choices: tuple[str, ...] | None = None) -> str:
+def _str(mtype: str, name: str, value: Any, choices: tuple[str, ...] | None = None, max_len: int = MAX_TEXT) -> str:
     if not isinstance(value, str):
         raise MessageError(mtype, name, f"expected a string, got {type(value).__name__}")
     if choices is not None and value not in choices:
-        raise MessageError(mtype, name, f"{value!r} is not one of {', '.join(choices)}")
+        raise MessageError(mtype, name, f"{value[:MAX_TEXT]!r} is not one of {', '.join(choices)}")
+    if len(value) > max_len or not value.isprintable():
+        raise MessageError(mtype, name, f"expected at most {max_len} printable characters, got {len(value)}")
     return value
 
 
@@ -139,7 +162,9 @@ class CameraFrame:
 
 @dataclass
 class Episode:
-    """Start or end of an episode (a demonstration, a playback or a rollout)."""
+    """Start, end or abort of an episode (a demonstration, a playback or a rollout). The header's
+    tick is the episode's first tick (start) or one past its last (end): its commands are exactly
+    those with start.tick <= tick < end.tick."""
 
     TYPE: ClassVar[str] = "episode"
     event: str
@@ -152,8 +177,28 @@ class Episode:
     header: Header = field(default_factory=Header)
 
 
-MESSAGE_TYPES = {cls.TYPE: cls for cls in (LeaderJoints, LeaderFeedback, PoseCommand, FollowerState, CameraFrame, Episode)}
-Message = LeaderJoints | LeaderFeedback | PoseCommand | FollowerState | CameraFrame | Episode
+@dataclass
+class ActorStatus:
+    """An actor's input accounting, about once a second and once more at exit (`final`): per input
+    key [received, accepted, rejected, dropped]; received = accepted + rejected + dropped + the few
+    still queued. `t_ns` is the wall clock, in every clock mode."""
+
+    TYPE: ClassVar[str] = "actor_status"
+    actor: str
+    inputs: dict[str, list[int]]
+    final: bool = False
+    header: Header = field(default_factory=Header)
+
+
+MESSAGE_TYPES = {
+    cls.TYPE: cls for cls in (LeaderJoints, LeaderFeedback, PoseCommand, FollowerState, CameraFrame, Episode, ActorStatus)
+}
+Message = LeaderJoints | LeaderFeedback | PoseCommand | FollowerState | CameraFrame | Episode | ActorStatus
+# The wire fields of each type: its own plus the common ones (the header travels flattened).
+_FIELDS = {
+    name: {f.name for f in fields(cls) if f.name != "header"} | {"v", "type", "seq", "t_ns", "tick"}
+    for name, cls in MESSAGE_TYPES.items()
+}
 
 POSITION_LIMIT_M = 10.0
 JOINT_LIMIT_RAD = 2 * math.pi + 1e-6
@@ -177,15 +222,16 @@ def decode(payload: bytes) -> Message:
     if not isinstance(raw, dict):
         raise MessageError("message", "payload", f"expected a map, got {type(raw).__name__}")
     mtype = raw.get("type")
-    if mtype not in MESSAGE_TYPES:
-        raise MessageError("message", "type", f"unknown message type {mtype!r}")
-    if raw.get("v") != SCHEMA_VERSION:
-        raise MessageError(mtype, "v", f"schema version {raw.get('v')!r} is not {SCHEMA_VERSION}")
+    if not isinstance(mtype, str) or mtype not in MESSAGE_TYPES:
+        raise MessageError("message", "type", f"unknown message type {str(mtype)[:MAX_TEXT]!r}")
+    version = raw.get("v")
+    # Exactly the integer 1: 1.0 and true compare equal to 1 in Python but are not schema version 1.
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise MessageError(mtype, "v", f"schema version {str(version)[:MAX_TEXT]!r} is not the integer {SCHEMA_VERSION}")
     cls = MESSAGE_TYPES[mtype]
-    known = {f.name for f in fields(cls)} | {"v", "type", "seq", "t_ns", "tick"}
-    extra = set(raw) - known
+    extra = set(raw) - _FIELDS[mtype]
     if extra:
-        raise MessageError(mtype, sorted(extra)[0], "unknown field")
+        raise MessageError(mtype, str(sorted(map(str, extra))[0])[:MAX_TEXT], "unknown field")
     header = Header(
         seq=_int(mtype, "seq", raw.get("seq")),
         t_ns=_int(mtype, "t_ns", raw.get("t_ns")),
@@ -231,6 +277,13 @@ def decode(payload: bytes) -> Message:
         if not isinstance(rgb, bytes) or len(rgb) != width * height * 3:
             raise MessageError(mtype, "rgb", f"expected {width * height * 3} bytes of RGB")
         return CameraFrame(width=width, height=height, rgb=rgb, header=header)
+    if cls is ActorStatus:
+        return ActorStatus(
+            actor=_str(mtype, "actor", need("actor")),
+            inputs=_status_inputs(mtype, need("inputs")),
+            final=_bool(mtype, "final", raw.get("final", False)),
+            header=header,
+        )
     return Episode(
         event=_str(mtype, "event", need("event"), EPISODE_EVENTS),
         episode=_int(mtype, "episode", need("episode")),
@@ -241,6 +294,24 @@ def decode(payload: bytes) -> Message:
         iteration=_int(mtype, "iteration", raw.get("iteration", 0)),
         header=header,
     )
+
+
+def _bool(mtype: str, name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise MessageError(mtype, name, f"expected true or false, got {type(value).__name__}")
+    return value
+
+
+def _status_inputs(mtype: str, value: Any) -> dict[str, list[int]]:
+    if not isinstance(value, dict) or len(value) > MAX_STATUS_INPUTS:
+        raise MessageError(mtype, "inputs", f"expected a map of at most {MAX_STATUS_INPUTS} keys")
+    out = {}
+    for key, counts in value.items():
+        _str(mtype, "inputs", key, max_len=256)
+        if not isinstance(counts, list) or len(counts) != 4:
+            raise MessageError(mtype, f"inputs[{key[:MAX_TEXT]}]", "expected [received, accepted, rejected, dropped]")
+        out[key] = [_int(mtype, f"inputs[{key[:MAX_TEXT]}]", c) for c in counts]
+    return out
 
 
 def is_end_of_tick(payload: bytes) -> bool:
@@ -271,3 +342,76 @@ def to_plain(msg: Message) -> dict:
         if isinstance(v, bytes):
             body[k] = f"<{len(v)} bytes>"
     return body
+
+
+# --- RPC requests (queries on `<ns>/<actor>/@rpc/<verb>`) --------------------------------------------
+# Replies are msgpack maps: `{"ok": true, ...}` on success, an error reply `{"ok": false, "error": str}`.
+
+
+@dataclass(frozen=True)
+class ResetSceneRequest:
+    """Sim: fresh scene, arm settled at this TCP pose, F/T noise realisation `noise_run`; `tick`, when
+    given, is the next tick the producer will send (the follower steps for that tick and on only)."""
+
+    position: list[float]
+    rotvec: list[float]
+    noise_run: int = 0
+    tick: int | None = None
+
+
+@dataclass(frozen=True)
+class SyncRequest:
+    """Recorder: report (after flushing to disk) what it recorded of episode `episode`."""
+
+    episode: int
+
+
+def _request_map(verb: str, payload: bytes | None, allowed: set[str]) -> dict:
+    if payload is None or len(payload) == 0:
+        return {}
+    if len(payload) > RPC_MAX_PAYLOAD_BYTES:
+        raise MessageError(verb, "payload", f"{len(payload)} bytes exceed the limit of {RPC_MAX_PAYLOAD_BYTES}")
+    try:
+        raw = msgpack.unpackb(payload, raw=False)
+    except Exception as exc:
+        raise MessageError(verb, "payload", f"not msgpack ({exc.__class__.__name__})") from None
+    if not isinstance(raw, dict):
+        raise MessageError(verb, "payload", f"expected a map, got {type(raw).__name__}")
+    extra = set(raw) - allowed
+    if extra:
+        raise MessageError(verb, str(sorted(map(str, extra))[0])[:MAX_TEXT], "unknown field")
+    return raw
+
+
+def decode_empty_request(verb: str, payload: bytes | None) -> None:
+    """`reset` and `outcome` take no arguments: an empty payload or an empty msgpack map, nothing else."""
+    _request_map(verb, payload, set())
+
+
+def decode_reset_scene(payload: bytes | None) -> ResetSceneRequest:
+    raw = _request_map("reset_scene", payload, {"position", "rotvec", "noise_run", "tick"})
+    for name in ("position", "rotvec"):
+        if name not in raw:
+            raise MessageError("reset_scene", name, "missing")
+    tick = raw.get("tick")
+    return ResetSceneRequest(
+        position=_vector("reset_scene", "position", raw["position"], 3, POSITION_LIMIT_M),
+        rotvec=_vector("reset_scene", "rotvec", raw["rotvec"], 3, ROTVEC_LIMIT),
+        noise_run=_int("reset_scene", "noise_run", raw.get("noise_run", 0), 0, 2**32 - 1),
+        tick=None if tick is None else _int("reset_scene", "tick", tick),
+    )
+
+
+def decode_sync(payload: bytes | None) -> SyncRequest:
+    raw = _request_map("sync", payload, {"episode"})
+    if "episode" not in raw:
+        raise MessageError("sync", "episode", "missing")
+    return SyncRequest(episode=_int("sync", "episode", raw["episode"]))
+
+
+def ok_reply(**fields: Any) -> bytes:
+    return msgpack.packb({"ok": True, **fields}, use_bin_type=True)
+
+
+def error_reply(error: str) -> bytes:
+    return msgpack.packb({"ok": False, "error": error}, use_bin_type=True)

@@ -1,7 +1,8 @@
 """The follower's reference gate: what it will track, whatever produces the references.
 
 Pure logic, clock passed in: a reference outside the workspace box or jumping too far from the last
-accepted one is rejected (and counted by the caller); the tracked target moves toward the accepted
+accepted one is rejected (and counted by the caller); a rejected reference changes nothing, so the
+same jump sent twice is refused twice and the stream's next good sample is accepted; the tracked target moves toward the accepted
 reference no faster than the speed limits; a reference stream that goes stale (realtime only) makes
 the gate hold; a protective stop holds until an explicit reset.
 """
@@ -63,7 +64,6 @@ class ReferenceGate:
         """Track exactly this pose from now on (stop, watchdog, start)."""
         self.cmd_p, self.cmd_r = np.array(position, float), np.array(rotation, float)
         self.target_p, self.target_r = self.cmd_p.copy(), self.cmd_r.copy()
-        self.last_p, self.last_r = self.cmd_p.copy(), self.cmd_r.copy()
 
     def offer(self, position: np.ndarray, rotation: np.ndarray, now_s: float) -> str | None:
         """Accept a new reference, or return why it is rejected."""
@@ -78,16 +78,16 @@ class ReferenceGate:
             self.stale = False
             self.approaching = True
         else:
-            # Jumps are judged against the previous reference *received*, not the last accepted:
-            # one bad sample is refused, but a stream that has moved on is not refused forever.
-            jump = float(np.linalg.norm(p - self.last_p))
-            turn = float(np.linalg.norm(pin.log3(rotation @ self.last_r.T)))
-            self.last_p, self.last_r = p.copy(), np.array(rotation, float)
+            # Judged against the last *accepted* reference (the commanded one): a refused sample
+            # moves nothing. A stream that really has moved on is refused until it goes stale
+            # (watchdog) or the producer resets the scene; then it starts again with an approach.
+            jump = float(np.linalg.norm(p - self.cmd_p))
+            turn = float(np.linalg.norm(pin.log3(rotation @ self.cmd_r.T)))
             if jump > self.limits.max_jump_m:
-                return f"reference jumps {jump * 1000:.1f} mm from the last one (limit {self.limits.max_jump_m * 1000:.0f} mm)"
+                limit_mm = self.limits.max_jump_m * 1000
+                return f"reference jumps {jump * 1000:.1f} mm from the last accepted one (limit {limit_mm:.0f} mm)"
             if turn > self.limits.max_jump_rad:
-                return f"reference turns {turn:.2f} rad from the last one (limit {self.limits.max_jump_rad} rad)"
-        self.last_p, self.last_r = p.copy(), np.array(rotation, float)
+                return f"reference turns {turn:.2f} rad from the last accepted one (limit {self.limits.max_jump_rad} rad)"
         self.cmd_p, self.cmd_r = p.copy(), np.array(rotation, float)
         self.last_accept_s = now_s
         return None
@@ -126,3 +126,56 @@ class ReferenceGate:
         self.stale = True
         self.hold(position, rotation)
         self.last_accept_s = now_s
+
+
+@dataclass(frozen=True)
+class FeedbackLimits:
+    """What the leader renders of the follower's wrench. A wrench above `max_force_n` / `max_torque_nm`
+    is not one the follower reports (it stops at its 50 N force limit; its filter may overshoot a
+    little), so it is refused as implausible. The rendered joint torque is clipped per joint: about
+    a quarter of the leader servos' stall torque (XM430-W350 on joints 1-3: 4.1 Nm; XC330-T288 on
+    4-6: ~0.9 Nm), enough to feel a contact, too little to hurt a hand."""
+
+    max_force_n: float = 80.0
+    max_torque_nm: float = 20.0
+    torque_limit_nm: tuple[float, float, float, float, float, float] = (1.0, 1.0, 1.0, 0.25, 0.25, 0.25)
+    max_age_s: float = 0.1  # realtime: no plausible wrench for this long renders none
+
+    def __post_init__(self) -> None:
+        for name in ("max_force_n", "max_torque_nm", "max_age_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"feedback.{name} must be > 0, got {getattr(self, name)}")
+        if len(self.torque_limit_nm) != 6 or not all(t >= 0 for t in self.torque_limit_nm):
+            raise ValueError(f"feedback.torque_limit_nm must be 6 values >= 0, got {self.torque_limit_nm}")
+
+
+class FeedbackGuard:
+    """The leader's check on the wrench it renders: plausibility, staleness, per-joint torque clip."""
+
+    def __init__(self, limits: FeedbackLimits) -> None:
+        self.limits = limits
+        self.last = np.zeros(6)
+        self._last_s: float | None = None
+        self._clip = np.array(limits.torque_limit_nm, float)
+
+    def offer(self, wrench: np.ndarray, now_s: float) -> str | None:
+        """Take a received wrench, or say why it is implausible (then the last one stays)."""
+        w = np.asarray(wrench, float)
+        force, torque = float(np.linalg.norm(w[:3])), float(np.linalg.norm(w[3:]))
+        if not np.all(np.isfinite(w)) or force > self.limits.max_force_n or torque > self.limits.max_torque_nm:
+            return (
+                f"implausible wrench for force feedback: {force:.1f} N / {torque:.2f} Nm "
+                f"(limits {self.limits.max_force_n} N / {self.limits.max_torque_nm} Nm)"
+            )
+        self.last = w.copy()
+        self._last_s = now_s
+        return None
+
+    def wrench(self, now_s: float) -> np.ndarray:
+        """The wrench to render now: the last plausible one, or none once it is older than max_age_s."""
+        if self._last_s is None or now_s - self._last_s > self.limits.max_age_s:
+            return np.zeros(6)
+        return self.last
+
+    def clip(self, torque: np.ndarray) -> np.ndarray:
+        return np.clip(torque, -self._clip, self._clip)

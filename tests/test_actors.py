@@ -18,9 +18,9 @@ from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.messages import FollowerState, Header, LeaderJoints, PoseCommand, decode, encode
+from core.recording import read_recording
 from core.robot import Kinematics
 from core.sim.scenes import build_scene
-from tools.inspect_mcap import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 

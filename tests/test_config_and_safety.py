@@ -59,11 +59,17 @@ def test_gate_rejects_out_of_workspace_and_jumps():
     assert gate().offer(HOME + np.array([0.01, 0.0, 0.0]), DOWN, 0.02) is None
 
 
-def test_one_bad_sample_does_not_make_the_gate_refuse_the_stream_forever():
+def test_jumps_are_judged_against_the_last_accepted_reference():
     g = gate()
-    assert "jumps" in g.offer(HOME + np.array([0.08, 0.0, 0.0]), DOWN, 0.01)  # a teleport: refused
-    assert "jumps" in g.offer(HOME, DOWN, 0.02)  # back from it is a jump too
-    assert g.offer(HOME + np.array([0.001, 0.0, 0.0]), DOWN, 0.03) is None  # the stream goes on
+    teleport = HOME + np.array([0.08, 0.0, 0.0])
+    assert "jumps" in g.offer(teleport, DOWN, 0.01)  # refused...
+    assert "jumps" in g.offer(teleport, DOWN, 0.02)  # ...and refused again: a refusal moves nothing
+    assert g.offer(HOME + np.array([0.001, 0.0, 0.0]), DOWN, 0.03) is None  # the stream's next sample passes
+    assert np.allclose(g.cmd_p, HOME + np.array([0.001, 0.0, 0.0]))
+    # Creeping towards the teleport 40 mm at a time is a sequence of accepted steps, each judged
+    # against the one before it.
+    assert g.offer(HOME + np.array([0.041, 0.0, 0.0]), DOWN, 0.04) is None
+    assert g.offer(teleport, DOWN, 0.05) is None
 
 
 def test_gate_limits_the_tracked_speed():

@@ -14,9 +14,9 @@ from core.act.data import Stats, pose_features
 from core.act.model import Act, ActConfig
 from core.act.train import save_checkpoint
 from core.messages import FollowerState, PoseCommand, decode
+from core.recording import read_recording
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
-from tools.inspect_mcap import read_recording
 
 OFFSET = np.array([0.0, 0.03, 0.01])  # where the constructed policy sends the arm, from the demo's start
 
@@ -81,7 +81,7 @@ restart = "never"
 """)
     launch_to_end(config, "p1", timeout=120)
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["ticks"] == 50 and report["rejected"] == {}
+    assert report["ticks"] == 50 and all(counts[2] == 0 for counts in report["inputs"].values())  # none rejected
     rec = read_recording(tmp_path / "runs" / "p1" / "session.mcap", keep_messages=True)
     assert [(e["kind"], e["method"]) for e in rec.episodes] == [("rollout", "act")]
     cmds = [decode(m.data) for m in rec.topic("test/policy/follower/cmd/pose")]

@@ -49,7 +49,18 @@ def test_inspect_reports_channels_rates_and_episodes(tmp_path):
     joints = next(c for c in report["channels"] if c["topic"] == "r/leader/joints")
     assert joints["count"] == 500 and abs(joints["rate_hz"] - 50.0) < 0.01
     assert report["episodes"] == [
-        {"kind": "demo", "task": "peg-in-hole", "speed": 1, "method": "", "iteration": 0, "start_ns": 0, "end_ns": 10_000_000_000}
+        {
+            "episode": 0,
+            "kind": "demo",
+            "task": "peg-in-hole",
+            "speed": 1,
+            "method": "",
+            "iteration": 0,
+            "start_ns": 0,
+            "end_ns": 10_000_000_000,
+            "start_tick": 0,
+            "end_tick": 0,
+        }
     ]
 
 
@@ -74,7 +85,7 @@ def test_inspect_cli_json(tmp_path):
         [sys.executable, "-m", "tools.cli", "inspect", str(path), "--json"], cwd=ROOT, capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr
-    assert set(json.loads(out.stdout)) == {"channels", "episodes", "truncated"}
+    assert set(json.loads(out.stdout)) == {"channels", "episodes", "aborted", "truncated", "parts"}
     missing = subprocess.run(
         [sys.executable, "-m", "tools.cli", "inspect", str(tmp_path / "nope.mcap")], cwd=ROOT, capture_output=True, text=True
     )

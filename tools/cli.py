@@ -287,7 +287,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
     if args.name not in config.actors:
         raise ValueError(f"{args.config}: no actor named {args.name!r} (have: {', '.join(config.actors)})")
     module, cls = ACTOR_CLASSES[config.actors[args.name].kind].split(":")
-    actor = getattr(importlib.import_module(module), cls)(args.name, config, args.session or "")
+    actor = getattr(importlib.import_module(module), cls)(args.name, config, args.session or "", args.launch or "")
     return actor.main()
 
 
@@ -302,6 +302,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(report))
         return 0
     print(f"{path}{'  (truncated: no footer; complete messages recovered)' if report['truncated'] else ''}")
+    if len(report["parts"]) > 1:
+        for part in report["parts"]:
+            cut = "  (no footer: its recorder was killed)" if part["truncated"] else ""
+            print(f"  part {part['path']}: {part['messages']} messages{cut}")
     width = max([len(c["topic"]) for c in report["channels"]] + [5])
     print(f"{'topic':<{width}}  {'count':>8}  {'rate Hz':>9}")
     for c in report["channels"]:
@@ -310,6 +314,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         end = e["end_ns"]
         span = f"{(end - e['start_ns']) / 1e9:.2f} s" if end is not None else "unfinished"
         print(f"episode {e['kind']} {e['task']} speed {e.get('speed', 1)} {e.get('method', '')}: {span}")
+    for e in report["aborted"]:
+        print(f"aborted episode {e['episode']} {e['kind']} {e['task']} {e.get('method', '')} (run again as a later episode)")
     return 0
 
 
@@ -369,6 +375,7 @@ def build_parser() -> argparse.ArgumentParser:
     actor.add_argument("--config", required=True)
     actor.add_argument("--task", choices=TASKS, help="override rig.task")
     actor.add_argument("--session", help="session id (recorder: runs/<id>/session.mcap)")
+    actor.add_argument("--launch", help="the supervisor run this actor belongs to (a restarted recorder continues its recording)")
     actor.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value (TOML)")
     actor.set_defaults(func=cmd_actor)
 

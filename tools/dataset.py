@@ -14,8 +14,8 @@ import numpy as np
 import pinocchio as pin
 
 from core.act.data import Dataset, Episode, Stats, pose_features
-from core.messages import CameraFrame, FollowerState, PoseCommand, decode, ends_tick
-from tools.inspect_mcap import read_recording
+from core.messages import CameraFrame, FollowerState, PoseCommand, ends_tick
+from core.recording import decoded, read_recording
 
 
 def _topic(rec, suffix: str, path: Path) -> str:
@@ -40,18 +40,11 @@ def episodes_from_mcap(path: Path, camera: str, method: str | None, speed: int |
         kinds = sorted({e["kind"] for e in rec.episodes})
         which = f" of {method}" if method else ""
         raise ValueError(f"{path}: no finished rollout episodes{which} (episode kinds there: {kinds})")
-    cmds = [decode(m.data) for m in rec.topic(_topic(rec, "/follower/cmd/pose", path))]
-    cmds = [c for c in cmds if isinstance(c, PoseCommand)]
-    states: dict[int, FollowerState] = {}
-    for m in rec.topic(_topic(rec, "/follower/state", path)):
-        s = decode(m.data)
-        if isinstance(s, FollowerState) and ends_tick(s.step):
-            states[s.header.tick] = s
-    frames: dict[int, CameraFrame] = {}
-    for m in rec.topic(_topic(rec, f"/follower/camera/{camera}", path)):
-        f = decode(m.data)
-        if isinstance(f, CameraFrame):
-            frames[f.header.tick] = f
+    cmds = decoded(rec.topic(_topic(rec, "/follower/cmd/pose", path)), PoseCommand)
+    states = {
+        s.header.tick: s for s in decoded(rec.topic(_topic(rec, "/follower/state", path)), FollowerState) if ends_tick(s.step)
+    }
+    frames = {f.header.tick: f for f in decoded(rec.topic(_topic(rec, f"/follower/camera/{camera}", path)), CameraFrame)}
     raw, metas = [], []
     skipped = []
     for n, ep in enumerate(wanted):

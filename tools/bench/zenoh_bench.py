@@ -194,7 +194,7 @@ def bench_lockstep() -> float:
 
 
 def bench_recorder(seconds: float = 10.0) -> dict:
-    from tools.inspect_mcap import read_recording
+    from core.recording import read_recording
 
     port = free_local_port()
     with tempfile.TemporaryDirectory() as d:
