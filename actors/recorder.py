@@ -18,6 +18,7 @@ Nothing a process sends can erase or corrupt the recording:
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -156,6 +157,8 @@ class RecorderActor(Actor):
                 self._take(sample)
             self._answer_syncs()
         finally:
+            # The recording's own account of its input, per key: [received, accepted, rejected, dropped].
+            self.writer.add_metadata("recorder-inputs", {k: json.dumps(v) for k, v in self.input_counts().items()})
             self.writer.finish()
             stream.close()
             self.log("finished", path=str(path), messages=self.written, channels=len(self.channels))

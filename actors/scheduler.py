@@ -237,7 +237,7 @@ class SchedulerActor(Actor):
             noisy = noisy_reference(reference, noise, rng)  # drawn in order whether or not it runs again
             if str(k) not in self.journal.rows:
                 self.label.update(method=params.method, speed=speed, iteration=k + 1)
-                ex = self._execute(noisy, key=f"rollout-{k}", keep_open=True)
+                ex = self._execute(noisy, key=f"rollout-{k}")
                 row = {
                     "rollout": k + 1,
                     **(ex.outcome or {}),
@@ -264,9 +264,8 @@ class SchedulerActor(Actor):
         config = RefinementConfig(
             speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound, methods=params.methods
         )
-        execute = CheckpointedExecute(
-            lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref), keep_open=False), out / "checkpoint.npz"
-        )
+        # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
+        execute = CheckpointedExecute(lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref)), out / "checkpoint.npz")
         execute.label = lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration)
         self.done_keys = set(execute.cache)
         self._resume()
@@ -318,16 +317,13 @@ class SchedulerActor(Actor):
             self._abort_open()
 
     # --- one playback ---------------------------------------------------------------------------------
-    def _execute(self, reference: PoseTrajectory, key: str, keep_open: bool) -> Execution:
+    def _execute(self, reference: PoseTrajectory, key: str) -> Execution:
         """Play `reference` as one episode; a run that lost the follower or the recorder is aborted
-        and run again (the scene reset makes it the same run). `keep_open`: the caller closes the
-        journal's episode itself (with its row)."""
+        and run again (the scene reset makes it the same run). The journal's episode stays open
+        until its result is saved (a checkpoint, a rollout row): `_resume` decides by that."""
         for attempt in range(1, MAX_ATTEMPTS + 1):
             try:
-                ex = self._play(reference, key)
-                if not keep_open:
-                    self.journal.finish()
-                return ex
+                return self._play(reference, key)
             except ActorLost as exc:
                 self.log("playback_lost", lost=str(exc), attempt=attempt, episode=self.journal.open)
                 self._recover()

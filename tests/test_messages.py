@@ -2,9 +2,13 @@ import math
 
 import msgpack
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from core.keys import RigKeys, validate_namespace
 from core.messages import (
+    RPC_MAX_PAYLOAD_BYTES,
+    ActorStatus,
     CameraFrame,
     Episode,
     FollowerState,
@@ -14,8 +18,13 @@ from core.messages import (
     MessageError,
     PoseCommand,
     decode,
+    decode_empty_request,
+    decode_reset_scene,
+    decode_sync,
     encode,
+    max_payload_bytes,
 )
+from tools.fuzz import templates
 
 EXAMPLES = [
     LeaderJoints(q=[0.1, -1.0, 1.2, -1.5, -1.57, 0.0], header=Header(seq=3, t_ns=40_000_000, tick=2)),
@@ -100,3 +109,125 @@ def test_keys_keep_liveliness_and_rpc_out_of_the_data_wildcard():
     assert not everything.intersects(zenoh.KeyExpr(keys.rpc("follower", "reset")))
     with pytest.raises(ValueError, match="namespace"):
         validate_namespace("hasten/**")
+
+
+# --- hostile input: what an outsider on the network can send -------------------------------------
+
+
+@pytest.mark.parametrize("version", [1.0, True, "1", 2, None])
+def test_the_schema_version_is_exactly_the_integer_one(version):
+    # 1.0 and true compare equal to 1 in Python; both passed the check once.
+    with pytest.raises(MessageError) as err:
+        decode(raw_pose(v=version))
+    assert err.value.field == "v"
+
+
+@pytest.mark.parametrize("t_ns", [1e30, 2**63, 2**64 - 1, -1, 1.5])
+def test_header_times_beyond_int64_are_refused(t_ns):
+    # t_ns = 1e30 once went unchecked into the MCAP writer and crashed the recorder.
+    with pytest.raises(MessageError) as err:
+        decode(raw_pose(t_ns=t_ns))
+    assert err.value.field == "t_ns"
+
+
+def test_free_text_is_bounded_and_printable():
+    ep = msgpack.unpackb(encode(EXAMPLES[-1]))
+    for task in ("x" * 65, "flat\x00erase", "\x1b[2J"):
+        with pytest.raises(MessageError, match="task"):
+            decode(msgpack.packb({**ep, "task": task}))
+
+
+def test_the_header_cannot_be_smuggled_as_a_field():
+    with pytest.raises(MessageError) as err:
+        decode(raw_pose(header={"seq": 1}))
+    assert err.value.field == "header"
+
+
+def test_an_abort_and_a_status_round_trip():
+    abort = Episode(event="abort", episode=4, kind="playback", task="peg-in-hole", header=Header(t_ns=5, tick=9))
+    assert decode(encode(abort)) == abort
+    status = ActorStatus(actor="follower", inputs={"ns/follower/cmd/pose": [10, 7, 2, 1]}, final=True)
+    assert decode(encode(status)) == status
+    bad = msgpack.unpackb(encode(status))
+    with pytest.raises(MessageError, match="inputs"):
+        decode(msgpack.packb({**bad, "inputs": {"k": [1, 2, 3]}}))
+
+
+def test_size_limits_cover_every_legitimate_message():
+    big = CameraFrame(width=4096, height=4096, rgb=bytes(4096 * 4096 * 3))
+    assert len(encode(big)) <= max_payload_bytes("camera_frame")
+    for msg in EXAMPLES:
+        assert len(encode(msg)) <= max_payload_bytes(msg.TYPE)
+
+
+def test_rpc_requests_are_decoded_strictly():
+    decode_empty_request("reset", None)
+    decode_empty_request("reset", b"")
+    decode_empty_request("reset", msgpack.packb({}))
+    for junk in (b"x", msgpack.packb({"force": True}), msgpack.packb([1])):
+        with pytest.raises(MessageError):  # once, any payload at all was a reset
+            decode_empty_request("reset", junk)
+    req = decode_reset_scene(msgpack.packb({"position": [-0.4, 0.0, 0.2], "rotvec": [3.1, 0, 0], "noise_run": 3, "tick": 40}))
+    assert req.tick == 40 and req.noise_run == 3
+    for body, field in (
+        ({"rotvec": [0, 0, 0]}, "position"),
+        ({"position": [0, 0, math.nan], "rotvec": [0, 0, 0]}, "position[2]"),
+        ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "noise_run": 2**32}, "noise_run"),
+        ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "tick": -1}, "tick"),
+        ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "reset_stop": True}, "reset_stop"),
+    ):
+        with pytest.raises(MessageError) as err:
+            decode_reset_scene(msgpack.packb(body))
+        assert err.value.field == field
+    assert decode_sync(msgpack.packb({"episode": 3})).episode == 3
+    with pytest.raises(MessageError):
+        decode_sync(b"\xc1" * (RPC_MAX_PAYLOAD_BYTES + 1))
+
+
+# A few thousand random and mutated payloads: decode() either returns a message that is valid by
+# every rule (finite, in range, re-encodes to itself) or raises MessageError, never anything else.
+
+_valid_bodies = st.sampled_from(sorted(templates().items()))
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_decode_never_raises_anything_but_message_error(data):
+    mtype, body = data.draw(_valid_bodies)
+    body = dict(body)
+    choice = data.draw(st.integers(0, 3))
+    if choice == 0:
+        payload = data.draw(st.binary(max_size=300))
+    elif choice == 1:
+        key = data.draw(st.sampled_from(sorted(body)))
+        body[key] = data.draw(
+            st.one_of(
+                st.none(),
+                st.booleans(),
+                st.integers(min_value=-(2**63), max_value=2**64 - 1),  # what msgpack can carry
+                st.floats(allow_nan=True, allow_infinity=True),
+                st.text(max_size=80),
+                st.binary(max_size=20),
+                st.lists(st.floats(allow_nan=True), max_size=8),
+                st.dictionaries(st.text(max_size=5), st.integers(-10, 10), max_size=3),
+            )
+        )
+        payload = msgpack.packb(body, use_bin_type=True)
+    elif choice == 2:
+        payload = msgpack.packb(body, use_bin_type=True)
+        cut = data.draw(st.integers(0, len(payload)))
+        flip = data.draw(st.integers(0, 255))
+        payload = payload[:cut] + bytes([flip]) + payload[cut + 1 :]
+    else:
+        extra = data.draw(st.text(min_size=1, max_size=8))
+        body[extra] = data.draw(st.integers(min_value=-(2**63), max_value=2**63))
+        payload = msgpack.packb(body, use_bin_type=True)
+    try:
+        msg = decode(payload)
+    except MessageError:
+        return
+    assert decode(encode(msg)) == msg
+    for value in vars(msg).values():
+        if isinstance(value, list) and value and isinstance(value[0], float):
+            assert all(math.isfinite(x) for x in value)
+    assert 0 <= msg.header.t_ns <= 2**63 - 1 and 0 <= msg.header.tick <= 2**63 - 1

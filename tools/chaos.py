@@ -1,0 +1,111 @@
+"""Kill actors of a running rig at chosen moments, and check what the recording kept.
+
+`launch_with_kills(config, session, kills)` runs `hasten launch CONFIG` as a process and SIGKILLs
+the named actors at the given seconds after the scheduler's first playback started (the pids come
+from the supervisor's `spawned` log lines, so a restarted actor is found again); the supervisor
+restarts them by their restart policy. `episode_report(mcap)` says whether the recording's
+episodes are whole: none unfinished, none overlapping, how many were aborted and run again.
+Used by the kill tests and by `python -m tools.bench.kills`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from core.recording import read_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass
+class RunReport:
+    returncode: int
+    wall_s: float
+    log: Path
+    kills: list[dict] = field(default_factory=list)  # actor, at_s (after the first playback), pid
+
+    def events(self) -> list[dict]:
+        return log_events(self.log)
+
+
+def log_events(log: Path) -> list[dict]:
+    out = []
+    for line in log.read_text().splitlines():
+        if line.startswith("{") and line.endswith("}"):
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
+
+
+def _pid(log: Path, actor: str) -> int | None:
+    """The pid of the actor's newest process, from the supervisor's log."""
+    pids = [e["pid"] for e in log_events(log) if e.get("event") == "spawned" and e.get("name") == actor]
+    return pids[-1] if pids else None
+
+
+def _started(log: Path) -> bool:
+    """The scheduler has begun its first playback (its first episode is in the journal)."""
+    return any(e.get("actor") == "scheduler" and e.get("event") in ("iteration", "rollout") for e in log_events(log)) or any(
+        e.get("actor") == "follower" and e.get("event") == "scene_reset" for e in log_events(log)
+    )
+
+
+def launch_with_kills(
+    config: Path, session: str, kills: list[tuple[str, float]], *extra: str, log: Path, timeout_s: float = 600
+) -> RunReport:
+    """`hasten launch CONFIG --session SESSION --quiet EXTRA...`, killing (actor, seconds) as told."""
+    env = dict(os.environ, MUJOCO_GL="egl")
+    cmd = [sys.executable, "-m", "tools.cli", "launch", str(config), "--session", session, "--quiet", *extra]
+    t0 = time.monotonic()
+    with open(log, "w") as err:
+        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+    report = RunReport(returncode=-1, wall_s=0.0, log=log)
+    try:
+        pending = sorted(kills, key=lambda k: k[1])
+        started_at = None
+        while proc.poll() is None:
+            if time.monotonic() - t0 > timeout_s:
+                raise TimeoutError(f"{config}: the rig did not finish within {timeout_s} s; log {log}")
+            if started_at is None and _started(log):
+                started_at = time.monotonic()
+            if started_at is not None and pending and time.monotonic() - started_at >= pending[0][1]:
+                actor, at = pending.pop(0)
+                pid = _pid(log, actor)
+                if pid is not None:
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                        report.kills.append({"actor": actor, "at_s": at, "pid": pid})
+                    except ProcessLookupError:
+                        report.kills.append({"actor": actor, "at_s": at, "pid": pid, "missed": True})
+            time.sleep(0.01)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    report.returncode = proc.returncode
+    report.wall_s = time.monotonic() - t0
+    return report
+
+
+def episode_report(mcap: Path) -> dict:
+    """Whole episodes: unfinished ones, overlapping windows (ticks), aborted ones, parts."""
+    rec = read_recording(mcap)
+    eps = rec.episodes
+    spans = sorted((e["start_tick"], e["end_tick"]) for e in eps if e["end_tick"] is not None)
+    return {
+        "episodes": len(eps),
+        "unfinished": sum(1 for e in eps if e["end_ns"] is None),
+        "overlapping": sum(1 for (_, a1), (b0, _) in zip(spans, spans[1:], strict=False) if b0 < a1),
+        "aborted": len(rec.aborted),
+        "parts": len(rec.parts),
+        "kinds": sorted({e["kind"] for e in eps}),
+    }
