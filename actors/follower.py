@@ -44,6 +44,9 @@ from core.sim.scenes import build_scene
 
 START_HEIGHT_M = 0.06  # the arm starts above the task centre, tool down
 REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
+# Realtime: within a live stream a command's tick is 1..25 ticks (up to 0.5 s) after the last
+# accepted one. A tick further ahead is not this stream (a second producer, a forgery): refused.
+MAX_TICK_ADVANCE = 25
 IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 
 
@@ -80,7 +83,7 @@ class FollowerActor(Actor):
         self.cam_seq = 0
         self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
         self.command_type = LeaderJoints if params.source == "leader" else PoseCommand
-        self.commands = self.inbox(self.source_key, self.command_type, capacity=64)
+        self.commands = self.inbox(self.source_key, self.command_type, capacity=64, admit=self._tick_problem)
         self.state_pub = self.publisher(self.keys.follower_state, recorded=True)
         self.camera_pub = self.publisher(self.keys.follower_camera(params.camera), realtime=False)
         self._requests: queue.Queue = queue.Queue()
@@ -193,6 +196,25 @@ class FollowerActor(Actor):
         return self._sim.outcome()
 
     # --- commands ---------------------------------------------------------------------------------
+    def _tick_problem(self, msg: LeaderJoints | PoseCommand) -> str | None:
+        """Why a command's tick does not belong to the stream the follower follows, or None.
+        Checked when it arrives (so a flood of valid commands for other ticks never takes a queue
+        slot from the stream) and again on the control thread, which decides."""
+        tick = msg.header.tick
+        if self.lockstep:
+            expected = self.expected_tick
+            if expected is not None and tick != expected:
+                return f"tick {tick} is not the expected tick {expected}"
+            return None
+        last = self.last_tick
+        if last is None or self.controller.gate.stale:
+            return None  # a new stream starts with any tick
+        if tick <= last:
+            return f"tick {tick} is not after the stream's last tick {last}"
+        if tick > last + MAX_TICK_ADVANCE:
+            return f"tick {tick} is more than {MAX_TICK_ADVANCE} ticks after the stream's last tick {last}"
+        return None
+
     def _offer(self, msg: LeaderJoints | PoseCommand, now_s: float) -> str | None:
         """The gate's verdict on a valid command: None (accepted) or why it is refused."""
         if isinstance(msg, LeaderJoints):
@@ -237,8 +259,9 @@ class FollowerActor(Actor):
             if msg is None:
                 continue
             tick = msg.header.tick
-            if self.expected_tick is not None and tick != self.expected_tick:
-                self.commands.reject(f"tick {tick} is not the expected tick {self.expected_tick}")
+            problem = self._tick_problem(msg)
+            if problem is not None:
+                self.commands.reject(problem)
                 continue
             # The simulated time is the producer's: steps 10k..10k+9 for tick k, whatever this
             # process did before, so a restarted follower continues the same clock.
@@ -261,18 +284,14 @@ class FollowerActor(Actor):
             self._serve_requests()
             now = self._now(self.step_index)
             for msg in self.commands.take_all():
-                tick = msg.header.tick
-                # Within a live stream ticks only go forward; a stale stream (or a reset) ends it
-                # and the next command starts a new one, whatever its tick.
+                # Within a live stream ticks go forward by a little; a stale stream (or a reset)
+                # ends it and the next command starts a new one, whatever its tick.
                 if gate.stale:
                     self.last_tick = None
-                if self.last_tick is not None and tick <= self.last_tick:
-                    self.commands.reject(f"tick {tick} is not after the stream's last tick {self.last_tick}")
-                    continue
-                reason = self._offer(msg, now)
+                reason = self._tick_problem(msg) or self._offer(msg, now)
                 if reason is None:
                     self.commands.accept()
-                    self.ref_tick = self.last_tick = tick
+                    self.ref_tick = self.last_tick = msg.header.tick
                 else:
                     self.commands.reject(reason)
             self._control_step(watchdog=True)

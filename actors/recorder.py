@@ -50,8 +50,10 @@ from core.recording import REJECTED_TOPIC, next_part_path, part_paths, session_m
 
 LIBRARY = "hasten-recorder/0.2"
 MAX_KEY_LENGTH = 256
-MAX_CHANNELS = 64  # distinct keys; more (a key-spraying sender) are refused
-MAX_COUNTED_KEYS = 48  # per-key accounting; the rest is summed under "<other keys>"
+# Distinct keys beyond the rig's own (an unconfigured camera, an unknown actor's status): capped, so
+# a key-spraying sender cannot grow the file's channel table, nor crowd out the rig's keys.
+MAX_EXTRA_CHANNELS = 32
+MAX_COUNTED_OTHER_KEYS = 16  # per-key accounting of keys beyond the rig's own; the rest: "<other keys>"
 REJECTED_HEAD_BYTES = 1024
 SYNC_WAIT_S = 10.0
 TALLIES_KEPT = 16
@@ -131,6 +133,7 @@ class RecorderActor(Actor):
         )
         stream.flush()  # the session metadata is on disk before anything else: a restart can check it
         self.channels: dict[str, int] = {}
+        self.rig_keys = self._rig_keys()
         self.counts: dict[str, Counts] = {}
         self.open_episodes: dict[int, Episode] = {}
         self.tallies: dict[int, EpisodeTally] = {}
@@ -173,7 +176,8 @@ class RecorderActor(Actor):
     def _counts_for(self, key: str) -> Counts:
         c = self.counts.get(key)
         if c is None:
-            key = key if len(self.counts) < MAX_COUNTED_KEYS else "<other keys>"
+            others = sum(1 for k in self.counts if k not in self.rig_keys)
+            key = key if key in self.rig_keys or others < MAX_COUNTED_OTHER_KEYS else "<other keys>"
             c = self.counts.setdefault(key, Counts())
         return c
 
@@ -193,8 +197,12 @@ class RecorderActor(Actor):
             msg = decode(data)
             if not isinstance(msg, MESSAGE_TYPES[mtype]):
                 raise MessageError(msg.TYPE, "type", f"{key} carries {mtype}, not {msg.TYPE}")
-            if key not in self.channels and len(self.channels) >= MAX_CHANNELS:
-                raise MessageError(mtype, "key", f"more than {MAX_CHANNELS} channels: {key} refused")
+            if (
+                key not in self.channels
+                and key not in self.rig_keys
+                and len(self.channels) - self._rig_channels() >= MAX_EXTRA_CHANNELS
+            ):
+                raise MessageError(mtype, "key", f"more than {MAX_EXTRA_CHANNELS} keys beyond the rig's own: {key} refused")
         except MessageError as exc:
             counts.rejected += 1
             self.reject(key, exc)
@@ -206,6 +214,19 @@ class RecorderActor(Actor):
         except Exception as exc:  # nothing in a validated message should get here; if it does, it is refused
             counts.rejected += 1
             self.log("write_failed", key=key, error=f"{exc.__class__.__name__}: {exc}")
+
+    def _rig_keys(self) -> set[str]:
+        """The keys this rig's configured actors publish (never capped)."""
+        k = self.keys
+        keys = {k.leader_joints, k.leader_feedback, k.follower_state, k.follower_cmd_pose, k.episodes}
+        for actor in self.config.actors.values():
+            keys.add(k.status(actor.name))
+            if actor.kind == "follower":
+                keys.add(k.follower_camera(actor.params.camera))
+        return keys
+
+    def _rig_channels(self) -> int:
+        return sum(1 for key in self.channels if key in self.rig_keys or key == REJECTED_TOPIC)
 
     def _channel(self, topic: str, encoding: str) -> int:
         cid = self.channels.get(topic)

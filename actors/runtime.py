@@ -192,11 +192,12 @@ class Actor:
         types: type | tuple[type, ...],
         capacity: int = 4096,
         keep: Callable[[Message], bool] | None = None,
+        admit: Callable[[Message], str | None] | None = None,
     ) -> Inbox:
         """Subscribe `key` into a counted, validating Inbox (see core/inbox.py). The Zenoh callback
         refuses an oversized payload by its length before copying it, then decodes and validates;
         the actor's loop only ever sees valid messages of `types`."""
-        box = Inbox(key, types, capacity=capacity, keep=keep, on_reject=self.reject)
+        box = Inbox(key, types, capacity=capacity, keep=keep, on_reject=self.reject, admit=admit)
 
         def on_sample(sample: zenoh.Sample) -> None:
             if box.oversized(len(sample.payload)):

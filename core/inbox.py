@@ -2,7 +2,9 @@
 
 Every message that arrives ends as exactly one of:
 - rejected: too large (refused before decoding), not a valid message (core/messages), of a type
-  this key does not carry, or refused by the actor itself afterwards (`reject`);
+  this key does not carry, refused by the key's `admit` check (e.g. a command for a tick the
+  follower does not expect: it never takes a queue slot), or refused by the actor itself
+  afterwards (`reject`);
 - dropped: valid, but the bounded queue was full (the oldest queued message goes) or the actor
   stopped before taking it;
 - accepted: valid and taken by the actor (`accept`), or valid and deliberately skipped by the
@@ -45,6 +47,7 @@ class Inbox:
         capacity: int = 64,
         keep: Callable[[Message], bool] | None = None,
         on_reject: Callable[[str, str], None] | None = None,
+        admit: Callable[[Message], str | None] | None = None,
     ) -> None:
         self.key = key
         self.types = types if isinstance(types, tuple) else (types,)
@@ -52,6 +55,7 @@ class Inbox:
         self.capacity = capacity
         self.keep = keep
         self.on_reject = on_reject
+        self.admit = admit
         self.counts = Counts()
         self._queue: deque[Message] = deque()
         self._lock = threading.Lock()
@@ -81,6 +85,10 @@ class Inbox:
                 raise MessageError(msg.TYPE, "type", f"{self.key} carries {wanted}, not {msg.TYPE}")
         except MessageError as exc:
             self._rejected(str(exc))
+            return
+        reason = self.admit(msg) if self.admit is not None else None
+        if reason is not None:
+            self._rejected(reason)
             return
         with self._lock:
             if self.closed:

@@ -16,7 +16,7 @@ import zenoh
 from actors.backends.dynamixel import DynamixelError, DynamixelLeaderArm, LeaderCalibration
 from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
-from core.messages import decode
+from core.messages import FollowerState, decode, encode
 from core.robot import HOME_Q, Kinematics
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
@@ -171,3 +171,61 @@ def test_dynamixel_leader_actor_drives_the_simulated_follower(tmp_path):
     assert not [
         line for log in logs for line in log.splitlines() if line.startswith("{") and json.loads(line)["event"] == "crashed"
     ]
+
+
+def test_the_leader_never_renders_a_forged_wrench(tmp_path):
+    """Once, a forged follower_state with a 1e4 N wrench would have been rendered on the real
+    leader, limited only by the servos' current limits."""
+    bus = leader_bus().start()
+    port = free_local_port()
+    kin = Kinematics(build_scene("peg-in-hole").tcp_offset)
+    q0 = kin.ik(pin.SE3(tool_down_rotation(), build_scene("peg-in-hole").center + np.array([0, 0, 0.06])), HOME_Q)
+    for k in range(6):
+        bus.set_position(k + 1, q0[k])
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        f'[rig]\nnamespace = "test/ff"\nclock = "realtime"\ntask = "peg-in-hole"\n'
+        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
+        f'[actors.leader]\nkind = "leader"\nbackend = "dynamixel"\nport = "{bus.port}"\nwait_for = []\n'
+    )
+    router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
+    root = Path(__file__).resolve().parents[1]
+    leader = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "actor", "leader", "--config", str(cfg)], cwd=root, stderr=subprocess.PIPE, text=True
+    )
+    session = zenoh.open(zenoh_config(ZenohConfig(embedded_router=f"tcp/127.0.0.1:{port}")))
+    pub = session.declare_publisher("test/ff/follower/state", congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def hold(wrench, seconds=0.8):
+        state = FollowerState(
+            step=0, q=list(q0), position=[-0.45, -0.13, 0.16], rotvec=[3.14, 0, 0], wrench=list(wrench),
+            ref_position=[-0.45, -0.13, 0.16], ref_rotvec=[3.14, 0, 0], status="ok", rejected=0,
+        )  # fmt: skip
+        end = time.monotonic() + seconds
+        sent = 0
+        while time.monotonic() < end:
+            state.step = sent
+            pub.put(encode(state))
+            sent += 1
+            time.sleep(0.005)
+        return np.array([bus.goal_current(i) for i in range(1, 7)]), sent
+
+    try:
+        time.sleep(4.0)  # the leader is up and talking to the servos
+        compensation, _ = hold([0.0] * 6)
+        forged, n_forged = hold([1e4, 0, 0, 0, 0, 0])
+        plausible, _ = hold([0.0, 0.0, 60.0, 0.0, 0.0, 0.0])
+    finally:
+        session.close()
+        leader.send_signal(signal.SIGTERM)
+        _, err = leader.communicate(timeout=30)
+        router.close()
+        bus.close()
+    assert leader.returncode == 0, err[-2000:]
+    np.testing.assert_allclose(forged, compensation, atol=2)  # refused: no feedback rendered at all
+    limit_units = np.array([1.0 * 1000 / 2.69] * 3 + [0.25 * 1158.73] * 3)  # the default per-joint torque limits
+    feedback = np.abs(plausible - compensation)
+    assert np.all(feedback <= limit_units + 2) and feedback.max() > 20  # felt, and bounded
+    stopped = [json.loads(line) for line in err.splitlines() if '"stopped"' in line][-1]
+    received, accepted, rejected, dropped = stopped["inputs"]["test/ff/follower/state"]
+    assert rejected == n_forged and received == accepted + rejected + dropped

@@ -153,6 +153,10 @@ class Fuzzer:
         elif how == "huge-array":
             vectors = [k for k, v in body.items() if isinstance(v, list)] or ["q"]
             body[rng.choice(vectors)] = [0.0] * 200_000
+        for name in ("tick", "episode"):  # whatever stays valid keeps far from any producer's numbers
+            value = body.get(name)
+            if type(value) is int and 0 <= value < FAR_TICK:
+                body[name] = FAR_TICK + value
         data = msgpack.packb(body, use_bin_type=True)
         if how == "truncate":
             data = data[: rng.randrange(len(data))]
