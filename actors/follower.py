@@ -38,6 +38,7 @@ from core.messages import (
     encode,
 )
 from core.robot import HOME_Q, Kinematics
+from core.safety import StreamOrder
 from core.sim.demos import tool_down_rotation
 from core.sim.env import CONTROL_DT, FtNoise, SimArm
 from core.sim.scenes import build_scene
@@ -78,7 +79,7 @@ class FollowerActor(Actor):
         self.ref_tick = 0
         # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0).
         self.expected_tick: int | None = 0 if self.lockstep else None
-        self.last_tick: int | None = None  # realtime: tick of the last accepted command of the stream
+        self.order = StreamOrder(MAX_TICK_ADVANCE)  # realtime: the live stream's ticks
         self.seq = 0
         self.cam_seq = 0
         self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
@@ -146,7 +147,7 @@ class FollowerActor(Actor):
 
     def _reset_stop(self) -> None:
         self.controller.reset_stop(self._now(self.step_index))
-        self.last_tick = None
+        self.order.reset()
         self.log("reset")
 
     def _rpc_reset_scene(self, payload: bytes | None) -> dict:
@@ -184,7 +185,7 @@ class FollowerActor(Actor):
         c.gate.reset(c.pose.translation, c.pose.rotation, self._now(self.step_index))
         if self.lockstep:
             self.expected_tick = tick
-        self.last_tick = None
+        self.order.reset()
         self.log("scene_reset", position=np.round(pose.translation, 4).tolist(), tick=tick)
 
     def _rpc_outcome(self, payload: bytes | None) -> dict:
@@ -206,14 +207,7 @@ class FollowerActor(Actor):
             if expected is not None and tick != expected:
                 return f"tick {tick} is not the expected tick {expected}"
             return None
-        last = self.last_tick
-        if last is None or self.controller.gate.stale:
-            return None  # a new stream starts with any tick
-        if tick <= last:
-            return f"tick {tick} is not after the stream's last tick {last}"
-        if tick > last + MAX_TICK_ADVANCE:
-            return f"tick {tick} is more than {MAX_TICK_ADVANCE} ticks after the stream's last tick {last}"
-        return None
+        return self.order.problem(tick, live=not self.controller.gate.stale)
 
     def _offer(self, msg: LeaderJoints | PoseCommand, now_s: float) -> str | None:
         """The gate's verdict on a valid command: None (accepted) or why it is refused."""
@@ -279,19 +273,17 @@ class FollowerActor(Actor):
         period = 1.0 / self.params.rate_hz
         next_t = time.perf_counter()
         late = 0
-        gate = self.controller.gate
         while not self.stopping.is_set():
             self._serve_requests()
             now = self._now(self.step_index)
             for msg in self.commands.take_all():
                 # Within a live stream ticks go forward by a little; a stale stream (or a reset)
                 # ends it and the next command starts a new one, whatever its tick.
-                if gate.stale:
-                    self.last_tick = None
                 reason = self._tick_problem(msg) or self._offer(msg, now)
                 if reason is None:
                     self.commands.accept()
-                    self.ref_tick = self.last_tick = msg.header.tick
+                    self.ref_tick = msg.header.tick
+                    self.order.accept(msg.header.tick)
                 else:
                     self.commands.reject(reason)
             self._control_step(watchdog=True)

@@ -33,13 +33,16 @@ from core.messages import (
     ends_tick,
 )
 from core.robot import HOME_Q, Kinematics
-from core.safety import FeedbackGuard
+from core.safety import FeedbackGuard, StreamOrder
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 
 LOCKSTEP_WAIT_S = 10.0
 PREROLL_MAX_TICKS = 500  # 10 s to bring the follower to the demonstration's start
 PREROLL_TOLERANCE_M = 0.002
+# Realtime: a live follower-state stream's step goes forward by at most this much per state taken
+# (1 s at 500 Hz); a state further ahead (a forgery, a second follower) is refused.
+MAX_STEP_ADVANCE = 500
 
 
 def feedback_torque(kin: Kinematics, q: np.ndarray, wrench_base: np.ndarray, gain: float) -> np.ndarray:
@@ -64,8 +67,8 @@ class LeaderActor(Actor):
         self.wait_alive(params.wait_for, params.start_timeout_s)
         # Lockstep: only the last state of each tick matters here; realtime: every state (newest wins).
         keep = (lambda m: ends_tick(m.step)) if lockstep else None
-        states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 16, keep=keep)
-        self.guard = FeedbackGuard(params.feedback)
+        self._follow_states(params, lockstep)
+        states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 16, keep=keep, admit=self._state_problem)
         joints_pub = self.publisher(self.keys.leader_joints, realtime=not lockstep)
         feedback_pub = self.publisher(self.keys.leader_feedback, realtime=not lockstep)
         episode_pub = self.publisher(self.keys.episodes, realtime=False)
@@ -149,8 +152,8 @@ class LeaderActor(Actor):
         arm = DynamixelLeaderArm(params.port, params.baudrate, cal)
         try:
             self.wait_alive(params.wait_for, params.start_timeout_s)
-            states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 12)
-            self.guard = FeedbackGuard(params.feedback)
+            self._follow_states(params, lockstep=False)
+            states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 12, admit=self._state_problem)
             joints_pub = self.publisher(self.keys.leader_joints)
             feedback_pub = self.publisher(self.keys.leader_feedback)
             period = 1.0 / params.rate_hz
@@ -174,13 +177,30 @@ class LeaderActor(Actor):
             arm.close()
         return 0
 
+    def _follow_states(self, params: LeaderParams, lockstep: bool) -> None:
+        self.guard = FeedbackGuard(params.feedback)
+        self.lockstep = lockstep
+        self.state_order = StreamOrder(MAX_STEP_ADVANCE, name="step")
+        self._state_s: float | None = None  # when the last state was taken (realtime)
+
+    def _state_problem(self, msg: FollowerState) -> str | None:
+        """Realtime: whether a state belongs to the follower's live stream (lockstep waits for
+        exact steps instead)."""
+        if self.lockstep:
+            return None
+        live = self._state_s is not None and time.monotonic() - self._state_s < self.guard.limits.max_age_s
+        return self.state_order.problem(msg.step, live)
+
     def _handle(self, msg: FollowerState, states: Inbox, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:
-        reason = self.guard.offer(np.array(msg.wrench), time.monotonic())
+        now = time.monotonic()
+        reason = self._state_problem(msg) or self.guard.offer(np.array(msg.wrench), now)
         if reason is not None:
             states.reject(reason)  # not rendered: the last plausible wrench stays
-        else:
-            states.accept()
-            self._last_position = np.array(msg.position)
+            return (last_step if not self.lockstep else msg.step), self.guard.last
+        states.accept()
+        self.state_order.accept(msg.step)
+        self._state_s = now
+        self._last_position = np.array(msg.position)
         return msg.step, self.guard.last
 
     def _latest_state(self, states: Inbox, last_step: int, wrench: np.ndarray) -> tuple[int, np.ndarray]:

@@ -179,3 +179,30 @@ class FeedbackGuard:
 
     def clip(self, torque: np.ndarray) -> np.ndarray:
         return np.clip(torque, -self._clip, self._clip)
+
+
+class StreamOrder:
+    """The order of a live stream's counter (a command's tick, a state's step): each message moves
+    it forward by 1..`max_advance`. A message that does not is from no live stream of this one (a
+    replay, a second producer, a forgery) and is refused; once the stream is not live (its consumer
+    says: silent for a watchdog period, reset), the next message starts a new stream at any value."""
+
+    def __init__(self, max_advance: int, name: str = "tick") -> None:
+        self.max_advance = max_advance
+        self.name = name
+        self.last: int | None = None
+
+    def problem(self, value: int, live: bool) -> str | None:
+        if self.last is None or not live:
+            return None
+        if value <= self.last:
+            return f"{self.name} {value} is not after the stream's last {self.name} {self.last}"
+        if value > self.last + self.max_advance:
+            return f"{self.name} {value} is more than {self.max_advance} after the stream's last {self.name} {self.last}"
+        return None
+
+    def accept(self, value: int) -> None:
+        self.last = value
+
+    def reset(self) -> None:
+        self.last = None

@@ -20,7 +20,7 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.recording import read_recording
-from tools.chaos import episode_report, launch_with_kills, log_events
+from tools.chaos import ChaosRig, episode_report, final_counts, log_events, random_kills
 from tools.dataset import build_dataset
 from tools.fuzz import FAR_TICK, Fuzzer
 
@@ -28,83 +28,23 @@ NAMESPACE = "test/kills"
 ACTORS = ("scheduler", "follower", "recorder")
 
 
-def rig_toml(d: Path, port: int, exit_with: str) -> str:
-    return f"""
-[rig]
-namespace = "{NAMESPACE}"
-clock = "lockstep"
-task = "peg-in-hole"
-out_dir = "{d / "runs"}"
-
-[zenoh]
-embedded_router = "tcp/127.0.0.1:{port}"
-
-[supervisor]
-exit_with = "{exit_with}"
-
-[actors.recorder]
-kind = "recorder"
-backoff_s = 0.2
-"""
-
-
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    d = tmp_path_factory.mktemp("kills")
-    port = free_local_port()
-    teleop = d / "teleop.toml"
-    teleop.write_text(
-        rig_toml(d, port, "leader")
-        + '[actors.follower]\nkind = "follower"\n'
-        + '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
-    )
-    run = launch_with_kills(teleop, "demo", [], log=d / "teleop.log")
-    assert run.returncode == 0, (d / "teleop.log").read_text()[-3000:]
-    return {"dir": d, "port": port, "demo": d / "runs" / "demo" / "session.mcap"}
+    rig = ChaosRig(tmp_path_factory.mktemp("kills"), NAMESPACE, free_local_port())
+    rig.record_demo()
+    return rig
 
 
-def refine_config(rig: dict, name: str) -> Path:
-    d = rig["dir"]
-    path = d / f"{name}.toml"
-    path.write_text(
-        rig_toml(d, rig["port"], "scheduler")
-        + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
-        + f'[actors.scheduler]\nkind = "scheduler"\nsession = "{rig["demo"]}"\nout = "{d / name}"\n'
-        + 'speeds = [2, 3]\niterations = 2\nwait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
-    )
-    return path
-
-
-def rollouts_config(rig: dict, name: str, references: Path) -> Path:
-    d = rig["dir"]
-    path = d / f"{name}.toml"
-    path.write_text(
-        rig_toml(d, rig["port"], "scheduler")
-        + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
-        + "camera_rate_hz = 50.0\ncamera_width = 32\ncamera_height = 32\n"
-        + f'[actors.scheduler]\nkind = "scheduler"\nmode = "rollouts"\nreferences = "{references}"\nout = "{d / name}"\n'
-        + 'rollouts = 3\nstart_noise_m = 0.01\nwait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
-    )
-    return path
-
-
-def run(rig: dict, config: Path, name: str, kills=(), during=None) -> dict:
-    log = rig["dir"] / f"{name}.log"
-    report = launch_with_kills(config, name, list(kills), log=log)
-    assert report.returncode == 0, log.read_text()[-4000:]
-    return {"report": report, "mcap": rig["dir"] / "runs" / name / "session.mcap", "out": rig["dir"] / name, "log": log}
-
-
-def random_kills(seed: int, span_s: float) -> list[tuple[str, float]]:
-    """Each of the three actors killed once, at a random moment of the run, in a random order."""
-    rng = random.Random(seed)
-    return [(actor, round(rng.uniform(0.2, span_s), 2)) for actor in ACTORS]
+def run(rig: ChaosRig, config: Path, name: str, kills=()) -> dict:
+    result = rig.run(config, name, list(kills))
+    assert result["report"].returncode == 0, result["log"].read_text()[-4000:]
+    return result
 
 
 @pytest.fixture(scope="module")
 def baseline(rig):
-    refine = run(rig, refine_config(rig, "base"), "base")
-    rollouts = run(rig, rollouts_config(rig, "rbase", refine["out"] / "references.npz"), "rbase")
+    refine = run(rig, rig.refine_config("base"), "base")
+    rollouts = run(rig, rig.rollouts_config("rbase", refine["out"] / "references.npz"), "rbase")
     return {"refine": refine, "rollouts": rollouts}
 
 
@@ -118,7 +58,7 @@ def assert_whole(mcap: Path, killed: bool) -> dict:
 def test_refinement_killed_at_random_moments_gives_the_same_results(rig, baseline, seed):
     base = baseline["refine"]
     kills = random_kills(seed, 0.8 * base["report"].wall_s)
-    killed = run(rig, refine_config(rig, f"kill{seed}"), f"kill{seed}", kills)
+    killed = run(rig, rig.refine_config(f"kill{seed}"), f"kill{seed}", kills)
     assert len(killed["report"].kills) == 3, killed["report"].kills
     assert json.loads((killed["out"] / "results.json").read_text()) == json.loads((base["out"] / "results.json").read_text())
     rep = assert_whole(killed["mcap"], killed=True)
@@ -134,7 +74,7 @@ def test_rollouts_killed_at_random_moments_give_the_same_dataset(rig, baseline):
     base = baseline["rollouts"]
     kills = random_kills(21, 0.8 * base["report"].wall_s)
     references = baseline["refine"]["out"] / "references.npz"
-    killed = run(rig, rollouts_config(rig, "rkill", references), "rkill", kills)
+    killed = run(rig, rig.rollouts_config("rkill", references), "rkill", kills)
     assert len(killed["report"].kills) == 3
     assert_whole(killed["mcap"], killed=True)
     a, b = build_dataset([base["mcap"]]), build_dataset([killed["mcap"]])
@@ -168,6 +108,7 @@ def fuzz_rig(port: int, stop: threading.Event, sent: dict, seed: int, rate_hz: f
         pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK) for k in FUZZED}
         keys = sorted(FUZZED)
         rng = random.Random(seed)
+        next_t = time.monotonic()
         while not stop.is_set():
             if rng.random() < 0.05:  # an RPC with a bad request
                 key = rng.choice(RPCS)
@@ -179,21 +120,18 @@ def fuzz_rig(port: int, stop: threading.Event, sent: dict, seed: int, rate_hz: f
                 for _ in range(burst):
                     pubs[key].put(fuzz.payload(FUZZED[key])[1])
                 sent[key] = sent.get(key, 0) + burst
-            time.sleep(1.0 / rate_hz)
+            next_t += 1.0 / rate_hz  # paced, catching up after a slow moment
+            time.sleep(max(0.0, next_t - time.monotonic()))
     finally:
         session.close()
 
 
-def final_counts(log: Path) -> dict[str, dict[str, list[int]]]:
-    """Each actor's input accounting at exit (its `stopped` log line; also its last actor_status)."""
-    return {e["actor"]: e["inputs"] for e in log_events(log) if e.get("event") == "stopped" and e.get("actor") in ACTORS}
-
-
 def test_a_refinement_under_fuzz_on_every_key_gives_the_same_results(rig, baseline):
     stop, sent = threading.Event(), {}
-    fuzzer = threading.Thread(target=fuzz_rig, args=(rig["port"], stop, sent, 5, 150.0), daemon=True)
-    config = refine_config(rig, "fuzz")
-    log = rig["dir"] / "fuzz.log"
+    rate = 4000 / (0.7 * baseline["refine"]["report"].wall_s)  # a few thousand over the refinement
+    fuzzer = threading.Thread(target=fuzz_rig, args=(rig.port, stop, sent, 5, rate), daemon=True)
+    config = rig.refine_config("fuzz")
+    log = rig.root / "fuzz.log"
     executions = sum(1 for e in log_events(baseline["refine"]["log"]) if e.get("event") == "iteration")
     holder = {}
     runner = threading.Thread(target=lambda: holder.update(run=run(rig, config, "fuzz")))

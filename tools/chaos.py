@@ -5,13 +5,15 @@ the named actors at the given seconds after the scheduler's first playback start
 from the supervisor's `spawned` log lines, so a restarted actor is found again); the supervisor
 restarts them by their restart policy. `episode_report(mcap)` says whether the recording's
 episodes are whole: none unfinished, none overlapping, how many were aborted and run again.
-Used by the kill tests and by `python -m tools.bench.kills`.
+`ChaosRig` writes the small lockstep rig (peg-in-hole, recorder + follower + scheduler) they run.
+Used by the kill and fuzz tests and by `hasten bench robustness`.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -94,6 +96,79 @@ def launch_with_kills(
     report.returncode = proc.returncode
     report.wall_s = time.monotonic() - t0
     return report
+
+
+class ChaosRig:
+    """A lockstep peg-in-hole rig in `root`: one recorded demonstration, then refinements and
+    rollouts of it, each its own launch and session (every actor restarted on failure)."""
+
+    def __init__(
+        self, root: Path, namespace: str, port: int, speeds: tuple[int, ...] = (2, 3), iterations: int = 2, rollouts: int = 3
+    ) -> None:
+        self.root, self.namespace, self.port = Path(root), namespace, port
+        self.speeds, self.iterations, self.rollouts = speeds, iterations, rollouts
+        self.demo = self.root / "runs" / "demo" / "session.mcap"
+
+    def _rig(self, exit_with: str) -> str:
+        return (
+            f'[rig]\nnamespace = "{self.namespace}"\nclock = "lockstep"\ntask = "peg-in-hole"\nout_dir = "{self.root / "runs"}"\n'
+            f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{self.port}"\n[supervisor]\nexit_with = "{exit_with}"\n'
+            '[actors.recorder]\nkind = "recorder"\nbackoff_s = 0.2\n'
+        )
+
+    def record_demo(self) -> Path:
+        config = self.root / "teleop.toml"
+        config.write_text(
+            self._rig("leader")
+            + '[actors.follower]\nkind = "follower"\n'
+            + '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+        )
+        run = self.run(config, "demo")
+        if run["report"].returncode != 0:
+            raise RuntimeError(f"the demonstration failed; log {run['log']}")
+        return self.demo
+
+    def refine_config(self, name: str) -> Path:
+        path = self.root / f"{name}.toml"
+        speeds = ", ".join(str(n) for n in self.speeds)
+        path.write_text(
+            self._rig("scheduler")
+            + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
+            + f'[actors.scheduler]\nkind = "scheduler"\nsession = "{self.demo}"\nout = "{self.root / name}"\n'
+            + f'speeds = [{speeds}]\niterations = {self.iterations}\nwait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
+        )
+        return path
+
+    def rollouts_config(self, name: str, references: Path) -> Path:
+        path = self.root / f"{name}.toml"
+        path.write_text(
+            self._rig("scheduler")
+            + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
+            + "camera_rate_hz = 50.0\ncamera_width = 32\ncamera_height = 32\n"
+            + f'[actors.scheduler]\nkind = "scheduler"\nmode = "rollouts"\nreferences = "{references}"\n'
+            + f'out = "{self.root / name}"\n'
+            + f'rollouts = {self.rollouts}\nstart_noise_m = 0.01\nwait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
+        )
+        return path
+
+    def run(self, config: Path, name: str, kills: list[tuple[str, float]] = ()) -> dict:
+        """One launch; its report, recording, output folder and log."""
+        log = self.root / f"{name}.log"
+        report = launch_with_kills(config, name, list(kills), log=log)
+        return {"report": report, "mcap": self.root / "runs" / name / "session.mcap", "out": self.root / name, "log": log}
+
+
+def random_kills(
+    seed: int, span_s: float, actors: tuple[str, ...] = ("scheduler", "follower", "recorder")
+) -> list[tuple[str, float]]:
+    """Each actor killed once, at a random moment within the first `span_s` s of the run's playbacks."""
+    rng = random.Random(seed)
+    return [(actor, round(rng.uniform(0.2, span_s), 2)) for actor in actors]
+
+
+def final_counts(log: Path) -> dict[str, dict[str, list[int]]]:
+    """Each actor's input accounting at exit (its `stopped` log line; also its last actor_status)."""
+    return {e["actor"]: e["inputs"] for e in log_events(log) if e.get("event") == "stopped" and "inputs" in e}
 
 
 def episode_report(mcap: Path) -> dict:

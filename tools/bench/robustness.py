@@ -1,0 +1,299 @@
+"""`hasten bench robustness`: the rig under hostile traffic and kill -9, measured.
+
+fuzz  A realtime teleoperation (simulated operator -> leader -> follower, recorder on) while a
+      fuzzer sends random and mutated messages on every input key of every actor and bad requests
+      to every RPC, in alternating quiet and flood windows: messages tried per kind; per actor and
+      key received / accepted / rejected / dropped; crashes and restarts; the follower's 500 Hz
+      loop period and its holding time in quiet and flood windows side by side; whether the
+      leader's stream was followed (every joint command it sent accepted).
+      Then a lockstep refinement under fuzz against an undisturbed one: identical results.json?
+kills Lockstep refinements and rollouts with the scheduler, the follower and the recorder each
+      killed at seeded random moments: runs with results (and datasets) identical to the
+      undisturbed run, kills that hit a playback, episodes aborted and re-run; and a realtime rig
+      whose recorder is killed repeatedly: seconds of recording lost per kill.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from actors.runtime import free_local_port, zenoh_config
+from core.config import ZenohConfig
+from core.keys import RigKeys
+from core.messages import FollowerState
+from core.recording import decoded, read_recording
+from tools.chaos import ROOT, ChaosRig, episode_report, final_counts, log_events, random_kills
+from tools.dataset import build_dataset
+from tools.fuzz import Fuzzer
+
+ENV = dict(os.environ, MUJOCO_GL="egl")
+TYPES = {
+    "leader/joints": "leader_joints",
+    "leader/feedback": "leader_feedback",
+    "follower/cmd/pose": "pose_command",
+    "follower/state": "follower_state",
+    "follower/camera/front": "camera_frame",
+    "episodes": "episode",
+    "intruder/status": "actor_status",
+}
+RPCS = ["follower/@rpc/reset", "follower/@rpc/reset_scene", "follower/@rpc/outcome", "recorder/@rpc/sync"]
+
+
+class FuzzSender:
+    """Sends fuzzed payloads to a rig's keys from its own session, in windows, counting per kind."""
+
+    def __init__(self, port: int, ns: str, seed: int) -> None:
+        self.session = zenoh.open(zenoh_config(ZenohConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))))
+        self.ns = ns
+        self.fuzz = Fuzzer(seed)
+        self.rng = random.Random(seed)
+        block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        self.pubs = {k: self.session.declare_publisher(f"{ns}/{k}", **block) for k in TYPES}
+        self.kinds: Counter[str] = Counter()
+        self.per_key: Counter[str] = Counter()
+        self.windows: list[tuple[float, float]] = []  # wall-clock (start, end) of each flood
+
+    def flood(self, seconds: float, rate_hz: float) -> None:
+        start = time.time()
+        next_t = time.monotonic()
+        end = next_t + seconds
+        while time.monotonic() < end:
+            if self.rng.random() < 0.01:
+                verb = self.rng.choice(RPCS)
+                list(self.session.get(f"{self.ns}/{verb}", payload=self.fuzz.rpc_payload(), timeout=2.0))
+                self.kinds["rpc"] += 1
+                self.per_key[verb] += 1
+            else:
+                key = self.rng.choice(list(TYPES))
+                kind, payload = self.fuzz.payload(TYPES[key])
+                self.pubs[key].put(payload)
+                self.kinds[kind] += 1
+                self.per_key[key] += 1
+            next_t += 1.0 / rate_hz
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        self.windows.append((start, time.time()))
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def _percentiles(x: np.ndarray) -> dict:
+    if len(x) == 0:
+        return {}
+    return {"p50_us": round(float(np.median(x)) * 1e6), "p99_us": round(float(np.percentile(x, 99)) * 1e6), "max_ms": round(float(x.max()) * 1e3, 1)}
+
+
+def bench_fuzz_realtime(messages: int, seed: int, flood_rate_hz: float) -> dict:
+    """Realtime teleoperation under alternating 3 s floods until `messages` were sent."""
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        port, ns = free_local_port(), "bench/fuzz"
+        cfg = d / "rig.toml"
+        cfg.write_text(
+            f'[rig]\nnamespace = "{ns}"\nclock = "realtime"\ntask = "flat-erase"\nout_dir = "{d / "runs"}"\n'
+            f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "leader"\n'
+            '[actors.recorder]\nkind = "recorder"\n[actors.follower]\nkind = "follower"\n'
+            '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+        )
+        log = d / "log.jsonl"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "fuzz", "--quiet"],
+            cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=open(log, "w"),  # noqa: SIM115
+        )  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not any(e.get("event") == "episode" or e.get("actor") == "leader" and e.get("event") == "started" for e in log_events(log)):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the rig did not start; {log}")
+            time.sleep(0.1)
+        time.sleep(4.0)
+        sender = FuzzSender(port, ns, seed)
+        quiet: list[tuple[float, float]] = []
+        try:
+            while proc.poll() is None and sum(sender.kinds.values()) < messages:
+                q0 = time.time()
+                time.sleep(2.0)
+                quiet.append((q0, time.time()))
+                sender.flood(3.0, flood_rate_hz)
+        finally:
+            sender.close()
+        proc.wait(timeout=600)
+        ev = log_events(log)
+        rec = read_recording(d / "runs" / "fuzz" / "session.mcap", keep_messages=True)
+        states = [s for s in decoded(rec.topic(f"{ns}/follower/state"), FollowerState) if s.header.tick < 2**40]
+        t = np.array([s.header.t_ns for s in states]) / 1e9
+        status = np.array([s.status for s in states])
+        dt = np.diff(t)
+
+        def within(windows):
+            mask = np.zeros(len(dt), bool)
+            for a, b in windows:
+                mask |= (t[1:] >= a) & (t[1:] < b)
+            return mask
+
+        flood_m, quiet_m = within(sender.windows), within(quiet)
+        demo = next(e for e in ev if e.get("event") == "demo_done")
+        counts = final_counts(log)
+        return {
+            "sent": sum(sender.kinds.values()),
+            "kinds": dict(sender.kinds),
+            "per_key_sent": dict(sender.per_key),
+            "counts": counts,
+            "crashes": sum(1 for e in ev if e.get("event") == "crashed"),
+            "restarts": sum(1 for e in ev if e.get("event") == "restarting"),
+            "leader_ticks": demo["ticks"] + demo["preroll_ticks"],
+            "loop_quiet": _percentiles(dt[quiet_m]),
+            "loop_flood": _percentiles(dt[flood_m]),
+            "holding_quiet": round(float(np.mean(status[1:][quiet_m] == "holding")), 4) if quiet_m.any() else None,
+            "holding_flood": round(float(np.mean(status[1:][flood_m] == "holding")), 4) if flood_m.any() else None,
+            "leader_exit": proc.returncode,
+        }
+
+
+def bench_fuzz_lockstep(seed: int, rate_hz: float) -> dict:
+    """A lockstep refinement under fuzz on every key, and the same undisturbed: results identical?"""
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = ChaosRig(Path(tmp), "bench/lsfuzz", free_local_port(), speeds=(2, 3, 4), iterations=2)
+        rig.record_demo()
+        base = rig.run(rig.refine_config("base"), "base")
+        executions = sum(1 for e in log_events(base["log"]) if e.get("event") == "iteration")
+        holder: dict = {}
+        runner = threading.Thread(target=lambda: holder.update(run=rig.run(rig.refine_config("fuzz"), "fuzz")))
+        runner.start()
+        log = rig.root / "fuzz.log"
+        while not (log.exists() and any(e.get("event") == "iteration" for e in log_events(log))):
+            time.sleep(0.05)
+        sender = FuzzSender(rig.port, rig.namespace, seed)
+        try:
+            while runner.is_alive() and sum(e.get("event") == "iteration" for e in log_events(log)) < executions:
+                sender.flood(1.0, rate_hz)
+        finally:
+            sender.close()
+        runner.join()
+        fuzzed = holder["run"]
+        same = json.loads((fuzzed["out"] / "results.json").read_text()) == json.loads((base["out"] / "results.json").read_text())
+        ev = log_events(fuzzed["log"])
+        return {
+            "sent": sum(sender.kinds.values()),
+            "results_identical": same,
+            "crashes": sum(1 for e in ev if e.get("event") == "crashed"),
+            "restarts": sum(1 for e in ev if e.get("event") == "restarting"),
+            "counts": final_counts(fuzzed["log"]),
+            "wall_s": {"undisturbed": round(base["report"].wall_s, 1), "fuzzed": round(fuzzed["report"].wall_s, 1)},
+        }
+
+
+def bench_kills(seeds: int, rollout_seeds: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        rig = ChaosRig(Path(tmp), "bench/kills", free_local_port())
+        rig.record_demo()
+        base = rig.run(rig.refine_config("base"), "base")
+        results = json.loads((base["out"] / "results.json").read_text())
+        runs = []
+        for seed in range(seeds):
+            name = f"k{seed}"
+            kills = random_kills(1000 + seed, 0.8 * base["report"].wall_s)
+            r = rig.run(rig.refine_config(name), name, kills)
+            same = r["report"].returncode == 0 and json.loads((r["out"] / "results.json").read_text()) == results
+            lost = [e for e in log_events(r["log"]) if e.get("event") == "playback_lost"]
+            runs.append({"kills": kills, "identical": same, "episodes": episode_report(r["mcap"]), "playbacks_lost": len(lost)})
+        references = base["out"] / "references.npz"
+        rbase = rig.run(rig.rollouts_config("rbase", references), "rbase")
+        ds = build_dataset([rbase["mcap"]])
+        rollouts = []
+        for seed in range(rollout_seeds):
+            name = f"rk{seed}"
+            kills = random_kills(2000 + seed, 0.8 * rbase["report"].wall_s)
+            r = rig.run(rig.rollouts_config(name, references), name, kills)
+            other = build_dataset([r["mcap"]])
+            same = all(
+                np.array_equal(getattr(a, f), getattr(b, f))
+                for a, b in zip(ds.episodes, other.episodes, strict=True)
+                for f in ("image", "pose", "wrench", "action")
+            ) and len(ds.episodes) == len(other.episodes)
+            rollouts.append({"kills": kills, "identical_dataset": same, "episodes": episode_report(r["mcap"])})
+        return {"refine": runs, "rollouts": rollouts, "undisturbed_wall_s": round(base["report"].wall_s, 1)}
+
+
+def bench_recorder_kills_realtime(kills: int) -> dict:
+    """A realtime rig (follower at 500 Hz, recorder) whose recorder is killed every few seconds:
+    seconds of follower state missing from the recording around each kill."""
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        port, ns = free_local_port(), "bench/reckill"
+        cfg = d / "rig.toml"
+        cfg.write_text(
+            f'[rig]\nnamespace = "{ns}"\nclock = "realtime"\ntask = "peg-in-hole"\nout_dir = "{d / "runs"}"\n'
+            f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
+            '[actors.recorder]\nkind = "recorder"\nbackoff_s = 0.2\nmax_restarts = 20\n'
+            '[actors.follower]\nkind = "follower"\nsource = "pose"\n'
+        )
+        log = d / "log.jsonl"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "rk", "--quiet"],
+            cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=open(log, "w"),  # noqa: SIM115
+        )  # fmt: skip
+        killed_at = []
+        try:
+            time.sleep(8.0)
+            for _ in range(kills):
+                pids = [e["pid"] for e in log_events(log) if e.get("event") == "spawned" and e.get("name") == "recorder"]
+                killed_at.append(time.time())
+                os.kill(pids[-1], signal.SIGKILL)
+                time.sleep(4.0)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=60)
+        rec = read_recording(d / "runs" / "rk" / "session.mcap", keep_messages=True)
+        t = np.array([s.header.t_ns for s in decoded(rec.topic(f"{ns}/follower/state"), FollowerState)]) / 1e9
+        gaps = []
+        for k in killed_at:
+            before, after = t[t < k], t[t >= k]
+            gaps.append({"lost_before_kill_s": round(k - before.max(), 3), "gap_s": round(after.min() - before.max(), 3)})
+        return {"kills": gaps, "parts": len(rec.parts)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="hasten bench robustness")
+    ap.add_argument("--messages", type=int, default=100_000, help="fuzzed messages in the realtime run")
+    ap.add_argument("--rate", type=float, default=6000.0, help="flood rate, messages/s")
+    ap.add_argument("--seeds", type=int, default=6, help="refinements killed at random moments")
+    ap.add_argument("--rollout-seeds", type=int, default=2)
+    ap.add_argument("--recorder-kills", type=int, default=5)
+    ap.add_argument("--only", choices=("fuzz", "kills"), default=None)
+    ap.add_argument("--json", type=Path, help="write the results here as well")
+    args = ap.parse_args(argv)
+    out: dict = {}
+    if args.only in (None, "fuzz"):
+        out["fuzz_realtime"] = bench_fuzz_realtime(args.messages, seed=1, flood_rate_hz=args.rate)
+        print(json.dumps(out["fuzz_realtime"], indent=1), flush=True)
+        out["fuzz_lockstep"] = bench_fuzz_lockstep(seed=2, rate_hz=1500.0)
+        print(json.dumps(out["fuzz_lockstep"], indent=1), flush=True)
+    if args.only in (None, "kills"):
+        out["kills"] = bench_kills(args.seeds, args.rollout_seeds)
+        print(json.dumps(out["kills"], indent=1), flush=True)
+        out["recorder_kills_realtime"] = bench_recorder_kills_realtime(args.recorder_kills)
+        print(json.dumps(out["recorder_kills_realtime"], indent=1), flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
