@@ -127,6 +127,16 @@ def cmd_refine(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_robustness(args: argparse.Namespace) -> int:
+    from tools.bench.robustness import main as bench_robustness
+
+    argv = ["--messages", str(args.messages), "--rate", str(args.rate), "--seeds", str(args.seeds)]
+    argv += ["--rollout-seeds", str(args.rollout_seeds), "--recorder-kills", str(args.recorder_kills)]
+    argv += ["--only", args.only] if args.only else []
+    argv += ["--json", str(args.json)] if args.json else []
+    return bench_robustness(argv)
+
+
 def cmd_bench_refine(args: argparse.Namespace) -> int:
     from tools.bench.refine import bench_refine
 
@@ -403,6 +413,15 @@ def build_parser() -> argparse.ArgumentParser:
     bench_zenoh_p.add_argument("--duration", type=float, default=60.0, help="seconds of follower loop to measure")
     bench_zenoh_p.add_argument("--repeats", type=_positive_int, default=3)
     bench_zenoh_p.set_defaults(func=cmd_bench_zenoh)
+    rob = bench_sub.add_parser("robustness", help="fuzz every key (100k messages), kill -9 at random moments, data lost per kill")
+    rob.add_argument("--messages", type=_positive_int, default=100_000, help="fuzzed messages in the realtime runs")
+    rob.add_argument("--rate", type=float, default=8000.0, help="flood rate asked for, messages/s")
+    rob.add_argument("--seeds", type=_positive_int, default=6, help="refinements killed at random moments")
+    rob.add_argument("--rollout-seeds", type=_positive_int, default=2)
+    rob.add_argument("--recorder-kills", type=_positive_int, default=5)
+    rob.add_argument("--only", choices=("fuzz", "kills"))
+    rob.add_argument("--json", type=Path, help="also write the results to this file")
+    rob.set_defaults(func=cmd_bench_robustness)
     bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
     bench_act_p.add_argument("--json", action="store_true")
     bench_act_p.add_argument("--repeats", type=_positive_int, default=200)

@@ -97,6 +97,7 @@ class Fuzzer:
         self.rng = random.Random(seed)
         self.templates = templates()
         self.sent: list[bytes] = []  # a few of our own, to replay later
+        self._big: dict[tuple, bytes] = {}  # huge payloads are the same every time: built once
 
     def payload(self, message_type: str) -> tuple[str, bytes]:
         """(kind, payload) for a key that carries `message_type`."""
@@ -119,11 +120,14 @@ class Fuzzer:
         return kind, data
 
     def _oversized(self, message_type: str) -> bytes:
-        body = dict(self.templates[message_type])
-        limit = max_payload_bytes(message_type)
-        size = limit + 1 if self.rng.random() < 0.7 else min(10_000_000, max(limit * 2, 10_000_000))
-        body["pad"] = b"\0" * size
-        return msgpack.packb(body, use_bin_type=True)
+        huge = self.rng.random() >= 0.7
+        key = ("oversized", message_type, huge)
+        if key not in self._big:
+            body = dict(self.templates[message_type])
+            limit = max_payload_bytes(message_type)
+            body["pad"] = b"\0" * (max(limit * 2, 10_000_000) if huge else limit + 1)
+            self._big[key] = msgpack.packb(body, use_bin_type=True)
+        return self._big[key]
 
     def _mutated(self, message_type: str) -> tuple[str, bytes]:
         body = dict(self.templates[message_type])
@@ -152,7 +156,11 @@ class Fuzzer:
                 body["step"] = body["tick"] * 10 + rng.randrange(10)
         elif how == "huge-array":
             vectors = [k for k, v in body.items() if isinstance(v, list)] or ["q"]
-            body[rng.choice(vectors)] = [0.0] * 200_000
+            name = rng.choice(vectors)
+            key = ("huge-array", message_type, name)
+            if key not in self._big:
+                self._big[key] = msgpack.packb({**body, name: [0.0] * 200_000}, use_bin_type=True)
+            return how, self._big[key]
         for name in ("tick", "episode"):  # whatever stays valid keeps far from any producer's numbers
             value = body.get(name)
             if type(value) is int and 0 <= value < FAR_TICK:

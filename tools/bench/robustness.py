@@ -32,7 +32,6 @@ import zenoh
 
 from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
-from core.keys import RigKeys
 from core.messages import FollowerState
 from core.recording import decoded, read_recording
 from tools.chaos import ROOT, ChaosRig, episode_report, final_counts, log_events, random_kills
@@ -66,11 +65,17 @@ class FuzzSender:
         self.per_key: Counter[str] = Counter()
         self.windows: list[tuple[float, float]] = []  # wall-clock (start, end) of each flood
 
-    def flood(self, seconds: float, rate_hz: float) -> None:
+    def flood(self, seconds: float, rate_hz: float, until=lambda: False) -> None:
+        """Fuzz for `seconds` at `rate_hz`, or until `until()` (checked every 50 ms) says stop."""
         start = time.time()
         next_t = time.monotonic()
         end = next_t + seconds
+        check = next_t
         while time.monotonic() < end:
+            if time.monotonic() >= check:
+                if until():
+                    break
+                check = time.monotonic() + 0.05
             if self.rng.random() < 0.01:
                 verb = self.rng.choice(RPCS)
                 list(self.session.get(f"{self.ns}/{verb}", payload=self.fuzz.rpc_payload(), timeout=2.0))
@@ -95,11 +100,15 @@ class FuzzSender:
 def _percentiles(x: np.ndarray) -> dict:
     if len(x) == 0:
         return {}
-    return {"p50_us": round(float(np.median(x)) * 1e6), "p99_us": round(float(np.percentile(x, 99)) * 1e6), "max_ms": round(float(x.max()) * 1e3, 1)}
+    return {
+        "p50_us": round(float(np.median(x)) * 1e6),
+        "p99_us": round(float(np.percentile(x, 99)) * 1e6),
+        "max_ms": round(float(x.max()) * 1e3, 1),
+    }
 
 
-def bench_fuzz_realtime(messages: int, seed: int, flood_rate_hz: float) -> dict:
-    """Realtime teleoperation under alternating 3 s floods until `messages` were sent."""
+def _fuzz_session(messages: int, seed: int, flood_rate_hz: float) -> dict:
+    """One realtime teleoperation under alternating 2 s quiet / 3 s flood windows."""
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         port, ns = free_local_port(), "bench/fuzz"
@@ -116,19 +125,23 @@ def bench_fuzz_realtime(messages: int, seed: int, flood_rate_hz: float) -> dict:
             cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=open(log, "w"),  # noqa: SIM115
         )  # fmt: skip
         deadline = time.monotonic() + 120
-        while not any(e.get("event") == "episode" or e.get("actor") == "leader" and e.get("event") == "started" for e in log_events(log)):
+        while not any(e.get("actor") == "leader" and e.get("event") == "waiting_for" for e in log_events(log)):
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the rig did not start; {log}")
             time.sleep(0.1)
-        time.sleep(4.0)
+        time.sleep(3.0)
         sender = FuzzSender(port, ns, seed)
         quiet: list[tuple[float, float]] = []
+
+        def ending() -> bool:  # the demonstration is over: the rig is about to stop
+            return proc.poll() is not None or any(e.get("event") == "demo_done" for e in log_events(log))
+
         try:
-            while proc.poll() is None and sum(sender.kinds.values()) < messages:
+            while not ending() and sum(sender.kinds.values()) < messages:
                 q0 = time.time()
                 time.sleep(2.0)
                 quiet.append((q0, time.time()))
-                sender.flood(3.0, flood_rate_hz)
+                sender.flood(3.0, flood_rate_hz, until=ending)
         finally:
             sender.close()
         proc.wait(timeout=600)
@@ -137,31 +150,64 @@ def bench_fuzz_realtime(messages: int, seed: int, flood_rate_hz: float) -> dict:
         states = [s for s in decoded(rec.topic(f"{ns}/follower/state"), FollowerState) if s.header.tick < 2**40]
         t = np.array([s.header.t_ns for s in states]) / 1e9
         status = np.array([s.status for s in states])
-        dt = np.diff(t)
 
         def within(windows):
-            mask = np.zeros(len(dt), bool)
+            mask = np.zeros(len(t) - 1, bool)
             for a, b in windows:
                 mask |= (t[1:] >= a) & (t[1:] < b)
             return mask
 
         flood_m, quiet_m = within(sender.windows), within(quiet)
         demo = next(e for e in ev if e.get("event") == "demo_done")
-        counts = final_counts(log)
         return {
-            "sent": sum(sender.kinds.values()),
-            "kinds": dict(sender.kinds),
-            "per_key_sent": dict(sender.per_key),
-            "counts": counts,
+            "kinds": sender.kinds,
+            "per_key": sender.per_key,
+            "counts": final_counts(log),
             "crashes": sum(1 for e in ev if e.get("event") == "crashed"),
             "restarts": sum(1 for e in ev if e.get("event") == "restarting"),
             "leader_ticks": demo["ticks"] + demo["preroll_ticks"],
-            "loop_quiet": _percentiles(dt[quiet_m]),
-            "loop_flood": _percentiles(dt[flood_m]),
-            "holding_quiet": round(float(np.mean(status[1:][quiet_m] == "holding")), 4) if quiet_m.any() else None,
-            "holding_flood": round(float(np.mean(status[1:][flood_m] == "holding")), 4) if flood_m.any() else None,
+            "dt_quiet": np.diff(t)[quiet_m],
+            "dt_flood": np.diff(t)[flood_m],
+            "holding_quiet": status[1:][quiet_m] == "holding",
+            "holding_flood": status[1:][flood_m] == "holding",
+            "flood_s": sum(b - a for a, b in sender.windows),
             "leader_exit": proc.returncode,
         }
+
+
+def bench_fuzz_realtime(messages: int, seed: int, flood_rate_hz: float) -> dict:
+    """Realtime teleoperations under fuzz until `messages` were sent; counts summed over them."""
+    sessions = []
+    while sum(sum(s["kinds"].values()) for s in sessions) < messages:
+        left = messages - sum(sum(s["kinds"].values()) for s in sessions)
+        sessions.append(_fuzz_session(left, seed + len(sessions), flood_rate_hz))
+    kinds, per_key = Counter(), Counter()
+    counts: dict[str, dict[str, np.ndarray]] = {}
+    for s in sessions:
+        kinds.update(s["kinds"])
+        per_key.update(s["per_key"])
+        for actor, inputs in s["counts"].items():
+            for key, c in inputs.items():
+                short = key.split("bench/fuzz/", 1)[-1]
+                counts.setdefault(actor, {}).setdefault(short, np.zeros(4, int))
+                counts[actor][short] += np.array(c)
+    cat = lambda name: np.concatenate([s[name] for s in sessions])  # noqa: E731
+    return {
+        "sessions": len(sessions),
+        "sent": sum(kinds.values()),
+        "flood_rate_hz": round(sum(kinds.values()) / sum(s["flood_s"] for s in sessions)),
+        "kinds": dict(kinds),
+        "per_key_sent": dict(per_key),
+        "counts": {a: {k: v.tolist() for k, v in c.items()} for a, c in counts.items()},
+        "crashes": sum(s["crashes"] for s in sessions),
+        "restarts": sum(s["restarts"] for s in sessions),
+        "leader_ticks_sent": sum(s["leader_ticks"] for s in sessions),
+        "loop_quiet": _percentiles(cat("dt_quiet")),
+        "loop_flood": _percentiles(cat("dt_flood")),
+        "holding_quiet": round(float(cat("holding_quiet").mean()), 4),
+        "holding_flood": round(float(cat("holding_flood").mean()), 4),
+        "leader_exits": [s["leader_exit"] for s in sessions],
+    }
 
 
 def bench_fuzz_lockstep(seed: int, rate_hz: float) -> dict:
@@ -178,9 +224,13 @@ def bench_fuzz_lockstep(seed: int, rate_hz: float) -> dict:
         while not (log.exists() and any(e.get("event") == "iteration" for e in log_events(log))):
             time.sleep(0.05)
         sender = FuzzSender(rig.port, rig.namespace, seed)
+
+        def ending() -> bool:  # the last playback is done: the rig is about to stop
+            return not runner.is_alive() or sum(e.get("event") == "iteration" for e in log_events(log)) >= executions
+
         try:
-            while runner.is_alive() and sum(e.get("event") == "iteration" for e in log_events(log)) < executions:
-                sender.flood(1.0, rate_hz)
+            while not ending():
+                sender.flood(1.0, rate_hz, until=ending)
         finally:
             sender.close()
         runner.join()
@@ -272,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="hasten bench robustness")
     ap.add_argument("--messages", type=int, default=100_000, help="fuzzed messages in the realtime run")
-    ap.add_argument("--rate", type=float, default=6000.0, help="flood rate, messages/s")
+    ap.add_argument("--rate", type=float, default=8000.0, help="flood rate asked for, messages/s")
     ap.add_argument("--seeds", type=int, default=6, help="refinements killed at random moments")
     ap.add_argument("--rollout-seeds", type=int, default=2)
     ap.add_argument("--recorder-kills", type=int, default=5)
