@@ -30,7 +30,7 @@ import msgpack
 import zenoh
 from mcap.writer import CompressionType, IndexType, Writer
 
-from actors.runtime import Actor
+from actors.runtime import Actor, StartupRefused
 from core.config import RecorderParams
 from core.inbox import Counts
 from core.messages import (
@@ -59,7 +59,7 @@ SYNC_WAIT_S = 10.0
 TALLIES_KEPT = 16
 
 
-class RecordingExists(RuntimeError):
+class RecordingExists(StartupRefused):
     pass
 
 

@@ -68,6 +68,14 @@ def router_config(endpoint: str) -> zenoh.Config:
     return cfg
 
 
+REFUSED_EXIT = 3  # an actor that cannot start as configured: restarting it would not help
+
+
+class StartupRefused(RuntimeError):
+    """The actor cannot run as configured (e.g. its recording path holds another launch's
+    recording): it exits with REFUSED_EXIT, and the supervisor stops the rig instead of restarting it."""
+
+
 def _error_text(payload: bytes) -> str:
     """The `error` of an error reply, or its bytes shown as they are."""
     try:
@@ -152,6 +160,10 @@ class Actor:
         try:
             self.start()
             code = self.run() or 0
+        except StartupRefused as exc:
+            self.log("refused", error=str(exc))
+            print(f"hasten: {self.name}: {exc}", file=sys.stderr, flush=True)
+            code = REFUSED_EXIT
         except Exception as exc:  # an actor crash is logged and reported to the supervisor by exit code
             self.log("crashed", error=f"{exc.__class__.__name__}: {exc}")
             code = 1

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import zenoh
 
-from actors.runtime import router_config
+from actors.runtime import REFUSED_EXIT, router_config
 from core.config import ActorConfig, LaunchConfig
 
 START_ORDER = {"recorder": 0, "follower": 1, "leader": 2, "scheduler": 2, "policy": 2}  # data sinks first, producers last
@@ -122,6 +122,9 @@ class Supervisor:
                 name = child.actor.name
                 self.log("exited", name=name, code=rc)
                 child.proc = None
+                if rc == REFUSED_EXIT:  # it cannot run as configured: the rig cannot either
+                    self.log("stopping", reason=f"{name} refused to start (see its error)")
+                    return REFUSED_EXIT
                 if name == sup.exit_with and rc == 0:
                     self.log("done", reason=f"{name} finished")
                     return 0

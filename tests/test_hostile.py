@@ -377,7 +377,14 @@ def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp
         [sys.executable, "-m", "tools.cli", "actor", "recorder", "--config", str(cfg), "--session", "s1"],
         cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert out.returncode == 1 and "never overwrites" in out.stderr and str(path) in out.stderr
+    assert out.returncode == 3 and "never overwrites" in out.stderr and str(path) in out.stderr
+    assert path.stat().st_size == size and len(part_paths(path)) == 2
+    # Launched: the supervisor stops the rig at once instead of restarting the recorder.
+    again = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "s1", "--quiet"],
+        cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert again.returncode == 3 and "never overwrites" in again.stderr
     assert path.stat().st_size == size and len(part_paths(path)) == 2
 
 

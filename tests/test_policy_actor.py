@@ -2,21 +2,27 @@
 and its references reach the arm through the follower's gate."""
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+import pytest
 import torch
+import zenoh
 from rig import launch_to_end
 
-from actors.runtime import free_local_port
+from actors.runtime import free_local_port, zenoh_config
 from core.act.data import Stats, pose_features
 from core.act.model import Act, ActConfig
 from core.act.train import save_checkpoint
-from core.messages import FollowerState, PoseCommand, decode
-from core.recording import read_recording
+from core.config import ZenohConfig
+from core.messages import CameraFrame, FollowerState, PoseCommand
+from core.recording import decoded, read_recording
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
+from tools.fuzz import FAR_TICK, Fuzzer
 
 OFFSET = np.array([0.0, 0.03, 0.01])  # where the constructed policy sends the arm, from the demo's start
 
@@ -39,7 +45,31 @@ def constant_policy(path: Path, target_p: np.ndarray, target_r: np.ndarray) -> N
     save_checkpoint(path, model, stats, {"episode_ticks": 40})
 
 
-def test_policy_actor_in_lockstep_drives_the_follower(tmp_path):
+def fuzz_inputs(port: int, stop: threading.Event, sent: list) -> None:
+    """Random and mutated states and frames on the policy's two input keys until stopped."""
+    while not stop.is_set():
+        try:
+            session = zenoh.open(zenoh_config(ZenohConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))))
+            break
+        except zenoh.ZError:  # the supervisor's router is not up yet
+            time.sleep(0.2)
+    else:
+        return
+    fuzz = Fuzzer(17)
+    pubs = {t: session.declare_publisher(k) for t, k in (("follower_state", STATE), ("camera_frame", CAMERA))}
+    while not stop.is_set():
+        mtype = fuzz.rng.choice(sorted(pubs))
+        pubs[mtype].put(fuzz.payload(mtype)[1])
+        sent[0] += 1
+        time.sleep(0.002)
+    session.close()
+
+
+STATE, CAMERA = "test/policy/follower/state", "test/policy/follower/camera/front"
+
+
+@pytest.mark.parametrize("fuzzed", [False, True], ids=["quiet", "fuzzed-inputs"])
+def test_policy_actor_in_lockstep_drives_the_follower(tmp_path, fuzzed):
     start = demo_reference(build_scene("peg-in-hole")).pose(0)
     target = start.translation + OFFSET
     ckpt = tmp_path / "policy.pt"
@@ -79,22 +109,32 @@ out = "{tmp_path / "report.json"}"
 wait_for = ["follower", "recorder"]
 restart = "never"
 """)
-    launch_to_end(config, "p1", timeout=120)
+    stop, sent = threading.Event(), [0]
+    fuzzer = threading.Thread(target=fuzz_inputs, args=(port, stop, sent), daemon=True)
+    if fuzzed:
+        fuzzer.start()
+    try:
+        launch_to_end(config, "p1", timeout=120)
+    finally:
+        stop.set()
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["ticks"] == 50 and all(counts[2] == 0 for counts in report["inputs"].values())  # none rejected
+    assert report["ticks"] == 50
+    for received, accepted, rejected, dropped in report["inputs"].values():
+        assert received == accepted + rejected + dropped
+    rejected = sum(counts[2] for counts in report["inputs"].values())
+    assert rejected > 100 if fuzzed else rejected == 0
     rec = read_recording(tmp_path / "runs" / "p1" / "session.mcap", keep_messages=True)
     assert [(e["kind"], e["method"]) for e in rec.episodes] == [("rollout", "act")]
-    cmds = [decode(m.data) for m in rec.topic("test/policy/follower/cmd/pose")]
-    cmds = [c for c in cmds if isinstance(c, PoseCommand)]
-    assert len(cmds) == 50
+    cmds = decoded(rec.topic("test/policy/follower/cmd/pose"), PoseCommand)
+    assert len(cmds) == 50  # the same references, fuzzed or not
     np.testing.assert_allclose(cmds[0].position, start.translation, atol=1e-9)  # tick 0 holds the start
     for c in cmds[1:]:
         np.testing.assert_allclose(c.position, target, atol=1e-6)
         assert np.linalg.norm(pin.log3(pin.exp3(np.array(c.rotvec)).T @ start.rotation)) < 1e-6
-    states = [decode(m.data) for m in rec.topic("test/policy/follower/state")]
-    last = [s for s in states if isinstance(s, FollowerState)][-1]
+    states = [s for s in decoded(rec.topic(STATE), FollowerState) if s.header.tick < FAR_TICK]  # not the fuzzer's
+    last = states[-1]
     assert last.status == "ok"
     # The gate's speed limit and FDCC take the arm the 3.2 cm to the policy's target within the second.
     assert np.linalg.norm(np.array(last.position) - target) < 0.003
-    frames = [m for m in rec.channels.values() if m.topic.endswith("/camera/front")]
-    assert frames and frames[0].count == 50
+    frames = [f for f in decoded(rec.topic(CAMERA), CameraFrame) if f.header.tick < FAR_TICK]
+    assert len(frames) == 50

@@ -273,6 +273,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("runs") / new_session_id("runs")
     tasks = list(TASKS) if args.task == "all" else [args.task]
+    recorded = [p for p in [out / "session.mcap", *(out / t / "session.mcap" for t in tasks)] if p.exists()]
+    if recorded:
+        raise ValueError(f"{recorded[0]} exists: recordings are never overwritten; give hasten demo a new --out")
     for task in tasks:
         task_dir = out / task
         demo_mcap = out / "session.mcap" if len(tasks) == 1 else task_dir / "session.mcap"
