@@ -310,7 +310,8 @@ class SchedulerActor(Actor):
         execution is checkpointed, or its rollout row saved) and only its closing was lost."""
         open_ep = self.journal.open
         if self.journal.resumed:
-            self.log("resumed", next_tick=self.journal.next_tick, next_episode=self.journal.next_episode, open=open_ep)
+            open_fields = vars(open_ep) if open_ep else None
+            self.log("resumed", next_tick=self.journal.next_tick, next_episode=self.journal.next_episode, open=open_fields)
         if open_ep is not None and open_ep.key in self.done_keys:
             self.journal.finish()
         elif open_ep is not None:
@@ -325,7 +326,7 @@ class SchedulerActor(Actor):
             try:
                 return self._play(reference, key)
             except ActorLost as exc:
-                self.log("playback_lost", lost=str(exc), attempt=attempt, episode=self.journal.open)
+                self.log("playback_lost", lost=str(exc), attempt=attempt, episode=vars(self.journal.open))
                 self._recover()
         raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
 
@@ -340,6 +341,8 @@ class SchedulerActor(Actor):
         try:
             self.reset_sim_scene(first.translation, first.rotation, noise_run=reference.noise_run(), tick=ep.first_tick)
         except RpcError as exc:
+            if "no reply" not in str(exc):
+                raise  # the follower refused the reset: running it again would not help
             raise ActorLost(f"follower ({exc})") from None
         self._check_rig(rig_state)
         self.states.accept(len(self.states.take_all()))  # states from before the reset are not this playback's
