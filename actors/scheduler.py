@@ -294,7 +294,7 @@ class SchedulerActor(Actor):
             )
 
         results = compare_methods(execute, demo, config, rig.task, progress=progress)
-        from tools.plots import write_plots
+        from core.plots import write_plots  # matplotlib loads only when a refinement ends
 
         plots = write_plots(results, demo.measured, finals, out)
         save_references(out / "references.npz", {key: it.reference for key, it in finals.items()})

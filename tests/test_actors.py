@@ -21,6 +21,7 @@ from core.messages import FollowerState, Header, LeaderJoints, PoseCommand, deco
 from core.recording import read_recording
 from core.robot import Kinematics
 from core.sim.scenes import build_scene
+from tools.chaos import log_events, wait_for_event
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,20 +76,6 @@ def launch(config: Path, log: Path) -> subprocess.Popen:
     )
 
 
-def events(log: Path) -> list[dict]:
-    return [json.loads(line) for line in log.read_text().splitlines() if line.startswith("{") and line.endswith("}")]
-
-
-def wait_for_event(log: Path, pred, timeout: float) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for e in events(log):
-            if pred(e):
-                return e
-        time.sleep(0.1)
-    raise AssertionError(f"event not seen in {timeout} s; log:\n{log.read_text()[-3000:]}")
-
-
 def test_teleop_demo_is_recorded_with_full_rate_streams(tmp_path):
     config = write_config(tmp_path, "lockstep", free_local_port(), "test/teleop")
     proc = launch(config, tmp_path / "log.jsonl")
@@ -134,14 +121,14 @@ def test_killed_follower_is_restarted_and_the_gap_is_recorded(tmp_path):
         os.kill(first["pid"], signal.SIGKILL)
         wait_for_event(log, lambda e: e.get("event") == "spawned" and e.get("name") == "follower" and e.get("restarts") == 1, 30)
         deadline = time.monotonic() + 60
-        while sum(e.get("actor") == "follower" and e.get("event") == "ready" for e in events(log)) < 2:
+        while sum(e.get("actor") == "follower" and e.get("event") == "ready" for e in log_events(log)) < 2:
             assert time.monotonic() < deadline, "restarted follower never became ready"
             time.sleep(0.1)
         time.sleep(2.0)
     finally:
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=60)
-    ev = events(log)
+    ev = log_events(log)
     assert not [e for e in ev if e.get("event") == "crashed"]
     assert not [e for e in ev if e.get("event") == "exited" and e.get("name") == "recorder"]
     rec = read_recording(tmp_path / "runs" / "s1" / "session.mcap", keep_messages=True)

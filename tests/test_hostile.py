@@ -34,7 +34,7 @@ from core.messages import (
 from core.recording import REJECTED_TOPIC, part_paths, read_recording
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
-from tools.chaos import log_events
+from tools.chaos import log_events, start_launch, wait_for_event
 from tools.fuzz import FAR_TICK, Fuzzer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -323,38 +323,18 @@ source = "pose"
 """
 
 
-def launch(cfg: Path, session: str, log: Path) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", session, "--quiet"],
-        cwd=ROOT,
-        env=ENV,
-        stdout=subprocess.DEVNULL,
-        stderr=open(log, "w"),  # noqa: SIM115 - the child owns it
-    )
-
-
-def wait_event(log: Path, pred, timeout: float = 60.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for e in log_events(log):
-            if pred(e):
-                return e
-        time.sleep(0.05)
-    raise AssertionError(f"event not seen; log:\n{log.read_text()[-3000:]}")
-
-
 def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp_path):
     """Once, a restarted recorder opened its file from scratch: a 74 MB session became 0.22 MB."""
     port, ns = free_local_port(), "test/rec"
     cfg = config(tmp_path, ns, port, "realtime", RECORDER_RIG)
     log = tmp_path / "launch.log"
-    proc = launch(cfg, "s1", log)
+    proc = start_launch(cfg, "s1", log)
     try:
-        first = wait_event(log, lambda e: e.get("event") == "recording")
+        first = wait_for_event(log, lambda e: e.get("event") == "recording")
         time.sleep(3.0)
-        pid = wait_event(log, lambda e: e.get("event") == "spawned" and e.get("name") == "recorder")["pid"]
+        pid = wait_for_event(log, lambda e: e.get("event") == "spawned" and e.get("name") == "recorder")["pid"]
         os.kill(pid, signal.SIGKILL)
-        wait_event(log, lambda e: e.get("event") == "recording" and e.get("part") == 1)
+        wait_for_event(log, lambda e: e.get("event") == "recording" and e.get("part") == 1)
         time.sleep(2.0)
     finally:
         proc.send_signal(signal.SIGINT)

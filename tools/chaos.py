@@ -48,6 +48,26 @@ def log_events(log: Path) -> list[dict]:
     return out
 
 
+def wait_for_event(log: Path, pred, timeout: float = 60.0) -> dict:
+    """The first JSON log line of `log` for which pred(line) holds, waiting up to `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for e in log_events(log):
+            if pred(e):
+                return e
+        time.sleep(0.05)
+    raise AssertionError(f"event not seen in {timeout} s; log:\n{log.read_text()[-3000:]}")
+
+
+def start_launch(config: Path, session: str, log: Path, *extra: str) -> subprocess.Popen:
+    """`hasten launch CONFIG --session SESSION --quiet EXTRA...` as a process, its stderr (the
+    actors' JSON log lines) into `log`."""
+    env = dict(os.environ, MUJOCO_GL="egl")
+    cmd = [sys.executable, "-m", "tools.cli", "launch", str(config), "--session", session, "--quiet", *extra]
+    with open(log, "w") as err:
+        return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+
+
 def _pid(log: Path, actor: str) -> int | None:
     """The pid of the actor's newest process, from the supervisor's log."""
     pids = [e["pid"] for e in log_events(log) if e.get("event") == "spawned" and e.get("name") == actor]
@@ -65,11 +85,8 @@ def launch_with_kills(
     config: Path, session: str, kills: list[tuple[str, float]], *extra: str, log: Path, timeout_s: float = 600
 ) -> RunReport:
     """`hasten launch CONFIG --session SESSION --quiet EXTRA...`, killing (actor, seconds) as told."""
-    env = dict(os.environ, MUJOCO_GL="egl")
-    cmd = [sys.executable, "-m", "tools.cli", "launch", str(config), "--session", session, "--quiet", *extra]
     t0 = time.monotonic()
-    with open(log, "w") as err:
-        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+    proc = start_launch(config, session, log, *extra)
     report = RunReport(returncode=-1, wall_s=0.0, log=log)
     try:
         pending = sorted(kills, key=lambda k: k[1])

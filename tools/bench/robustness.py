@@ -19,8 +19,6 @@ import json
 import os
 import random
 import signal
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -34,11 +32,10 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.messages import FollowerState
 from core.recording import decoded, read_recording
-from tools.chaos import ROOT, ChaosRig, episode_report, final_counts, log_events, random_kills
+from tools.chaos import ChaosRig, episode_report, final_counts, log_events, random_kills, start_launch, wait_for_event
 from tools.dataset import build_dataset
 from tools.fuzz import Fuzzer
 
-ENV = dict(os.environ, MUJOCO_GL="egl")
 TYPES = {
     "leader/joints": "leader_joints",
     "leader/feedback": "leader_feedback",
@@ -120,15 +117,8 @@ def _fuzz_session(messages: int, seed: int, flood_rate_hz: float) -> dict:
             '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
         )
         log = d / "log.jsonl"
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "fuzz", "--quiet"],
-            cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=open(log, "w"),  # noqa: SIM115
-        )  # fmt: skip
-        deadline = time.monotonic() + 120
-        while not any(e.get("actor") == "leader" and e.get("event") == "waiting_for" for e in log_events(log)):
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the rig did not start; {log}")
-            time.sleep(0.1)
+        proc = start_launch(cfg, "fuzz", log)
+        wait_for_event(log, lambda e: e.get("actor") == "leader" and e.get("event") == "waiting_for", timeout=120)
         time.sleep(3.0)
         sender = FuzzSender(port, ns, seed)
         quiet: list[tuple[float, float]] = []
@@ -293,10 +283,7 @@ def bench_recorder_kills_realtime(kills: int) -> dict:
             '[actors.follower]\nkind = "follower"\nsource = "pose"\n'
         )
         log = d / "log.jsonl"
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "rk", "--quiet"],
-            cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL, stderr=open(log, "w"),  # noqa: SIM115
-        )  # fmt: skip
+        proc = start_launch(cfg, "rk", log)
         killed_at = []
         try:
             time.sleep(8.0)
