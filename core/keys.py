@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import lru_cache
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
@@ -58,6 +59,7 @@ class RigKeys:
         """An actor's input accounting (actor_status), about once a second."""
         return f"{self.namespace}/{actor}/status"
 
+    @lru_cache(maxsize=256)  # noqa: B019 - a rig has a handful of keys; RigKeys is frozen and lives as long
     def message_type(self, key: str) -> str | None:
         """The message type a data key of this rig carries; None for a key that is not one."""
         fixed = {

@@ -32,6 +32,7 @@ from core.messages import (
     encode,
 )
 from core.recording import REJECTED_TOPIC, part_paths, read_recording
+from core.safety import SafetyLimits
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
 from tools.chaos import log_events, start_launch, wait_for_event
@@ -180,9 +181,18 @@ def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_p
             time.sleep(0.02)
         time.sleep(1.0)
         last = legit.latest()
+        with legit._lock:
+            states = list(legit.states)
     finally:
         legit.close()
         intruder.close()
+    # The arm stayed in its workspace box and the tracked reference within its speed limit throughout.
+    limits = SafetyLimits()
+    ref = np.array([s.ref_position for s in states])
+    assert np.all(ref >= limits.workspace_min) and np.all(ref <= limits.workspace_max)
+    steps = np.diff(np.array([s.step for s in states]))
+    moved = np.linalg.norm(np.diff(ref, axis=0), axis=1)
+    assert np.all(moved <= limits.max_speed_m_s * 0.002 * np.maximum(steps, 1) + 1e-9)
     inputs = stopped_inputs(follower)
     received, accepted, rejected, dropped = inputs[f"{ns}/follower/cmd/pose"]
     assert flooded[0] > 2000
