@@ -22,8 +22,7 @@ import json
 import os
 import threading
 import time
-from collections import Counter
-from dataclasses import dataclass, field
+from collections import OrderedDict
 from pathlib import Path
 
 import msgpack
@@ -56,7 +55,8 @@ MAX_EXTRA_CHANNELS = 32
 MAX_COUNTED_OTHER_KEYS = 16  # per-key accounting of keys beyond the rig's own; the rest: "<other keys>"
 REJECTED_HEAD_BYTES = 1024
 SYNC_WAIT_S = 10.0
-TALLIES_KEPT = 16
+TICKS_KEPT = 50_000  # per key: minutes of 50 Hz ticks, ~5 MB
+EPISODES_KEPT = 4096  # episode events remembered for @rpc/sync
 
 
 class RecordingExists(StartupRefused):
@@ -67,19 +67,23 @@ def session_path(out_dir: str, session_id: str) -> Path:
     return Path(out_dir) / session_id / "session.mcap"
 
 
-@dataclass
-class EpisodeTally:
-    """What was recorded of one episode: per topic, the messages of its ticks (follower states: the
-    end-of-tick ones), counted as they are written."""
+class TickCounts:
+    """Per key, how many messages were recorded for each recent tick (follower states: the
+    end-of-tick ones). Bounded by insertion, not by tick value: a sender of far-away ticks can age
+    entries out, but cannot crowd out the ticks of an episode just finished."""
 
-    start_tick: int
-    end_tick: int | None = None
-    ended: bool = False
-    aborted: bool = False
-    counts: Counter = field(default_factory=Counter)
+    def __init__(self, keep: int = TICKS_KEPT) -> None:
+        self.keep = keep
+        self.by_key: dict[str, OrderedDict[int, int]] = {}
 
-    def covers(self, tick: int) -> bool:
-        return tick >= self.start_tick and (self.end_tick is None or tick < self.end_tick)
+    def add(self, key: str, tick: int) -> None:
+        d = self.by_key.setdefault(key, OrderedDict())
+        d[tick] = d.get(tick, 0) + 1
+        if len(d) > self.keep:
+            d.popitem(last=False)
+
+    def counts(self, first: int, end: int) -> dict[str, int]:
+        return {key: sum(d.get(t, 0) for t in range(first, end)) for key, d in self.by_key.items()}
 
 
 def open_part(path: Path, launch_id: str) -> tuple[Path, int]:
@@ -136,7 +140,8 @@ class RecorderActor(Actor):
         self.rig_keys = self._rig_keys()
         self.counts: dict[str, Counts] = {}
         self.open_episodes: dict[int, Episode] = {}
-        self.tallies: dict[int, EpisodeTally] = {}
+        self.ticks = TickCounts()  # for @rpc/sync
+        self.episode_events: OrderedDict[int, set[str]] = OrderedDict()  # id -> {"start", "end", "abort"}
         self.written = 0
         self._syncs: list[tuple[int, threading.Event, list]] = []
         self._syncs_lock = threading.Lock()
@@ -205,7 +210,7 @@ class RecorderActor(Actor):
                 raise MessageError(mtype, "key", f"more than {MAX_EXTRA_CHANNELS} keys beyond the rig's own: {key} refused")
         except MessageError as exc:
             counts.rejected += 1
-            self.reject(key, exc)
+            self.log_rejected(key, exc)
             self._quarantine(key, str(exc), sample, size)
             return
         try:
@@ -247,9 +252,7 @@ class RecorderActor(Actor):
         elif isinstance(msg, (PoseCommand, LeaderJoints, CameraFrame)) or (
             isinstance(msg, FollowerState) and ends_tick(msg.step)
         ):
-            for tally in self.tallies.values():
-                if tally.covers(h.tick):
-                    tally.counts[key] += 1
+            self.ticks.add(key, h.tick)
 
     def _quarantine(self, key: str, reason: str, sample: zenoh.Sample, size: int) -> None:
         head = sample.payload.to_bytes()[:REJECTED_HEAD_BYTES] if size <= 4 * 1024 * 1024 else b""
@@ -258,23 +261,17 @@ class RecorderActor(Actor):
         self.writer.add_message(self._channel(REJECTED_TOPIC, "application/msgpack"), log_time=now, data=record, publish_time=now)
 
     def _episode(self, ep: Episode) -> None:
+        self.episode_events.setdefault(ep.episode, set()).add(ep.event)
+        self.episode_events.move_to_end(ep.episode)
+        if len(self.episode_events) > EPISODES_KEPT:
+            self.episode_events.popitem(last=False)
         if ep.event == "start":
             self.open_episodes[ep.episode] = ep
-            self.tallies[ep.episode] = EpisodeTally(start_tick=ep.header.tick)
-            while len(self.tallies) > TALLIES_KEPT:
-                self.tallies.pop(next(iter(self.tallies)))
-            return
-        tally = self.tallies.get(ep.episode)
-        if ep.event == "abort":
-            self.open_episodes.pop(ep.episode, None)
-            if tally is None:  # started before this process: the abort is recorded all the same
-                tally = self.tallies[ep.episode] = EpisodeTally(start_tick=ep.header.tick, end_tick=ep.header.tick)
-            tally.aborted = True
+            while len(self.open_episodes) > EPISODES_KEPT:  # starts that never end (a forger's)
+                self.open_episodes.pop(next(iter(self.open_episodes)))
             return
         start = self.open_episodes.pop(ep.episode, None)
-        if tally is not None:
-            tally.end_tick, tally.ended = ep.header.tick, True
-        if start is not None:
+        if ep.event == "end" and start is not None:
             self.writer.add_metadata(
                 f"episode-{ep.episode}",
                 {
@@ -296,7 +293,7 @@ class RecorderActor(Actor):
         req = decode_sync(payload)
         done, answer = threading.Event(), []
         with self._syncs_lock:
-            self._syncs.append((req.episode, done, answer))
+            self._syncs.append((req, done, answer))
         if not done.wait(SYNC_WAIT_S):
             raise TimeoutError("the recorder did not get to the sync request")
         return answer[0]
@@ -308,15 +305,15 @@ class RecorderActor(Actor):
             return
         self.writer.flush()
         os.fsync(self.stream.fileno())
-        for episode, done, answer in syncs:
-            tally = self.tallies.get(episode)
+        for req, done, answer in syncs:
+            events = self.episode_events.get(req.episode, set())
             answer.append(
                 {
-                    "episode": episode,
-                    "started": tally is not None,
-                    "ended": bool(tally and tally.ended),
-                    "aborted": bool(tally and tally.aborted),
-                    "counts": dict(tally.counts) if tally else {},
+                    "episode": req.episode,
+                    "started": "start" in events,
+                    "ended": "end" in events,
+                    "aborted": "abort" in events,
+                    "counts": self.ticks.counts(req.first_tick, req.end_tick),
                 }
             )
             done.set()

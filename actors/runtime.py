@@ -27,7 +27,7 @@ import zenoh
 from core.config import LaunchConfig, ZenohConfig
 from core.inbox import Counts, Inbox
 from core.keys import RigKeys
-from core.messages import ENCODING, ActorStatus, Header, Message, MessageError, encode, error_reply
+from core.messages import ENCODING, ActorStatus, Header, Message, MessageError, encode, error_reply, ok_reply
 
 STATUS_PERIOD_S = 1.0
 RPC_WAIT_S = 15.0
@@ -183,7 +183,7 @@ class Actor:
         line = {"t": round(time.time(), 6), "actor": self.name, "event": event, **fields}
         print(json.dumps(line, default=str), file=sys.stderr, flush=True)
 
-    def reject(self, key: str, error: Exception | str) -> None:
+    def log_rejected(self, key: str, error: Exception | str) -> None:
         """Log a rejection, at most 5 lines a second (the counting is the inbox's)."""
         now = time.monotonic()
         if now - self._last_reject_log > 0.2:
@@ -209,7 +209,7 @@ class Actor:
         """Subscribe `key` into a counted, validating Inbox (see core/inbox.py). The Zenoh callback
         refuses an oversized payload by its length before copying it, then decodes and validates;
         the actor's loop only ever sees valid messages of `types`."""
-        box = Inbox(key, types, capacity=capacity, keep=keep, on_reject=self.reject, admit=admit)
+        box = Inbox(key, types, capacity=capacity, keep=keep, on_reject=self.log_rejected, admit=admit)
 
         def on_sample(sample: zenoh.Sample) -> None:
             if box.oversized(len(sample.payload)):
@@ -241,13 +241,13 @@ class Actor:
                 try:
                     payload = query.payload.to_bytes() if query.payload is not None else None
                     reply = handler(payload)
-                    query.reply(query.key_expr, msgpack.packb({"ok": True, **reply}, use_bin_type=True))
+                    query.reply(query.key_expr, ok_reply(**reply))
                     with self._counts_lock:
                         counts.accepted += 1
                 except (MessageError, ValueError, TimeoutError) as exc:
                     with self._counts_lock:
                         counts.rejected += 1
-                    self.reject(key, exc)
+                    self.log_rejected(key, exc)
                     query.reply_err(error_reply(str(exc)[:500]))
                 except Exception as exc:  # a bug in a handler must not end the RPC thread
                     with self._counts_lock:

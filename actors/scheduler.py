@@ -197,17 +197,18 @@ class SchedulerActor(Actor):
         )
         self.episode_pub.put(encode(abort))
         if self.recorder is not None:
-            self._sync(ep.episode, lambda r: r["aborted"])
+            self._sync(ep.episode, ep.first_tick, ep.first_tick, lambda r: r["aborted"])
         self.log("episode_aborted", episode=ep.episode)
         self.journal.finish()
 
-    def _sync(self, episode: int, complete) -> dict:
+    def _sync(self, episode: int, first_tick: int, end_tick: int, complete) -> dict:
         """The recorder's account of an episode, asked until `complete(reply)` (it may trail the
         last messages by a moment); raises ActorLost if it never is."""
         reply = {}
         for _ in range(SYNC_TRIES):
             try:
-                reply = self.call(self.recorder, "sync", {"episode": episode}, timeout_s=10.0)
+                request = {"episode": episode, "first_tick": first_tick, "end_tick": end_tick}
+                reply = self.call(self.recorder, "sync", request, timeout_s=10.0)
             except RpcError as exc:
                 raise ActorLost(f"{self.recorder} ({exc})") from None
             if complete(reply):
@@ -394,7 +395,8 @@ class SchedulerActor(Actor):
         outcome = self.sim_outcome()
         if self.recorder is not None and self.lockstep:
             want = self._expected_counts(ep.first_tick, sent)
-            self._sync(ep.episode, lambda r: r["ended"] and all(r["counts"].get(k, 0) >= v for k, v in want.items()))
+            complete = lambda r: r["started"] and r["ended"] and all(r["counts"].get(k, 0) >= v for k, v in want.items())  # noqa: E731
+            self._sync(ep.episode, ep.first_tick, end_tick, complete)
         self._check_rig(rig_state)
         return Execution(PoseTrajectory(meas_p, meas_r, reference.rate_hz), forces, peak, stop_at is not None, stop_at, outcome)
 

@@ -18,7 +18,7 @@ no decoding. The RPC requests (`reset`, `reset_scene`, `outcome`, `sync`) are de
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import msgpack
@@ -314,34 +314,8 @@ def _status_inputs(mtype: str, value: Any) -> dict[str, list[int]]:
     return out
 
 
-def is_end_of_tick(payload: bytes) -> bool:
-    """Whether a follower_state payload is the last control step of its tick: a cheap peek for
-    receive threads that want one state per tick. Undecodable payloads pass, for decode() to reject."""
-    try:
-        return msgpack.unpackb(payload).get("step", 0) % STEPS_PER_TICK == STEPS_PER_TICK - 1
-    except Exception:
-        return True
-
-
 def ends_tick(step: int) -> bool:
     return step % STEPS_PER_TICK == STEPS_PER_TICK - 1
-
-
-def decode_as(payload: bytes, cls: type) -> Any:
-    """Decode and also require a given message type."""
-    msg = decode(payload)
-    if not isinstance(msg, cls):
-        raise MessageError(cls.TYPE, "type", f"expected {cls.TYPE}, got {msg.TYPE}")
-    return msg
-
-
-def to_plain(msg: Message) -> dict:
-    """A JSON-friendly dict of a decoded message (bytes summarised), for inspection tools."""
-    body = asdict(msg)
-    for k, v in body.items():
-        if isinstance(v, bytes):
-            body[k] = f"<{len(v)} bytes>"
-    return body
 
 
 # --- RPC requests (queries on `<ns>/<actor>/@rpc/<verb>`) --------------------------------------------
@@ -361,9 +335,12 @@ class ResetSceneRequest:
 
 @dataclass(frozen=True)
 class SyncRequest:
-    """Recorder: report (after flushing to disk) what it recorded of episode `episode`."""
+    """Recorder: report (after flushing to disk) what it recorded of episode `episode`: its start,
+    end or abort, and per key the messages of ticks first_tick .. end_tick - 1."""
 
     episode: int
+    first_tick: int = 0
+    end_tick: int = 0
 
 
 def _request_map(verb: str, payload: bytes | None, allowed: set[str]) -> dict:
@@ -403,10 +380,12 @@ def decode_reset_scene(payload: bytes | None) -> ResetSceneRequest:
 
 
 def decode_sync(payload: bytes | None) -> SyncRequest:
-    raw = _request_map("sync", payload, {"episode"})
+    raw = _request_map("sync", payload, {"episode", "first_tick", "end_tick"})
     if "episode" not in raw:
         raise MessageError("sync", "episode", "missing")
-    return SyncRequest(episode=_int("sync", "episode", raw["episode"]))
+    first = _int("sync", "first_tick", raw.get("first_tick", 0))
+    end = _int("sync", "end_tick", raw.get("end_tick", first), first, first + 1_000_000)
+    return SyncRequest(episode=_int("sync", "episode", raw["episode"]), first_tick=first, end_tick=end)
 
 
 def ok_reply(**fields: Any) -> bytes:
