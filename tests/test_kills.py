@@ -136,14 +136,15 @@ def test_a_refinement_under_fuzz_on_every_key_gives_the_same_results(rig, baseli
     holder = {}
     runner = threading.Thread(target=lambda: holder.update(run=run(rig, config, "fuzz")))
     runner.start()
-    # Hostile traffic from the first playback to the last (then the rig stops, and the counts of
-    # every receiver must cover the same messages).
+    # Hostile traffic from the first playback until the last one starts: the fuzzer has stopped and
+    # everything it sent has arrived before the rig stops (stopping with the last playback raced the
+    # follower's shutdown, which then missed messages the recorder still counted).
     deadline = time.monotonic() + 300
     while not any(e.get("event") == "iteration" for e in (log_events(log) if log.exists() else [])):
         assert time.monotonic() < deadline
         time.sleep(0.05)
     fuzzer.start()
-    while sum(e.get("event") == "iteration" for e in log_events(log)) < executions and runner.is_alive():
+    while sum(e.get("event") == "iteration" for e in log_events(log)) < executions - 1 and runner.is_alive():
         time.sleep(0.05)
     stop.set()
     fuzzer.join(timeout=30)
