@@ -1,15 +1,19 @@
-"""The follower actor: FDCC at 500 Hz on an arm, state every tick, camera frames, safety.
+"""The follower actor: the control tick of core/follower.py on an arm, over Zenoh.
 
 Clock modes (DESIGN.md §3):
-- realtime: its own 500 Hz loop on the wall clock; each step takes the commands validated since the
-  last one (in order, each through the gate); a stale stream (> watchdog) makes it hold.
-- lockstep (sim only): for the command of tick k it simulates 10 control steps of 2 ms and publishes
-  their states (tick k, steps 10k..10k+9, t_ns = step x 2 ms); the producer sends tick k+1 after the
-  last. Only a valid command for the expected tick (the one after the last stepped, or the `tick` a
-  scene reset named) advances the simulation: anything else is rejected and changes nothing.
+- realtime: its own 500 Hz loop on the wall clock (core/timing.CycleTimer); each step takes the
+  commands validated since the last one (in order, each through the gate); a stale stream
+  (> watchdog) makes it hold. States go to a bounded writer thread: a slow subscriber (a stopped
+  recorder) costs dropped states (counted; a gap in `seq`), never a late control step. Camera
+  frames of the simulated scene are rendered on their own thread from a snapshot.
+- lockstep (sim only): for the command of tick k it runs `FollowerController.run_tick` (10 control
+  steps of 2 ms, t_ns = step x 2 ms) and publishes the tick's states as one follower_steps message,
+  lossless; the producer sends tick k+1 after it. Only a valid command for the expected tick (the
+  one after the last stepped, or the `tick` a scene reset named) advances the simulation: anything
+  else is rejected and changes nothing.
 
-Commands are decoded and validated off the control thread (core/inbox.py); the RPCs that change the
-controller (`reset`, `reset_scene`) are run by the control loop between steps, their caller waiting.
+Commands are decoded and validated off the control thread (core/inbox.py); every RPC (`reset`,
+`reset_scene`, `outcome`) is run by the control loop between steps, its caller waiting.
 """
 
 from __future__ import annotations
@@ -27,9 +31,9 @@ from actors.runtime import Actor
 from core.config import FollowerParams
 from core.follower import FollowerController
 from core.messages import (
-    STEPS_PER_TICK,
     CameraFrame,
     FollowerState,
+    FollowerSteps,
     Header,
     LeaderJoints,
     PoseCommand,
@@ -40,15 +44,61 @@ from core.messages import (
 from core.robot import HOME_Q, Kinematics
 from core.safety import StreamOrder
 from core.sim.demos import tool_down_rotation
-from core.sim.env import CONTROL_DT, FtNoise, SimArm
+from core.sim.env import FtNoise, SimArm
 from core.sim.scenes import build_scene
+from core.timing import CycleTimer, first_step, step_t_ns
 
 START_HEIGHT_M = 0.06  # the arm starts above the task centre, tool down
 REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
 # Realtime: within a live stream a command's tick is 1..25 ticks (up to 0.5 s) after the last
 # accepted one. A tick further ahead is not this stream (a second producer, a forgery): refused.
 MAX_TICK_ADVANCE = 25
-IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
+STATE_QUEUE = 250  # realtime: 0.5 s of states may wait for a slow subscriber before any is dropped
+
+
+class CameraThread:
+    """Realtime sim: renders the scene camera off the control thread. The control loop hands it a
+    snapshot of the simulation state; one that arrives while a frame is still being rendered is
+    skipped (counted): a frame takes ~16 ms here, eight control periods."""
+
+    def __init__(self, arm: SimArm, params: FollowerParams, publish: Callable[[np.ndarray, Header], None]) -> None:
+        self.arm, self.params, self.publish = arm, params, publish
+        self.skipped = 0
+        self._snap = arm.snapshot()
+        self._pending: Header | None = None
+        self._ready = threading.Condition()
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="camera", daemon=True)
+        self._thread.start()
+
+    def request(self, header: Header) -> None:
+        with self._ready:
+            if self._pending is not None:
+                self.skipped += 1
+                return
+            self.arm.snapshot(self._snap)
+            self._pending = header
+            self._ready.notify()
+
+    def _run(self) -> None:
+        p = self.params
+        while True:
+            with self._ready:
+                while self._pending is None and not self._stop:
+                    self._ready.wait()
+                if self._stop:
+                    return
+                header = self._pending
+            img = self.arm.render(p.camera, size=(p.camera_width, p.camera_height), data=self._snap)
+            with self._ready:
+                self._pending = None
+            self.publish(img, header)
+
+    def close(self) -> None:
+        with self._ready:
+            self._stop = True
+            self._ready.notify()
+        self._thread.join(2.0)
 
 
 class FollowerActor(Actor):
@@ -74,8 +124,9 @@ class FollowerActor(Actor):
         self.params = params
         self.arm = arm
         self.lockstep = rig.clock == "lockstep"
-        self.controller = FollowerController(arm, tcp, params.safety, self._now(0), rate_hz=params.rate_hz)
-        self.step_index = 0
+        self.controller = FollowerController(
+            arm, tcp, params.safety, 0.0 if self.lockstep else time.monotonic(), rate_hz=params.rate_hz
+        )
         self.ref_tick = 0
         # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0).
         self.expected_tick: int | None = 0 if self.lockstep else None
@@ -85,13 +136,19 @@ class FollowerActor(Actor):
         self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
         self.command_type = LeaderJoints if params.source == "leader" else PoseCommand
         self.commands = self.inbox(self.source_key, self.command_type, capacity=64, admit=self._tick_problem)
-        self.state_pub = self.publisher(self.keys.follower_state, recorded=True)
+        if self.lockstep:
+            self.state_pub = self.publisher(self.keys.follower_state, recorded=True)  # lossless, in step
+        else:
+            self.state_writer = self.writer(self.keys.follower_state, capacity=STATE_QUEUE)
         self.camera_pub = self.publisher(self.keys.follower_camera(params.camera), realtime=False)
+        self.camera_every = int(round(params.rate_hz / params.camera_rate_hz)) if params.camera_rate_hz > 0 else 0
+        self.camera = None
+        if self.camera_every and self._sim is not None and not self.lockstep:
+            self.camera = CameraThread(self._sim, params, self._publish_frame)
         self._requests: queue.Queue = queue.Queue()
         self.serve("reset", self._rpc_reset)
         self.serve("reset_scene", self._rpc_reset_scene)
         self.serve("outcome", self._rpc_outcome)
-        self.camera_every = int(round(params.rate_hz / params.camera_rate_hz)) if params.camera_rate_hz > 0 else 0
         self.announce()
         self.log("ready", source=self.source_key, clock=rig.clock, backend=params.backend)
         try:
@@ -100,23 +157,20 @@ class FollowerActor(Actor):
             else:
                 self._run_realtime()
         finally:
+            if self.camera is not None:
+                self.camera.close()
             if hasattr(arm, "close"):
                 arm.close()
         return 0
 
     # --- time -------------------------------------------------------------------------------------
-    def _now(self, step: int) -> float:
+    def _now(self) -> float:
         """Controller time in seconds: simulated in lockstep, monotonic wall clock in realtime."""
-        if self.config.rig.clock == "lockstep":
-            return step * CONTROL_DT
+        if self.lockstep:
+            return self.controller.step_index * self.controller.dt
         return time.monotonic()
 
-    def _t_ns(self) -> int:
-        if self.lockstep:
-            return self.step_index * 2_000_000
-        return time.time_ns()
-
-    # --- RPCs (served on the RPC thread; what changes the controller runs on the control thread) ---
+    # --- RPCs (served on the RPC thread; run by the control thread between steps) ----------------
     def _on_control_thread(self, fn: Callable[[], Any]) -> Any:
         done, result = threading.Event(), []
         self._requests.put((fn, done, result))
@@ -146,7 +200,7 @@ class FollowerActor(Actor):
         return {}
 
     def _reset_stop(self) -> None:
-        self.controller.reset_stop(self._now(self.step_index))
+        self.controller.reset_stop(self._now())
         self.order.reset()
         self.log("reset")
 
@@ -156,45 +210,24 @@ class FollowerActor(Actor):
         if self._sim is None:
             raise ValueError("reset_scene exists only for the sim backend")
         req = decode_reset_scene(payload)
-        position = np.array(req.position)
-        limits = self.params.safety
-        if np.any(position < limits.workspace_min) or np.any(position > limits.workspace_max):
-            raise ValueError(
-                f"reset_scene: position {np.round(position, 4).tolist()} is outside the workspace box "
-                f"{list(limits.workspace_min)}..{list(limits.workspace_max)}"
-            )
-        pose = pin.SE3(pin.exp3(np.array(req.rotvec)), position)
+        pose = pin.SE3(pin.exp3(np.array(req.rotvec)), np.array(req.position))
         self._on_control_thread(lambda: self._reset_scene(pose, req.noise_run, req.tick))
         return {}
 
     def _reset_scene(self, pose: pin.SE3, noise_run: int, tick: int | None) -> None:
-        c = self.controller
-        if c.gate.stopped:
-            raise ValueError("reset_scene: a protective stop is active; clear it first with @rpc/reset")
-        # From a fixed seed, not the current joints: the same request gives the same arm whatever
-        # the follower did before (or whether it was restarted).
-        q = c.kin.ik(pose, HOME_Q)
-        reached = c.kin.fk(q)
-        if np.linalg.norm(reached.translation - pose.translation) > IK_TOLERANCE_M:
-            raise ValueError(f"reset_scene: the arm cannot reach {np.round(pose.translation, 4).tolist()}")
-        self._sim.reset(q, noise_run=noise_run)
-        c.filter.reset()
-        c.fdcc.reset(self._sim.q())
-        c.q = self._sim.q()
-        c.pose = c.kin.fk(c.q)
-        c.gate.reset(c.pose.translation, c.pose.rotation, self._now(self.step_index))
+        now = first_step(tick) * self.controller.dt if self.lockstep and tick is not None else self._now()
+        self.controller.reset_scene(pose, noise_run, now)
         if self.lockstep:
             self.expected_tick = tick
         self.order.reset()
         self.log("scene_reset", position=np.round(pose.translation, 4).tolist(), tick=tick)
 
     def _rpc_outcome(self, payload: bytes | None) -> dict:
-        """Sim only: the task's result now (erased fraction, or insertion depth). A read; in lockstep
-        the control loop is idle between references."""
+        """Sim only: the task's result now (erased fraction, or insertion depth)."""
         decode_empty_request("outcome", payload)
         if self._sim is None:
             raise ValueError("outcome exists only for the sim backend")
-        return self._sim.outcome()
+        return self._on_control_thread(self._sim.outcome)
 
     # --- commands ---------------------------------------------------------------------------------
     def _tick_problem(self, msg: LeaderJoints | PoseCommand) -> str | None:
@@ -209,44 +242,58 @@ class FollowerActor(Actor):
             return None
         return self.order.problem(tick, live=not self.controller.gate.stale)
 
-    def _offer(self, msg: LeaderJoints | PoseCommand, now_s: float) -> str | None:
-        """The gate's verdict on a valid command: None (accepted) or why it is refused."""
+    def _reference(self, msg: LeaderJoints | PoseCommand) -> tuple[np.ndarray, np.ndarray]:
+        """A valid command as a TCP pose (leader joints through the shared kinematics)."""
         if isinstance(msg, LeaderJoints):
-            return self.controller.offer_joints(np.array(msg.q), now_s)
-        return self.controller.offer(np.array(msg.position), pin.exp3(np.array(msg.rotvec)), now_s)
+            pose = self.controller.kin.fk(np.array(msg.q))
+            return pose.translation, pose.rotation
+        return np.array(msg.position), pin.exp3(np.array(msg.rotvec))
 
-    # --- one control step -------------------------------------------------------------------------
-    def _control_step(self, watchdog: bool) -> None:
+    # --- states -----------------------------------------------------------------------------------
+    def _state(self) -> FollowerState:
+        s = self.controller.state()
+        return FollowerState(
+            step=s.step,
+            q=s.q.tolist(),
+            position=s.position.tolist(),
+            rotvec=s.rotvec.tolist(),
+            wrench=s.wrench.tolist(),
+            ref_position=s.ref_position.tolist(),
+            ref_rotvec=s.ref_rotvec.tolist(),
+            status=s.status,
+            rejected=self.commands.counts.rejected,
+            header=Header(seq=self.seq, t_ns=self._t_ns(s.step), tick=self.ref_tick),
+        )
+
+    def _t_ns(self, step: int) -> int:
+        return step_t_ns(step) if self.lockstep else time.time_ns()
+
+    def _after_step(self) -> None:
         c = self.controller
-        c.step(self._now(self.step_index), watchdog=watchdog)
         if c.just_stopped:
             self.log("protective_stop", force_n=float(np.linalg.norm(c.wrench_base[:3])))
-        pose = c.pose
-        header = Header(seq=self.seq, t_ns=self._t_ns(), tick=self.ref_tick)
-        state = FollowerState(
-            step=self.step_index,
-            q=c.q.tolist(),
-            position=pose.translation.tolist(),
-            rotvec=pin.log3(pose.rotation).tolist(),
-            wrench=c.wrench_base.tolist(),
-            ref_position=c.gate.target_p.tolist(),
-            ref_rotvec=pin.log3(c.gate.target_r).tolist(),
-            status=c.status,
-            rejected=self.commands.counts.rejected,
-            header=header,
-        )
-        self.state_pub.put(encode(state))
-        self.seq += 1
+        step = c.step_index - 1
         # The frame of the tick's last step: it shows the scene the tick's end-of-tick state describes.
-        if self.camera_every and self._sim is not None and (self.step_index + 1) % self.camera_every == 0:
-            img = self._sim.render(self.params.camera, size=(self.params.camera_width, self.params.camera_height))
-            frame = CameraFrame(width=img.shape[1], height=img.shape[0], rgb=img.tobytes(), header=header)
-            frame.header = Header(seq=self.cam_seq, t_ns=header.t_ns, tick=header.tick)
-            self.camera_pub.put(encode(frame))
+        if self.camera_every and self._sim is not None and (step + 1) % self.camera_every == 0:
+            header = Header(seq=self.cam_seq, t_ns=self._t_ns(step), tick=self.ref_tick)
             self.cam_seq += 1
-        self.step_index += 1
+            if self.camera is not None:
+                self.camera.request(header)
+            else:
+                p = self.params
+                self._publish_frame(self._sim.render(p.camera, size=(p.camera_width, p.camera_height)), header)
 
+    def _publish_frame(self, img: np.ndarray, header: Header) -> None:
+        self.camera_pub.put(encode(CameraFrame(width=img.shape[1], height=img.shape[0], rgb=img.tobytes(), header=header)))
+
+    # --- the loops --------------------------------------------------------------------------------
     def _run_lockstep(self) -> None:
+        block: list[FollowerState] = []
+
+        def on_step() -> None:
+            block.append(self._state())
+            self._after_step()
+
         while not self.stopping.is_set():
             self._serve_requests()
             msg = self.commands.get(timeout=0.1)
@@ -257,41 +304,52 @@ class FollowerActor(Actor):
             if problem is not None:
                 self.commands.reject(problem)
                 continue
-            # The simulated time is the producer's: steps 10k..10k+9 for tick k, whatever this
-            # process did before, so a restarted follower continues the same clock.
-            self.step_index = tick * STEPS_PER_TICK
-            reason = self._offer(msg, self._now(self.step_index))
+            position, rotation = self._reference(msg)
+            self.ref_tick, self.expected_tick = tick, tick + 1
+            block.clear()
+            reason = self.controller.run_tick(tick, position, rotation, on_step=on_step)
             if reason is None:
                 self.commands.accept()
             else:
                 self.commands.reject(reason)  # the producer's tick still passes, holding the last target
-            self.ref_tick, self.expected_tick = tick, tick + 1
-            for _ in range(STEPS_PER_TICK):
-                self._control_step(watchdog=False)
+            self.state_pub.put(encode(self._block(block)))
+            self.seq += 1
+
+    def _block(self, states: list[FollowerState]) -> FollowerSteps:
+        first = states[0]
+        return FollowerSteps(
+            first_step=first.step,
+            q=[s.q for s in states],
+            position=[s.position for s in states],
+            rotvec=[s.rotvec for s in states],
+            wrench=[s.wrench for s in states],
+            ref_position=[s.ref_position for s in states],
+            ref_rotvec=[s.ref_rotvec for s in states],
+            status=[s.status for s in states],
+            rejected=self.commands.counts.rejected,
+            header=Header(seq=self.seq, t_ns=first.header.t_ns, tick=first.header.tick),
+        )
 
     def _run_realtime(self) -> None:
-        period = 1.0 / self.params.rate_hz
-        next_t = time.perf_counter()
-        late = 0
+        c = self.controller
+        timer = CycleTimer(self.params.rate_hz)
         while not self.stopping.is_set():
             self._serve_requests()
-            now = self._now(self.step_index)
+            now = self._now()
             for msg in self.commands.take_all():
                 # Within a live stream ticks go forward by a little; a stale stream (or a reset)
                 # ends it and the next command starts a new one, whatever its tick.
-                reason = self._tick_problem(msg) or self._offer(msg, now)
+                reason = self._tick_problem(msg) or c.offer(*self._reference(msg), now)
                 if reason is None:
                     self.commands.accept()
                     self.ref_tick = msg.header.tick
                     self.order.accept(msg.header.tick)
                 else:
                     self.commands.reject(reason)
-            self._control_step(watchdog=True)
-            next_t += period
-            delay = next_t - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -period:  # more than a whole period behind: do not try to catch up
-                late += 1
-                next_t = time.perf_counter()
-        self.log("loop_done", steps=self.step_index, late_resyncs=late)
+            c.step(now, watchdog=True)
+            self.state_writer.put(self._state())
+            self.seq += 1
+            self._after_step()
+            timer.wait()
+        skipped = self.camera.skipped if self.camera is not None else 0
+        self.log("loop_done", steps=c.step_index, late_resyncs=timer.resyncs, camera_skipped=skipped)

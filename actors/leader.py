@@ -23,19 +23,20 @@ from actors.runtime import Actor
 from core.config import LeaderParams
 from core.inbox import Inbox
 from core.messages import (
-    STEPS_PER_TICK,
     Episode,
     FollowerState,
+    FollowerSteps,
     Header,
     LeaderFeedback,
     LeaderJoints,
     encode,
-    ends_tick,
+    end_of_tick_state,
 )
 from core.robot import HOME_Q, Kinematics
 from core.safety import FeedbackGuard, StreamOrder
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
+from core.timing import STEPS_PER_TICK, CycleTimer, tick_t_ns
 
 LOCKSTEP_WAIT_S = 10.0
 PREROLL_MAX_TICKS = 500  # 10 s to bring the follower to the demonstration's start
@@ -65,17 +66,18 @@ class LeaderActor(Actor):
         demo = demo_reference(scene)
         self.log("waiting_for", actors=list(params.wait_for))
         self.wait_alive(params.wait_for, params.start_timeout_s)
-        # Lockstep: only the last state of each tick matters here; realtime: every state (newest wins).
-        keep = (lambda m: ends_tick(m.step)) if lockstep else None
+        # Lockstep: one block per tick, its last state is what matters; realtime: every state (newest wins).
+        keep = (lambda m: end_of_tick_state(m) is not None) if lockstep else None
         self._follow_states(params, lockstep)
-        states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 16, keep=keep, admit=self._state_problem)
+        types = (FollowerSteps, FollowerState) if lockstep else FollowerState
+        states = self.inbox(self.keys.follower_state, types, capacity=1 << 16, keep=keep, admit=self._state_problem)
         joints_pub = self.publisher(self.keys.leader_joints, realtime=not lockstep)
         feedback_pub = self.publisher(self.keys.leader_feedback, realtime=not lockstep)
         episode_pub = self.publisher(self.keys.episodes, realtime=False)
         time.sleep(0.3)  # let the subscriptions of the other actors reach this session's routes
 
         def t_ns(tick: int) -> int:
-            return tick * 20_000_000 if lockstep else time.time_ns()
+            return tick_t_ns(tick) if lockstep else time.time_ns()
 
         q = kin.ik(demo.pose(0), HOME_Q)
         start_pos = demo.pose(0).translation
@@ -83,7 +85,7 @@ class LeaderActor(Actor):
         wrench = np.zeros(6)
         last_step = -1
         self._last_position = None
-        period = 1.0 / params.rate_hz
+        timer = CycleTimer(params.rate_hz)
         start = time.perf_counter()
         tick = 0
 
@@ -92,9 +94,8 @@ class LeaderActor(Actor):
             if lockstep and tick > 0:
                 last_step, wrench = self._wait_state(states, STEPS_PER_TICK * tick - 1, last_step, wrench)
             else:
-                delay = start + tick * period - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
+                if tick > 0:
+                    timer.wait()
                 last_step, wrench = self._latest_state(states, last_step, wrench)
                 if not lockstep:
                     wrench = self.guard.wrench(time.monotonic())
@@ -129,7 +130,8 @@ class LeaderActor(Actor):
             header = Header(seq=tick, t_ns=t_ns(tick), tick=tick)
             joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=header)))
             tau = self.guard.clip(feedback_torque(kin, q, wrench, params.force_feedback_gain))
-            feedback_pub.put(encode(LeaderFeedback(torque=tau.tolist(), wrench=wrench.tolist(), header=header)))
+            fb_header = Header(seq=k, t_ns=header.t_ns, tick=tick)  # its own stream: seq from 0
+            feedback_pub.put(encode(LeaderFeedback(torque=tau.tolist(), wrench=wrench.tolist(), header=fb_header)))
             tick += 1
         if lockstep:
             self._wait_state(states, STEPS_PER_TICK * tick - 1, last_step, wrench)
@@ -156,8 +158,7 @@ class LeaderActor(Actor):
             states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 12, admit=self._state_problem)
             joints_pub = self.publisher(self.keys.leader_joints)
             feedback_pub = self.publisher(self.keys.leader_feedback)
-            period = 1.0 / params.rate_hz
-            start = time.perf_counter()
+            timer = CycleTimer(params.rate_hz)
             k = 0
             last_step, wrench = -1, np.zeros(6)
             while not self.stopping.is_set():
@@ -170,9 +171,7 @@ class LeaderActor(Actor):
                 joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=header)))
                 feedback_pub.put(encode(LeaderFeedback(torque=feedback.tolist(), wrench=wrench.tolist(), header=header)))
                 k += 1
-                delay = start + k * period - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
+                timer.wait()
         finally:
             arm.close()
         return 0
@@ -220,6 +219,8 @@ class LeaderActor(Actor):
             msg = states.get(timeout=0.1)
             if msg is None:
                 continue
+            if isinstance(msg, FollowerSteps):
+                msg = msg.state(-1)
             if msg.step != step:
                 states.accept()  # valid, but not the step awaited: an older one, or not the follower's
                 continue

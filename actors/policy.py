@@ -24,9 +24,10 @@ import pinocchio as pin
 from actors.runtime import Actor
 from core.act.policy import Observation, Policy, PolicyRunner
 from core.config import PolicyParams
-from core.messages import CameraFrame, Episode, FollowerState, Header, PoseCommand, encode, ends_tick
+from core.messages import CameraFrame, Episode, FollowerState, FollowerSteps, Header, PoseCommand, encode, end_of_tick_state
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
+from core.timing import REFERENCE_RATE_HZ, CycleTimer, tick_t_ns
 
 TICK_TIMEOUT_S = 10.0
 
@@ -44,7 +45,12 @@ class PolicyActor(Actor):
         ticks = int(params.duration_s * 50) if params.duration_s > 0 else (policy.episode_ticks or 100) + 10
         self.lockstep = rig.clock == "lockstep"
         self.wait_alive(params.wait_for, params.start_timeout_s)
-        self.states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 12, keep=lambda s: ends_tick(s.step))
+        self.states = self.inbox(
+            self.keys.follower_state,
+            (FollowerState, FollowerSteps),
+            capacity=1 << 12,
+            keep=lambda m: end_of_tick_state(m) is not None,
+        )
         self.frames = self.inbox(self.keys.follower_camera(params.camera), CameraFrame, capacity=256)
         self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
         self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
@@ -95,8 +101,8 @@ class PolicyActor(Actor):
                 inbox.accept()
                 if self.lockstep and msg.header.tick >= self.tick:
                     continue
-                if isinstance(msg, FollowerState):
-                    self.latest_state = msg
+                if isinstance(msg, (FollowerState, FollowerSteps)):
+                    self.latest_state = end_of_tick_state(msg)
                 else:
                     self.latest_frame = msg
 
@@ -123,7 +129,7 @@ class PolicyActor(Actor):
 
     # --- loops -------------------------------------------------------------------------------------
     def _t_ns(self) -> int:
-        return self.tick * 20_000_000 if self.lockstep else time.time_ns()
+        return tick_t_ns(self.tick) if self.lockstep else time.time_ns()
 
     def _publish(self, position: np.ndarray, rotation: np.ndarray) -> None:
         cmd = PoseCommand(
@@ -153,8 +159,7 @@ class PolicyActor(Actor):
     def _run_realtime(self, ticks: int) -> int:
         self.tick = 0
         self.runner.reset()
-        period = 1.0 / 50.0
-        next_t = time.perf_counter()
+        timer = CycleTimer(REFERENCE_RATE_HZ)
         while self.tick < ticks and not self.stopping.is_set():
             self._drain()
             s, f = self.latest_state, self.latest_frame
@@ -162,6 +167,5 @@ class PolicyActor(Actor):
             fresh = s is not None and f is not None and time.time_ns() - min(s.header.t_ns, f.header.t_ns) < max_age_ns
             if fresh and s.status != "protective_stop":
                 self._publish(*self.runner.step(self._observation()))
-            next_t += period
-            time.sleep(max(0.0, next_t - time.perf_counter()))
+            timer.wait()
         return self.tick

@@ -33,19 +33,20 @@ from actors.runtime import Actor, StartupRefused
 from core.config import RecorderParams
 from core.inbox import Counts
 from core.messages import (
-    MESSAGE_TYPES,
+    KEY_CARRIES,
     CameraFrame,
     Episode,
     FollowerState,
+    FollowerSteps,
     LeaderJoints,
     MessageError,
     PoseCommand,
     decode,
     decode_sync,
-    ends_tick,
     max_payload_bytes,
 )
 from core.recording import REJECTED_TOPIC, next_part_path, part_paths, session_metadata
+from core.timing import ends_tick
 
 LIBRARY = "hasten-recorder/0.2"
 MAX_KEY_LENGTH = 256
@@ -200,7 +201,7 @@ class RecorderActor(Actor):
                 raise MessageError(mtype, "payload", f"{size} bytes exceed the limit of {max_payload_bytes(mtype)}")
             data = sample.payload.to_bytes()
             msg = decode(data)
-            if not isinstance(msg, MESSAGE_TYPES[mtype]):
+            if not isinstance(msg, KEY_CARRIES[mtype]):
                 raise MessageError(msg.TYPE, "type", f"{key} carries {mtype}, not {msg.TYPE}")
             if (
                 key not in self.channels
@@ -249,7 +250,7 @@ class RecorderActor(Actor):
         self.written += 1
         if isinstance(msg, Episode):
             self._episode(msg)
-        elif isinstance(msg, (PoseCommand, LeaderJoints, CameraFrame)) or (
+        elif isinstance(msg, (PoseCommand, LeaderJoints, CameraFrame, FollowerSteps)) or (
             isinstance(msg, FollowerState) and ends_tick(msg.step)
         ):
             self.ticks.add(key, h.tick)

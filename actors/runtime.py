@@ -9,6 +9,7 @@ request decoded by core/messages and counted. The counts go out as an `actor_sta
 
 from __future__ import annotations
 
+import collections
 import json
 import queue
 import signal
@@ -89,6 +90,63 @@ class RpcError(RuntimeError):
     """An RPC that failed: no reply, or the actor replied with an error (the message names it)."""
 
 
+class BoundedWriter:
+    """Publishes messages on its own thread from a bounded queue, so a slow subscriber (the
+    recorder, a viewer: the stream never drops, so Zenoh blocks the publisher) stalls this thread
+    and never the caller's control loop. A message that finds the queue full is dropped and
+    counted; the subscriber sees a gap in `seq`."""
+
+    def __init__(self, publisher: zenoh.Publisher, capacity: int, name: str) -> None:
+        self.publisher = publisher
+        self.capacity = capacity
+        self.name = name
+        self.sent = 0
+        self.dropped = 0
+        self._queue: collections.deque = collections.deque()
+        self._ready = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"writer:{name}", daemon=True)
+        self._thread.start()
+
+    def put(self, msg: Message) -> bool:
+        """Queue `msg` (encoded on the writer thread); False if the queue was full (dropped)."""
+        with self._ready:
+            if len(self._queue) >= self.capacity:
+                self.dropped += 1
+                return False
+            self._queue.append(msg)
+            self._ready.notify()
+        return True
+
+    def _run(self) -> None:
+        while True:
+            with self._ready:
+                while not self._queue and not self._closed:
+                    self._ready.wait()
+                if not self._queue:
+                    return
+                msg = self._queue.popleft()
+            try:
+                self.publisher.put(encode(msg))
+                self.sent += 1
+            except Exception:  # the session is closing
+                return
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Send what is queued (for up to `timeout_s`), then stop; the rest counts as dropped."""
+        with self._ready:
+            self._closed = True
+            self._ready.notify()
+        self._thread.join(timeout_s)
+        with self._ready:
+            self.dropped += len(self._queue)
+            self._queue.clear()
+
+    def counts(self) -> list[int]:
+        """[sent, dropped]"""
+        return [self.sent, self.dropped]
+
+
 class Actor:
     """Base class: `run()` is the actor's loop; it should return when `self.stopping` is set.
 
@@ -114,6 +172,7 @@ class Actor:
         self._token = None
         self._rpc_queue: queue.Queue = queue.Queue()
         self._status_seq = 0
+        self.writers: dict[str, BoundedWriter] = {}
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -140,6 +199,8 @@ class Actor:
     def close(self) -> None:
         for inbox in self.inboxes.values():
             inbox.close()
+        for writer in self.writers.values():
+            writer.close()
         final = self.input_counts()
         if self.session is not None:
             try:
@@ -152,7 +213,7 @@ class Actor:
         if self.session is not None:
             self.session.close()
             self.session = None
-        self.log("stopped", inputs=final)
+        self.log("stopped", inputs=final, **({"outputs": self.output_counts()} if self.writers else {}))
 
     def main(self) -> int:
         """Start, run, close; the process exit code."""
@@ -196,6 +257,15 @@ class Actor:
         else:
             qos = REALTIME_QOS if realtime else dict(congestion_control=zenoh.CongestionControl.BLOCK)
         return self.session.declare_publisher(key, encoding=zenoh.Encoding(ENCODING), **qos)
+
+    def writer(self, key: str, capacity: int = 1024, recorded: bool = True) -> BoundedWriter:
+        """A publisher on `key` fed through a BoundedWriter (see there); its counts go in actor_status."""
+        w = self.writers[key] = BoundedWriter(self.publisher(key, recorded=recorded), capacity, key)
+        return w
+
+    def output_counts(self) -> dict[str, list[int]]:
+        """[sent, dropped] per key published through a BoundedWriter."""
+        return {key: w.counts() for key, w in self.writers.items()}
 
     # --- inputs -------------------------------------------------------------------------------
     def inbox(
@@ -266,6 +336,7 @@ class Actor:
         status = ActorStatus(
             actor=self.name,
             inputs=self.input_counts(),
+            outputs=self.output_counts(),
             final=final,
             header=Header(seq=self._status_seq, t_ns=time.time_ns()),
         )

@@ -31,8 +31,9 @@ import zenoh
 
 from actors.runtime import Actor, RpcError
 from core.config import SchedulerParams
+from core.follower import Execution
 from core.journal import RunJournal
-from core.messages import STEPS_PER_TICK, Episode, FollowerState, Header, LeaderJoints, PoseCommand, encode, ends_tick
+from core.messages import Episode, FollowerState, FollowerSteps, Header, LeaderJoints, PoseCommand, encode, end_of_tick_state
 from core.recording import decoded, read_recording
 from core.refine import (
     CheckpointedExecute,
@@ -40,14 +41,12 @@ from core.refine import (
     RefinementConfig,
     compare_methods,
     load_reference,
-    results_table_md,
-    save_references,
 )
 from core.robot import Kinematics
 from core.rollouts import RolloutNoise, noisy_reference
 from core.se3 import PoseTrajectory
-from core.sim.playback import Execution
 from core.sim.scenes import build_scene
+from core.timing import STEPS_PER_TICK, ends_tick, tick_t_ns
 
 TICK_TIMEOUT_S = 10.0
 MAX_ATTEMPTS = 5  # runs of one playback that lost the follower or the recorder, before giving up
@@ -146,7 +145,12 @@ class SchedulerActor(Actor):
         self.session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True)
         self.wait_alive(params.wait_for, params.start_timeout_s)
         # One state per tick is needed: the end-of-tick one (the others are validated and skipped).
-        self.states = self.inbox(self.keys.follower_state, FollowerState, capacity=1 << 14, keep=lambda s: ends_tick(s.step))
+        self.states = self.inbox(
+            self.keys.follower_state,
+            (FollowerState, FollowerSteps),
+            capacity=1 << 14,
+            keep=lambda m: end_of_tick_state(m) is not None,
+        )
         self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
         self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
         time.sleep(0.3)
@@ -270,7 +274,6 @@ class SchedulerActor(Actor):
         execute.label = lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration)
         self.done_keys = set(execute.cache)
         self._resume()
-        finals: dict = {}
         speeds = list(params.speeds)
         stages = range(2, max(speeds) + 1)
         per_method = {
@@ -282,7 +285,6 @@ class SchedulerActor(Actor):
         done = [0]
 
         def progress(it) -> None:
-            finals[(it.method, it.speed)] = it  # the last one seen per method and speed is the final
             done[0] += 1
             self.log("iteration", **it.summary())
             bar = "#" * int(30 * done[0] / total)
@@ -294,16 +296,13 @@ class SchedulerActor(Actor):
                 flush=True,
             )
 
-        results = compare_methods(execute, demo, config, rig.task, progress=progress)
+        result = compare_methods(execute, demo, config, rig.task, progress=progress)
         from core.plots import write_plots  # matplotlib loads only when a refinement ends
 
-        plots = write_plots(results, demo.measured, finals, out)
-        save_references(out / "references.npz", {key: it.reference for key, it in finals.items()})
-        (out / "results.json").write_text(json.dumps(results, indent=1))
-        table = results_table_md(results)
-        (out / "table.md").write_text(table)
+        plots = write_plots(result.results, demo.measured, result.finals, out)
+        result.write(out)
         self.log("done", out=str(out), replayed_from_checkpoint=execute.replayed, plots=[p.name for p in plots])
-        print(table, flush=True)
+        print(result.table_md, flush=True)
         return 0
 
     def _resume(self) -> None:
@@ -351,8 +350,7 @@ class SchedulerActor(Actor):
         task = self.config.rig.task
         start = Episode(event="start", episode=ep.episode, kind=self.episode_kind, task=task, header=header, **self.label)
         self.episode_pub.put(encode(start))
-        meas_p, meas_r, forces = np.empty((n, 3)), np.empty((n, 3, 3)), np.zeros((n, 3))
-        stop_at = None
+        states: list[FollowerState] = []
         period = 1.0 / reference.rate_hz
         t0 = time.perf_counter()
         sent = 0
@@ -374,13 +372,9 @@ class SchedulerActor(Actor):
                 if delay > 0:
                     time.sleep(delay)
             state = self._state_of(tick, rig_state)
-            meas_p[k], meas_r[k] = state.position, pin.exp3(np.array(state.rotvec))
-            forces[k] = state.wrench[:3]
+            states.append(state)
             if state.status == "protective_stop":
-                stop_at = k
                 break
-        if stop_at is not None:
-            meas_p, meas_r, forces = meas_p[: stop_at + 1], meas_r[: stop_at + 1], forces[: stop_at + 1]
         end_tick = ep.first_tick + sent
         end = Episode(
             event="end",
@@ -391,17 +385,16 @@ class SchedulerActor(Actor):
             **self.label,
         )
         self.episode_pub.put(encode(end))
-        peak = float(np.linalg.norm(forces, axis=1).max()) if len(forces) else 0.0
         outcome = self.sim_outcome()
         if self.recorder is not None and self.lockstep:
             want = self._expected_counts(ep.first_tick, sent)
             complete = lambda r: r["started"] and r["ended"] and all(r["counts"].get(k, 0) >= v for k, v in want.items())  # noqa: E731
             self._sync(ep.episode, ep.first_tick, end_tick, complete)
         self._check_rig(rig_state)
-        return Execution(PoseTrajectory(meas_p, meas_r, reference.rate_hz), forces, peak, stop_at is not None, stop_at, outcome)
+        return Execution.from_tick_states(states, reference.rate_hz, outcome)
 
     def _t_ns(self, tick: int) -> int:
-        return tick * 20_000_000 if self.lockstep else time.time_ns()
+        return tick_t_ns(tick) if self.lockstep else time.time_ns()
 
     def _state_of(self, tick: int, rig_state: tuple) -> FollowerState:
         """The follower's end-of-tick state of `tick` (lockstep: exactly that tick; realtime: that
@@ -410,11 +403,12 @@ class SchedulerActor(Actor):
         while time.monotonic() < deadline:
             if self.stopping.is_set():
                 raise InterruptedError("stopping")
-            s = self.states.get(timeout=0.1)
-            if s is None:
+            msg = self.states.get(timeout=0.1)
+            if msg is None:
                 self._check_rig(rig_state)
                 continue
             self.states.accept()
+            s = end_of_tick_state(msg)
             if s.header.tick == tick or (not self.lockstep and s.header.tick > tick):
                 return s
         self._check_rig(rig_state)

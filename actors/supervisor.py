@@ -17,9 +17,7 @@ from pathlib import Path
 import zenoh
 
 from actors.runtime import REFUSED_EXIT, router_config
-from core.config import ActorConfig, LaunchConfig
-
-START_ORDER = {"recorder": 0, "follower": 1, "leader": 2, "scheduler": 2, "policy": 2}  # data sinks first, producers last
+from core.config import ACTOR_KINDS, ActorConfig, LaunchConfig
 
 
 @dataclass
@@ -47,7 +45,8 @@ class Supervisor:
         self.host = host
         self.session_id = session_id
         self.extra_args = extra_args
-        actors = sorted(config.actors_on(host), key=lambda a: START_ORDER.get(a.kind, 9))
+        # Data sinks first, producers last (the order is the registry's: core/config.py ACTOR_KINDS).
+        actors = sorted(config.actors_on(host), key=lambda a: ACTOR_KINDS[a.kind].start_order)
         if not actors:
             raise ValueError(f"{config.path}: no actors are assigned to host {host!r}")
         self.children = [Child(a) for a in actors]

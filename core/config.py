@@ -1,23 +1,55 @@
 """Supervisor configs (TOML): the rig, Zenoh, the supervisor, and each actor's parameters.
 
-Everything is validated before anything starts: an unknown key, a missing field, a wrong type or a
-bad value raises `ConfigError` naming the file and the key (`deploy/x.toml: actors.follower.rate_hz:
-expected a number, got 'fast'`).
+Everything is validated before anything starts: an unknown key, a missing field, a wrong type, a bad
+value or a combination the code cannot honour (a sim follower at another rate than the scene and the
+F/T filter were built for) raises `ConfigError` naming the file and the key (`deploy/x.toml:
+actors.follower.rate_hz: expected a number, got 'fast'`).
+
+`ACTOR_KINDS` is the one registry of actor kinds: each kind's parameters, its class (as a
+"module:Class" string: core/ imports nothing from actors/), where the supervisor starts it, its
+checks and the paths that must exist. The CLI, the supervisor and the config all read it.
+
+This module loads no simulator, no pinocchio and no torch (`hasten --help` imports it): the safety
+limits' module is imported when a config is built.
 """
 
 from __future__ import annotations
 
+import math
+import tomllib
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
-from typing import Any
-
-import tomllib
+from typing import TYPE_CHECKING, Any
 
 from core.keys import validate_namespace
-from core.safety import FeedbackLimits, SafetyLimits
-from core.sim.scenes import TASKS
+from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
+from core.timing import CONTROL_RATE_HZ, REFERENCE_RATE_HZ
+
+if TYPE_CHECKING:
+    from core.safety import FeedbackLimits, SafetyLimits
+
+LEADER_JOINTS = 6  # the leader arm's servos, one per UR5e joint
+
+
+def _safety_limits() -> SafetyLimits:
+    from core.safety import SafetyLimits
+
+    return SafetyLimits()
+
+
+def _feedback_limits() -> FeedbackLimits:
+    from core.safety import FeedbackLimits
+
+    return FeedbackLimits()
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    from core.safety import FeedbackLimits, SafetyLimits  # pinocchio: only once a config is built
+
+    return typing.get_type_hints(cls, localns={"SafetyLimits": SafetyLimits, "FeedbackLimits": FeedbackLimits})
 
 
 class ConfigError(ValueError):
@@ -55,7 +87,7 @@ class SupervisorConfig:
 class FollowerParams:
     backend: str = "sim"  # sim | ur_rtde
     source: str = "leader"  # which stream it obeys: leader (joints) | pose (cmd/pose)
-    rate_hz: float = 500.0
+    rate_hz: float = float(CONTROL_RATE_HZ)  # sim and lockstep: exactly this (the scene and the F/T filter)
     camera_rate_hz: float = 0.0
     camera_width: int = 160
     camera_height: int = 120
@@ -63,15 +95,15 @@ class FollowerParams:
     robot_ip: str = ""  # ur_rtde
     tcp_z_m: float = 0.08  # ur_rtde: flange -> TCP of the real tool, along the flange z axis
     ft_noise_n: float = 1.0
-    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    safety: SafetyLimits = field(default_factory=_safety_limits)
 
 
 @dataclass(frozen=True)
 class LeaderParams:
     backend: str = "sim"  # sim | dynamixel
-    rate_hz: float = 50.0
+    rate_hz: float = float(REFERENCE_RATE_HZ)  # one reference per tick: exactly this
     force_feedback_gain: float = 0.3  # K_f
-    feedback: FeedbackLimits = field(default_factory=FeedbackLimits)  # [actors.<leader>.feedback]
+    feedback: FeedbackLimits = field(default_factory=_feedback_limits)  # [actors.<leader>.feedback]
     operator_stiffness_n_per_m: float = 2000.0  # how much the simulated hand yields to feedback
     wait_for: tuple[str, ...] = ("follower",)  # actors whose liveliness must be seen before starting
     start_timeout_s: float = 30.0
@@ -132,13 +164,6 @@ class PolicyParams:
     start_timeout_s: float = 60.0
 
 
-PARAMS_BY_KIND = {
-    "follower": FollowerParams,
-    "leader": LeaderParams,
-    "recorder": RecorderParams,
-    "scheduler": SchedulerParams,
-    "policy": PolicyParams,
-}
 RESTART_POLICIES = ("never", "on-failure", "always")
 
 
@@ -209,7 +234,7 @@ def _coerce(value: Any, hint: Any, where: str) -> Any:
 def _build(cls: type, table: Any, where: str) -> Any:
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: expected a table, got {table!r}")
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     names = {f.name for f in fields(cls)}
     unknown = sorted(set(table) - names)
     if unknown:
@@ -231,6 +256,157 @@ def _choice(value: str, choices: tuple[str, ...], where: str) -> None:
         raise ConfigError(f"{where}: {value!r} is not one of {', '.join(choices)}")
 
 
+def _positive(value: float, where: str) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{where}: must be > 0, got {value!r}")
+
+
+def _non_negative(value: float, where: str) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{where}: must be >= 0, got {value!r}")
+
+
+def _offset(value: tuple[float, float], where: str) -> None:
+    try:
+        parse_offset(value, MAX_TASK_OFFSET_M)
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _producer_rate(rate_hz: float, where: str) -> None:
+    """Leader joints and pose commands are one reference per tick: the follower, the recorder and the
+    dataset count ticks at REFERENCE_RATE_HZ, and the scripted demonstrations are sampled at it."""
+    _positive(rate_hz, where)
+    if rate_hz != REFERENCE_RATE_HZ:
+        raise ConfigError(
+            f"{where}: references are published once per {REFERENCE_RATE_HZ} Hz tick (the follower, the recorder"
+            f" and the demonstrations count ticks at that rate), got {rate_hz:g}"
+        )
+
+
+def _check_follower(p: FollowerParams, rig: RigConfig, where: str) -> None:
+    _choice(p.backend, ("sim", "ur_rtde"), f"{where}.backend")
+    _choice(p.source, ("leader", "pose"), f"{where}.source")
+    if rig.clock == "lockstep" and p.backend != "sim":
+        raise ConfigError(f"{where}.backend: lockstep clock needs the sim backend, not {p.backend!r}")
+    _positive(p.rate_hz, f"{where}.rate_hz")
+    # One control rate: the UR5e's servoJ rate, which the scene, the F/T filter, the lockstep stamps
+    # (step_t_ns) and the 10 steps per tick that states, recordings and datasets rely on are built for.
+    if p.rate_hz != CONTROL_RATE_HZ:
+        what = "a sim follower" if p.backend == "sim" else "the follower"
+        raise ConfigError(
+            f"{where}.rate_hz: {what} runs at {CONTROL_RATE_HZ} Hz (the scene, the F/T filter and the"
+            f" {CONTROL_RATE_HZ // REFERENCE_RATE_HZ} steps per tick are built for it), got {p.rate_hz:g}"
+        )
+    _non_negative(p.camera_rate_hz, f"{where}.camera_rate_hz")
+    if p.camera_rate_hz > 0:
+        every = p.rate_hz / p.camera_rate_hz
+        if every < 1 or abs(every - round(every)) > 1e-9:
+            raise ConfigError(
+                f"{where}.camera_rate_hz: must divide the control rate ({p.rate_hz:g} Hz) into whole steps"
+                f" (0 = no camera), got {p.camera_rate_hz:g}"
+            )
+    for key in ("camera_width", "camera_height"):
+        if getattr(p, key) < 1:
+            raise ConfigError(f"{where}.{key}: must be >= 1, got {getattr(p, key)}")
+    _non_negative(p.ft_noise_n, f"{where}.ft_noise_n")
+    if p.backend == "ur_rtde" and not p.robot_ip:
+        raise ConfigError(f"{where}.robot_ip: missing (the ur_rtde backend connects to the robot's address)")
+
+
+def _check_leader(p: LeaderParams, rig: RigConfig, where: str) -> None:
+    _choice(p.backend, ("sim", "dynamixel"), f"{where}.backend")
+    _producer_rate(p.rate_hz, f"{where}.rate_hz")
+    _non_negative(p.force_feedback_gain, f"{where}.force_feedback_gain")
+    _positive(p.operator_stiffness_n_per_m, f"{where}.operator_stiffness_n_per_m")
+    _positive(p.start_timeout_s, f"{where}.start_timeout_s")
+    for key in ("ids", "offsets", "signs"):
+        n = len(getattr(p, key))
+        if n != LEADER_JOINTS:
+            raise ConfigError(f"{where}.{key}: expected {LEADER_JOINTS} values (one per joint), got {n}")
+    if len(set(p.ids)) != len(p.ids) or not all(0 <= i <= 252 for i in p.ids):
+        raise ConfigError(f"{where}.ids: expected distinct servo ids in 0..252, got {list(p.ids)}")
+    if not all(s in (-1, 1) for s in p.signs):
+        raise ConfigError(f"{where}.signs: each sign is 1 or -1, got {list(p.signs)}")
+    if not all(math.isfinite(o) for o in p.offsets):
+        raise ConfigError(f"{where}.offsets: must be finite, got {list(p.offsets)}")
+    if p.backend == "dynamixel":
+        _positive(p.baudrate, f"{where}.baudrate")
+        if not p.port:
+            raise ConfigError(f"{where}.port: missing (the dynamixel backend's serial port, e.g. /dev/ttyUSB0)")
+        if rig.clock == "lockstep":
+            raise ConfigError(f"{where}.backend: the dynamixel leader runs on the wall clock, not in a lockstep rig")
+
+
+def _leader_paths(p: LeaderParams) -> list[tuple[str, str]]:
+    # A device file; a pyserial URL (socket://, rfc2217://) is not a path.
+    return [("port", p.port)] if p.backend == "dynamixel" and p.port.startswith("/") else []
+
+
+def _check_recorder(p: RecorderParams, rig: RigConfig, where: str) -> None:
+    _positive(p.flush_s, f"{where}.flush_s")
+    if p.queue < 1:
+        raise ConfigError(f"{where}.queue: must be >= 1, got {p.queue}")
+
+
+def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
+    _choice(p.mode, ("refine", "rollouts"), f"{where}.mode")
+    _choice(p.method, ("playback", "irlc", "i2rlc"), f"{where}.method")
+    _positive(p.start_timeout_s, f"{where}.start_timeout_s")
+    for key in ("max_deviation_m", "max_deviation_rad"):
+        _non_negative(getattr(p, key), f"{where}.{key}")
+    try:
+        from core.refine import RefinementConfig
+        from core.rollouts import RolloutNoise
+
+        RefinementConfig(speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods)
+        RolloutNoise(p.noise_m, p.noise_rad, p.noise_cutoff_hz, p.start_noise_m, p.fade_fraction)
+        if p.rollouts < 1:
+            raise ValueError(f"rollouts must be >= 1, got {p.rollouts}")
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _scheduler_paths(p: SchedulerParams) -> list[tuple[str, str]]:
+    paths = [("session", p.session)] if p.session else []
+    if p.mode == "rollouts" and p.references:
+        paths.append(("references", p.references))
+    return paths
+
+
+def _check_policy(p: PolicyParams, rig: RigConfig, where: str) -> None:
+    _choice(p.mode, ("ensemble", "queue"), f"{where}.mode")
+    if not p.checkpoint:
+        raise ConfigError(f"{where}.checkpoint: missing (a policy.pt from hasten train)")
+    _non_negative(p.ensemble_m, f"{where}.ensemble_m")
+    if p.n_action_steps < 0:
+        raise ConfigError(f"{where}.n_action_steps: must be >= 0, got {p.n_action_steps}")
+    _non_negative(p.duration_s, f"{where}.duration_s")
+    _positive(p.max_obs_age_s, f"{where}.max_obs_age_s")
+    _positive(p.start_timeout_s, f"{where}.start_timeout_s")
+    _offset(p.start_offset, f"{where}.start_offset")
+
+
+@dataclass(frozen=True)
+class ActorKind:
+    """One kind of actor, registered once in `ACTOR_KINDS`."""
+
+    params: type  # its [actors.<name>] keys (besides `kind` and `ActorCommon`'s)
+    entry: str  # "module:Class" of the actor; imported by `hasten actor` (core/ imports nothing from actors/)
+    start_order: int  # the supervisor starts data sinks first, producers last
+    check: Callable[[Any, RigConfig, str], None]  # raises ConfigError naming the key
+    paths: Callable[[Any], list[tuple[str, str]]] = lambda params: []  # (key, path) that must exist where it runs
+
+
+ACTOR_KINDS: dict[str, ActorKind] = {
+    "recorder": ActorKind(RecorderParams, "actors.recorder:RecorderActor", 0, _check_recorder),
+    "follower": ActorKind(FollowerParams, "actors.follower:FollowerActor", 1, _check_follower),
+    "leader": ActorKind(LeaderParams, "actors.leader:LeaderActor", 2, _check_leader, _leader_paths),
+    "scheduler": ActorKind(SchedulerParams, "actors.scheduler:SchedulerActor", 2, _check_scheduler, _scheduler_paths),
+    "policy": ActorKind(PolicyParams, "actors.policy:PolicyActor", 2, _check_policy, lambda p: [("checkpoint", p.checkpoint)]),
+}
+
+
 def parse_config(data: dict, path: Path) -> LaunchConfig:
     p = str(path)
     known = {"rig", "zenoh", "supervisor", "actors"}
@@ -244,61 +420,51 @@ def parse_config(data: dict, path: Path) -> LaunchConfig:
         raise ConfigError(f"{p}: rig.namespace: {exc}") from None
     _choice(rig.clock, ("realtime", "lockstep"), f"{p}: rig.clock")
     _choice(rig.task, TASKS, f"{p}: rig.task")
+    _offset(rig.offset, f"{p}: rig.offset")
     zen = _build(ZenohConfig, data.get("zenoh", {}), f"{p}: zenoh")
     _choice(zen.mode, ("peer", "client"), f"{p}: zenoh.mode")
     sup = _build(SupervisorConfig, data.get("supervisor", {}), f"{p}: supervisor")
+    _positive(sup.stop_timeout_s, f"{p}: supervisor.stop_timeout_s")
+    _positive(sup.poll_s, f"{p}: supervisor.poll_s")
     actors_table = data.get("actors", {})
     if not isinstance(actors_table, dict) or not actors_table:
         raise ConfigError(f"{p}: actors: at least one [actors.<name>] table is required")
     actors = {}
+    common_keys = {f.name for f in fields(ActorCommon)}
     for name, table in actors_table.items():
         where = f"{p}: actors.{name}"
         if not isinstance(table, dict):
             raise ConfigError(f"{where}: expected a table")
         kind = table.get("kind")
-        if kind not in PARAMS_BY_KIND:
-            raise ConfigError(f"{where}.kind: {kind!r} is not one of {', '.join(PARAMS_BY_KIND)}")
-        common_keys = {f.name for f in fields(ActorCommon)}
+        if kind not in ACTOR_KINDS:
+            raise ConfigError(f"{where}.kind: {kind!r} is not one of {', '.join(ACTOR_KINDS)}")
         common = _build(ActorCommon, {k: v for k, v in table.items() if k in common_keys}, where)
-        rest = {k: v for k, v in table.items() if k not in common_keys and k != "kind"}
-        params = _build(PARAMS_BY_KIND[kind], rest, where)
-        actor = ActorConfig(name=name, kind=kind, params=params, common=common)
         _choice(common.restart, RESTART_POLICIES, f"{where}.restart")
-        if kind == "follower":
-            _choice(params.backend, ("sim", "ur_rtde"), f"{where}.backend")
-            _choice(params.source, ("leader", "pose"), f"{where}.source")
-            if rig.clock == "lockstep" and params.backend != "sim":
-                raise ConfigError(f"{where}.backend: lockstep clock needs the sim backend, not {params.backend!r}")
-        if kind == "leader":
-            _choice(params.backend, ("sim", "dynamixel"), f"{where}.backend")
-        if kind == "policy":
-            _choice(params.mode, ("ensemble", "queue"), f"{where}.mode")
-            if not params.checkpoint:
-                raise ConfigError(f"{where}.checkpoint: missing (a policy.pt from hasten train)")
-        if kind == "scheduler":
-            _choice(params.mode, ("refine", "rollouts"), f"{where}.mode")
-            _choice(params.method, ("playback", "irlc", "i2rlc"), f"{where}.method")
-            try:
-                from core.refine import RefinementConfig
-                from core.rollouts import RolloutNoise
-
-                RefinementConfig(
-                    speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, methods=params.methods
-                )
-                RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
-                if params.rollouts < 1:
-                    raise ValueError(f"rollouts must be >= 1, got {params.rollouts}")
-            except ValueError as exc:
-                raise ConfigError(f"{where}: {exc}") from None
-        actors[name] = actor
+        if common.max_restarts < 0:
+            raise ConfigError(f"{where}.max_restarts: must be >= 0, got {common.max_restarts}")
+        _non_negative(common.backoff_s, f"{where}.backoff_s")
+        rest = {k: v for k, v in table.items() if k not in common_keys and k != "kind"}
+        params = _build(ACTOR_KINDS[kind].params, rest, where)
+        ACTOR_KINDS[kind].check(params, rig, where)
+        actors[name] = ActorConfig(name=name, kind=kind, params=params, common=common)
     if sup.exit_with and sup.exit_with not in actors:
         raise ConfigError(f"{p}: supervisor.exit_with: no actor named {sup.exit_with!r}")
     for a in actors.values():
-        if a.kind in ("leader", "scheduler", "policy"):
-            for dep in a.params.wait_for:
-                if dep not in actors:
-                    raise ConfigError(f"{p}: actors.{a.name}.wait_for: no actor named {dep!r}")
+        for dep in getattr(a.params, "wait_for", ()):
+            if dep not in actors:
+                raise ConfigError(f"{p}: actors.{a.name}.wait_for: no actor named {dep!r}")
     return LaunchConfig(path=path, rig=rig, zenoh=zen, supervisor=sup, actors=actors)
+
+
+def check_paths(config: LaunchConfig, names: list[str] | None = None) -> None:
+    """The files the actors `names` (default: all) read must exist where they run (relative paths:
+    from the working directory, as the actors open them). On a multi-host rig only the actors of this
+    host are checked here (`load_config(host=...)`)."""
+    for name in config.actors if names is None else names:
+        actor = config.actors[name]
+        for key, value in ACTOR_KINDS[actor.kind].paths(actor.params):
+            if not Path(value).exists():
+                raise ConfigError(f"{config.path}: actors.{name}.{key}: {value}: no such file")
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -315,8 +481,11 @@ def parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> LaunchConfig:
-    """Read and validate a supervisor config; `overrides` like {"rig.task": "peg-in-hole"}."""
+def load_config(
+    path: str | Path, overrides: dict[str, Any] | None = None, host: str | None = None, paths: bool = True
+) -> LaunchConfig:
+    """Read and validate a supervisor config; `overrides` like {"rig.task": "peg-in-hole"}. With
+    `paths`, the files read by the actors on `host` (None: every actor) must exist."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -330,4 +499,7 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> La
         for part in parents:
             node = node.setdefault(part, {})
         node[last] = value
-    return parse_config(data, path)
+    config = parse_config(data, path)
+    if paths:
+        check_paths(config, [a.name for a in config.actors_on(host)])
+    return config

@@ -38,6 +38,8 @@ import pinocchio as pin
 from scipy.signal import butter
 
 from core.robot import TCP_FRAME, load_pinocchio_model
+from core.se3 import WrenchAtTcp
+from core.timing import CONTROL_RATE_HZ
 
 
 @dataclass(frozen=True)
@@ -74,7 +76,7 @@ class WrenchFilter:
     costs more than the whole controller.
     """
 
-    def __init__(self, cutoff_hz: float = 10.0, rate_hz: float = 500.0, order: int = 2) -> None:
+    def __init__(self, cutoff_hz: float = 10.0, rate_hz: float = CONTROL_RATE_HZ, order: int = 2) -> None:
         if not 0 < cutoff_hz < rate_hz / 2:
             raise ValueError(f"cutoff_hz must be in (0, {rate_hz / 2}), got {cutoff_hz}")
         b, a = butter(order, cutoff_hz, fs=rate_hz)
@@ -139,8 +141,7 @@ class Fdcc:
         self.upper = self.model.upperPositionLimit.copy()
         # Static sensor -> compliance frame transform, as FZI's setFtSensorReferenceFrame; both hang
         # on the flange here, so it does not depend on q.
-        t_cs = tcp_offset.actInv(sensor_offset if sensor_offset is not None else pin.SE3.Identity())
-        self._wrench_s_to_c = t_cs.toDualActionMatrix()  # KDL Frame * Wrench
+        self._wrench_s_to_c = WrenchAtTcp(tcp_offset, sensor_offset).sensor_to_tcp  # KDL Frame * Wrench
         self._k = np.array(g.stiffness, dtype=float)
         self._isotropic = bool(np.all(self._k[:3] == self._k[0]) and np.all(self._k[3:] == self._k[3]))
         self._rot6 = np.zeros((6, 6))

@@ -1,20 +1,36 @@
-"""The follower's control tick, independent of Zenoh and of the arm behind it.
+"""The follower's control tick: the only way a reference reaches an arm, simulated or real.
 
-One `step()`: read the F/T sensor, filter it, check the force limit (protective stop), take the
-gated reference, run FDCC, command the joints. The backend is the simulated arm (`SimArm`) or a
-real one (`actors/backends/ur_rtde.py`) with the same small interface.
+One `FollowerController.step()`: read the F/T sensor, filter it, check the force limit (protective
+stop), take the gated reference (workspace box, jump and speed limits, watchdog), run FDCC, command
+the joints. `run_tick()` is one 50 Hz reference tick in lockstep: the reference offered at the
+tick's first step, then `STEPS_PER_TICK` control steps. The follower actor drives exactly this, and
+so do `execute()` (in-process playback: `hasten sim`, `hasten refine`, the benchmarks) and the
+policy evaluation, so in-process and through-the-actors runs come from one plant.
+
+The backend is the simulated arm (`SimArm`) or a real one (`actors/backends/ur_rtde.py`) with the
+small `ArmBackend` interface; `reset_scene()` and `execute()` need a simulated one (`SimBackend`).
+
+The published wrench (`wrench_base`) is the filtered wrench the environment exerts on the tool,
+with its moment about the TCP, in base axes (`core.se3.WrenchAtTcp`); FDCC and the leader's force
+feedback J^T F use the same point.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
 
 from core.fdcc import Fdcc, FdccGains, WrenchFilter
-from core.robot import Kinematics
+from core.robot import HOME_Q, Kinematics
 from core.safety import ReferenceGate, SafetyLimits
+from core.se3 import PoseTrajectory, WrenchAtTcp
+from core.timing import CONTROL_RATE_HZ, first_step, steps_per_tick
+
+IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 
 
 class ArmBackend(Protocol):
@@ -22,6 +38,25 @@ class ArmBackend(Protocol):
     def wrench(self) -> np.ndarray: ...  # environment on tool, sensor (flange) frame
     def command(self, q: np.ndarray) -> None: ...
     def step(self) -> None: ...
+
+
+class SimBackend(ArmBackend, Protocol):
+    def reset(self, q: np.ndarray, noise_run: int = 0) -> None: ...
+    def outcome(self) -> dict: ...
+
+
+@dataclass
+class StepState:
+    """What the follower reports after one control step (the wire's follower_state fields)."""
+
+    step: int
+    q: np.ndarray
+    position: np.ndarray
+    rotvec: np.ndarray
+    wrench: np.ndarray  # on the tool, moment about the TCP, base axes
+    ref_position: np.ndarray
+    ref_rotvec: np.ndarray
+    status: str
 
 
 class FollowerController:
@@ -32,14 +67,16 @@ class FollowerController:
         limits: SafetyLimits,
         now_s: float,
         gains: FdccGains | None = None,
-        rate_hz: float = 500.0,
+        rate_hz: float = CONTROL_RATE_HZ,
     ) -> None:
         self.arm = arm
         self.kin = Kinematics(tcp_offset)
         self.fdcc = Fdcc(tcp_offset, gains=gains)
         self.filter = WrenchFilter(rate_hz=rate_hz)
+        self.to_tcp = WrenchAtTcp(tcp_offset)
         self.limits = limits
         self.dt = 1.0 / rate_hz
+        self.steps_per_tick = steps_per_tick(rate_hz)
         q = arm.q()
         self.fdcc.reset(q)
         pose = self.kin.fk(q)
@@ -48,6 +85,8 @@ class FollowerController:
         self.pose = pose
         self.q = q
         self.just_stopped = False
+        self.q_cmd = q  # the last joint command
+        self.step_index = 0  # the next control step's index (lockstep: the producer's tick x 10 + i)
 
     @property
     def status(self) -> str:
@@ -58,13 +97,34 @@ class FollowerController:
     def offer(self, position: np.ndarray, rotation: np.ndarray, now_s: float) -> str | None:
         return self.gate.offer(position, rotation, now_s)
 
-    def offer_joints(self, q_leader: np.ndarray, now_s: float) -> str | None:
-        """A leader's joint angles, mapped through the shared kinematics to a TCP reference."""
-        pose = self.kin.fk(np.asarray(q_leader, float))
-        return self.gate.offer(pose.translation, pose.rotation, now_s)
-
     def reset_stop(self, now_s: float) -> None:
         self.fdcc.reset(self.q)
+        self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
+
+    def reset_scene(self, pose: pin.SE3, noise_run: int, now_s: float) -> None:
+        """Sim: a fresh scene with the arm settled at the TCP `pose` (inside the workspace box,
+        reachable), this F/T noise realisation; the controller restarted there. Refused during a
+        protective stop. IK starts from a fixed seed, not the current joints: the same request
+        gives the same arm whatever the follower did before (or whether it was restarted)."""
+        lim = self.limits
+        p = pose.translation
+        if np.any(p < lim.workspace_min) or np.any(p > lim.workspace_max):
+            raise ValueError(
+                f"reset_scene: position {np.round(p, 4).tolist()} is outside the workspace box "
+                f"{list(lim.workspace_min)}..{list(lim.workspace_max)}"
+            )
+        if self.gate.stopped:
+            raise ValueError("reset_scene: a protective stop is active; clear it first with @rpc/reset")
+        q = self.kin.ik(pose, HOME_Q)
+        if np.linalg.norm(self.kin.fk(q).translation - p) > IK_TOLERANCE_M:
+            raise ValueError(f"reset_scene: the arm cannot reach {np.round(p, 4).tolist()}")
+        arm: SimBackend = self.arm  # type: ignore[assignment]
+        arm.reset(q, noise_run=noise_run)
+        self.filter.reset()
+        self.q = arm.q()
+        self.fdcc.reset(self.q)
+        self.pose = self.kin.fk(self.q)
+        self.wrench_base = np.zeros(6)
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
     def step(self, now_s: float, watchdog: bool = True) -> None:
@@ -80,16 +140,103 @@ class FollowerController:
             self.just_stopped = True
         if self.gate.stopped:
             self.pose = self.kin.fk(q)
-            arm.command(self.fdcc.state.q)  # brake: hold the joints where the stop caught them
+            self.q_cmd = self.fdcc.state.q  # brake: hold the joints where the stop caught them
         else:
             was_stale = self.gate.stale
             p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             if self.gate.stale and not was_stale:
                 self.fdcc.reset(q)  # watchdog hold: the kept virtual velocity must not carry on
-            arm.command(self.fdcc.step(q, p_ref, r_ref, w))
+            self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
             m = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
             self.pose = pin.SE3(m[:3, :3], m[:3, 3])
-        rot = self.pose.rotation
-        self.wrench_base[:3] = rot @ w[:3]
-        self.wrench_base[3:] = rot @ w[3:]
+        arm.command(self.q_cmd)
+        self.wrench_base = self.to_tcp.base(w, self.pose.rotation)
         arm.step()
+        self.step_index += 1
+
+    def run_tick(
+        self, tick: int, position: np.ndarray, rotation: np.ndarray, on_step: Callable[[], None] | None = None
+    ) -> str | None:
+        """Lockstep: the reference of tick `tick` offered at the tick's first step, then the tick's
+        control steps (simulated time = the producer's, so a restarted follower keeps the clock).
+        A refused reference is reported and the tick still passes, holding the last target.
+        `on_step` runs after each step (the actor publishes there)."""
+        self.step_index = first_step(tick)
+        reason = self.offer(position, rotation, self.step_index * self.dt)
+        for _ in range(self.steps_per_tick):
+            self.step(self.step_index * self.dt, watchdog=False)
+            if on_step is not None:
+                on_step()
+        return reason
+
+    def state(self) -> StepState:
+        """The state after the last step."""
+        return StepState(
+            step=self.step_index - 1,
+            q=self.q,
+            position=self.pose.translation,
+            rotvec=pin.log3(self.pose.rotation),
+            wrench=self.wrench_base,
+            ref_position=self.gate.target_p,
+            ref_rotvec=pin.log3(self.gate.target_r),
+            status=self.status,
+        )
+
+
+@dataclass
+class Execution:
+    measured: PoseTrajectory  # TCP pose per reference sample (up to a protective stop)
+    forces: np.ndarray  # (T, 3) filtered F/T force per reference sample, base axes, N
+    peak_force_n: float  # max force norm over the end-of-tick states
+    protective_stop: bool
+    stop_index: int | None  # reference sample at which the protective stop fired
+    outcome: dict | None = None  # the task's result after the run (SimArm.outcome)
+
+    @staticmethod
+    def from_tick_states(states: list, rate_hz: float, outcome: dict | None = None) -> Execution:
+        """From the end-of-tick states of a playback (StepState or wire FollowerState: the same
+        fields), the last one being the protective stop's if one fired. The one place where what
+        the follower reports becomes a measured trajectory, in-process and through the actors."""
+        n = len(states)
+        meas_p = np.array([s.position for s in states], float).reshape(n, 3)
+        meas_r = np.array([pin.exp3(np.asarray(s.rotvec, float)) for s in states]).reshape(n, 3, 3)
+        forces = np.array([s.wrench[:3] for s in states], float).reshape(n, 3)
+        stop = n > 0 and states[-1].status == "protective_stop"
+        peak = float(np.linalg.norm(forces, axis=1).max()) if n else 0.0
+        return Execution(PoseTrajectory(meas_p, meas_r, rate_hz), forces, peak, stop, n - 1 if stop else None, outcome)
+
+
+def wire_rotation(rotation: np.ndarray) -> np.ndarray:
+    """A rotation as it arrives over the wire (sent as a rotation vector): exp3(log3(R))."""
+    return pin.exp3(pin.log3(rotation))
+
+
+def start_playback(controller: FollowerController, reference: PoseTrajectory, first_tick: int = 0) -> None:
+    """The scene reset a playback starts with (the scheduler's `reset_scene` RPC): the arm at the
+    reference's first pose, its noise realisation; a protective stop left by a last run cleared."""
+    first = reference.pose(0)
+    now = first_step(first_tick) * controller.dt
+    if controller.gate.stopped:
+        controller.reset_stop(now)
+    controller.reset_scene(pin.SE3(wire_rotation(first.rotation), first.translation), reference.noise_run(), now)
+    controller.step_index = first_step(first_tick)
+
+
+def execute(controller: FollowerController, reference: PoseTrajectory, start: bool = True, first_tick: int = 0) -> Execution:
+    """Play `reference` in lockstep through the control tick, as the scheduler plays it through the
+    actors: a scene reset at its first pose with its noise realisation (clearing a protective stop
+    first), then one tick per sample, measured from the end-of-tick states. Poses travel as on the
+    wire (rotation vectors), so the two give the same trajectory. `start=False` continues from where
+    the arm is, ticks following the last one."""
+    if start:
+        start_playback(controller, reference, first_tick)
+    tick = -(-controller.step_index // controller.steps_per_tick)  # the tick after the last one run
+    states = []
+    for k in range(len(reference)):
+        controller.run_tick(tick + k, reference.positions[k], wire_rotation(reference.rotations[k]))
+        s = controller.state()
+        states.append(s)
+        if s.status == "protective_stop":
+            break
+    outcome = controller.arm.outcome() if hasattr(controller.arm, "outcome") else None
+    return Execution.from_tick_states(states, reference.rate_hz, outcome)

@@ -23,11 +23,15 @@ from typing import Any, ClassVar
 
 import msgpack
 
+from core.timing import CONTROL_PERIOD_NS as STEP_PERIOD_NS
+from core.timing import ends_tick
+
 SCHEMA_VERSION = 1
 ENCODING = "application/msgpack"
-STEPS_PER_TICK = 10  # 500 Hz control steps per 50 Hz reference tick
+WIRE_FORMAT_VERSION = 2  # docs/wire-format.md; 2 added follower_steps (recordings of version 1 read the same)
 
-FOLLOWER_STATUS = ("ok", "holding", "protective_stop", "rejected")
+FOLLOWER_STATUS = ("ok", "holding", "protective_stop")
+MAX_STEPS_PER_BLOCK = 50  # follower_steps: a tick's control steps (10 at 500 Hz)
 EPISODE_KINDS = ("demo", "playback", "rollout")
 # `abort` discards an episode (started, or even ended): its producer lost the follower or the
 # recorder part-way and will run it again as a new episode.
@@ -39,6 +43,8 @@ MAX_STATUS_INPUTS = 64
 # Largest payload per message type, checked before decoding: the biggest legitimate message plus
 # slack. A camera frame is at most 4096 x 4096 RGB8.
 MAX_PAYLOAD_BYTES = {"camera_frame": 4096 * 4096 * 3 + 1024, "actor_status": 32 * 1024}
+# The follower's state key carries a tick's block of steps in lockstep (follower_steps).
+MAX_PAYLOAD_BYTES["follower_state"] = MAX_PAYLOAD_BYTES["follower_steps"] = 32 * 1024
 DEFAULT_MAX_PAYLOAD_BYTES = 4 * 1024
 RPC_MAX_PAYLOAD_BYTES = 4 * 1024
 
@@ -75,6 +81,12 @@ def _vector(mtype: str, name: str, value: Any, length: int, limit: float = math.
             raise MessageError(mtype, f"{name}[{i}]", f"non-finite value {x}")
         raise MessageError(mtype, f"{name}[{i}]", f"{x} is outside +-{limit}")
     return out
+
+
+def _rows(mtype: str, name: str, value: Any, rows: int, length: int, limit: float) -> list[list[float]]:
+    if not isinstance(value, list) or len(value) != rows:
+        raise MessageError(mtype, name, f"expected {rows} rows of {length} numbers")
+    return [_vector(mtype, f"{name}[{i}]", row, length, limit) for i, row in enumerate(value)]
 
 
 def _int(mtype: str, name: str, value: Any, lo: int = 0, hi: int = MAX_INT) -> int:
@@ -150,6 +162,53 @@ class FollowerState:
 
 
 @dataclass
+class FollowerSteps:
+    """Lockstep: one message per reference tick carrying its control steps (first_step ..
+    first_step + n - 1), the follower_state fields as columns (n rows each). The header's t_ns is
+    the first step's; step i is stamped t_ns + i x 2 ms. `states()` gives the per-step messages."""
+
+    TYPE: ClassVar[str] = "follower_steps"
+    first_step: int
+    q: list[list[float]]
+    position: list[list[float]]
+    rotvec: list[list[float]]
+    wrench: list[list[float]]
+    ref_position: list[list[float]]
+    ref_rotvec: list[list[float]]
+    status: list[str]
+    rejected: int
+    header: Header = field(default_factory=Header)
+
+    def state(self, i: int) -> FollowerState:
+        """Step i of the block (negative: from the end) as a follower_state."""
+        n = len(self.status)
+        i = i % n
+        h = self.header
+        return FollowerState(
+            step=self.first_step + i,
+            q=self.q[i],
+            position=self.position[i],
+            rotvec=self.rotvec[i],
+            wrench=self.wrench[i],
+            ref_position=self.ref_position[i],
+            ref_rotvec=self.ref_rotvec[i],
+            status=self.status[i],
+            rejected=self.rejected,
+            header=Header(seq=h.seq * n + i, t_ns=h.t_ns + i * (STEP_PERIOD_NS), tick=h.tick),
+        )
+
+    def states(self) -> list[FollowerState]:
+        return [self.state(i) for i in range(len(self.status))]
+
+
+def end_of_tick_state(msg: FollowerState | FollowerSteps) -> FollowerState | None:
+    """The end-of-tick state a follower message carries (the last step of a block, or a single
+    state that ends its tick), or None: what the producers and the recorder go by."""
+    state = msg.state(-1) if isinstance(msg, FollowerSteps) else msg
+    return state if ends_tick(state.step) else None
+
+
+@dataclass
 class CameraFrame:
     """An RGB image, row-major, 8 bits per channel."""
 
@@ -186,14 +245,20 @@ class ActorStatus:
     TYPE: ClassVar[str] = "actor_status"
     actor: str
     inputs: dict[str, list[int]]
+    outputs: dict[str, list[int]] = field(default_factory=dict)  # per key sent off-thread: [sent, dropped]
     final: bool = False
     header: Header = field(default_factory=Header)
 
 
 MESSAGE_TYPES = {
-    cls.TYPE: cls for cls in (LeaderJoints, LeaderFeedback, PoseCommand, FollowerState, CameraFrame, Episode, ActorStatus)
+    cls.TYPE: cls
+    for cls in (LeaderJoints, LeaderFeedback, PoseCommand, FollowerState, FollowerSteps, CameraFrame, Episode, ActorStatus)
 }
-Message = LeaderJoints | LeaderFeedback | PoseCommand | FollowerState | CameraFrame | Episode | ActorStatus
+Message = LeaderJoints | LeaderFeedback | PoseCommand | FollowerState | FollowerSteps | CameraFrame | Episode | ActorStatus
+# What a key of each type may carry: the follower's state key carries single steps (realtime) or a
+# tick's block of them (lockstep).
+KEY_CARRIES: dict[str, tuple[type, ...]] = {name: (cls,) for name, cls in MESSAGE_TYPES.items()}
+KEY_CARRIES["follower_state"] = (FollowerState, FollowerSteps)
 # The wire fields of each type: its own plus the common ones (the header travels flattened).
 _FIELDS = {
     name: {f.name for f in fields(cls) if f.name != "header"} | {"v", "type", "seq", "t_ns", "tick"}
@@ -270,6 +335,23 @@ def decode(payload: bytes) -> Message:
             rejected=_int(mtype, "rejected", need("rejected")),
             header=header,
         )
+    if cls is FollowerSteps:
+        status = need("status")
+        if not isinstance(status, list) or not 1 <= len(status) <= MAX_STEPS_PER_BLOCK:
+            raise MessageError(mtype, "status", f"expected an array of 1..{MAX_STEPS_PER_BLOCK} statuses")
+        n = len(status)
+        return FollowerSteps(
+            first_step=_int(mtype, "first_step", need("first_step"), 0, MAX_INT - MAX_STEPS_PER_BLOCK),
+            q=_rows(mtype, "q", need("q"), n, 6, JOINT_LIMIT_RAD),
+            position=_rows(mtype, "position", need("position"), n, 3, POSITION_LIMIT_M),
+            rotvec=_rows(mtype, "rotvec", need("rotvec"), n, 3, ROTVEC_LIMIT),
+            wrench=_rows(mtype, "wrench", need("wrench"), n, 6, WRENCH_LIMIT),
+            ref_position=_rows(mtype, "ref_position", need("ref_position"), n, 3, POSITION_LIMIT_M),
+            ref_rotvec=_rows(mtype, "ref_rotvec", need("ref_rotvec"), n, 3, ROTVEC_LIMIT),
+            status=[_str(mtype, f"status[{i}]", x, FOLLOWER_STATUS) for i, x in enumerate(status)],
+            rejected=_int(mtype, "rejected", need("rejected")),
+            header=header,
+        )
     if cls is CameraFrame:
         width = _int(mtype, "width", need("width"), 1, 4096)
         height = _int(mtype, "height", need("height"), 1, 4096)
@@ -281,6 +363,7 @@ def decode(payload: bytes) -> Message:
         return ActorStatus(
             actor=_str(mtype, "actor", need("actor")),
             inputs=_status_inputs(mtype, need("inputs")),
+            outputs=_status_inputs(mtype, raw.get("outputs", {}), "outputs", 2),
             final=_bool(mtype, "final", raw.get("final", False)),
             header=header,
         )
@@ -302,20 +385,18 @@ def _bool(mtype: str, name: str, value: Any) -> bool:
     return value
 
 
-def _status_inputs(mtype: str, value: Any) -> dict[str, list[int]]:
+def _status_inputs(mtype: str, value: Any, name: str = "inputs", width: int = 4) -> dict[str, list[int]]:
+    """inputs: key -> [received, accepted, rejected, dropped]; outputs: key -> [sent, dropped]."""
     if not isinstance(value, dict) or len(value) > MAX_STATUS_INPUTS:
-        raise MessageError(mtype, "inputs", f"expected a map of at most {MAX_STATUS_INPUTS} keys")
+        raise MessageError(mtype, name, f"expected a map of at most {MAX_STATUS_INPUTS} keys")
     out = {}
     for key, counts in value.items():
-        _str(mtype, "inputs", key, max_len=256)
-        if not isinstance(counts, list) or len(counts) != 4:
-            raise MessageError(mtype, f"inputs[{key[:MAX_TEXT]}]", "expected [received, accepted, rejected, dropped]")
-        out[key] = [_int(mtype, f"inputs[{key[:MAX_TEXT]}]", c) for c in counts]
+        _str(mtype, name, key, max_len=256)
+        if not isinstance(counts, list) or len(counts) != width:
+            what = "[received, accepted, rejected, dropped]" if width == 4 else "[sent, dropped]"
+            raise MessageError(mtype, f"{name}[{key[:MAX_TEXT]}]", f"expected {what}")
+        out[key] = [_int(mtype, f"{name}[{key[:MAX_TEXT]}]", c) for c in counts]
     return out
-
-
-def ends_tick(step: int) -> bool:
-    return step % STEPS_PER_TICK == STEPS_PER_TICK - 1
 
 
 # --- RPC requests (queries on `<ns>/<actor>/@rpc/<verb>`) --------------------------------------------

@@ -21,7 +21,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from core.messages import Episode, MessageError, decode
+from core.messages import Episode, FollowerState, FollowerSteps, MessageError, decode
 
 REJECTED_TOPIC = "_rejected"  # the recorder's quarantine: what it refused, with the reason
 
@@ -63,17 +63,32 @@ def session_metadata(path: str | Path) -> dict[str, str] | None:
     return None
 
 
+def _steps_block(topic: str, data: bytes) -> FollowerSteps | None:
+    """The follower_steps block a follower-state record holds (wire format 2), else None."""
+    if not topic.endswith("/follower/state") or b"follower_steps" not in data:
+        return None
+    try:
+        msg = decode(data)
+    except MessageError:
+        return None
+    return msg if isinstance(msg, FollowerSteps) else None
+
+
 @dataclass
 class ChannelStats:
+    """Per topic: samples (`count`: a follower_steps block counts its steps, so the follower's
+    state reads at 500 Hz in either wire format), MCAP messages, sender-time span, sequences."""
+
     topic: str
     count: int = 0
     first_ns: int = 0
     last_ns: int = 0
     sequences: list[int] = field(default_factory=list)
+    messages: int = 0
 
     @property
     def rate_hz(self) -> float:
-        """Messages per second of the sender's clock (simulated time in lockstep recordings)."""
+        """Samples per second of the sender's clock (simulated time in lockstep recordings)."""
         span = (self.last_ns - self.first_ns) / 1e9
         return (self.count - 1) / span if self.count > 1 and span > 0 else 0.0
 
@@ -145,7 +160,8 @@ class _Episodes:
 
 def decoded(messages: list[Message], cls: type) -> list:
     """The valid messages of type `cls` among recorded ones (a recording made before the recorder
-    validated its input may hold others)."""
+    validated its input may hold others). FollowerState includes the steps of lockstep blocks
+    (follower_steps, wire format 2): the per-step states read the same from either."""
     out = []
     for m in messages:
         try:
@@ -154,6 +170,8 @@ def decoded(messages: list[Message], cls: type) -> list:
             continue
         if isinstance(msg, cls):
             out.append(msg)
+        elif cls is FollowerState and isinstance(msg, FollowerSteps):
+            out.extend(msg.states())
     return out
 
 
@@ -188,10 +206,18 @@ def read_recording(path: str | Path, keep_messages: bool = False) -> Recording:
                         st = channels[cid]
                         if st.count == 0:
                             st.first_ns = record.publish_time
-                        st.count += 1
+                        block = _steps_block(st.topic, record.data)
+                        if block is None:
+                            st.count += 1
+                            st.last_ns = record.publish_time
+                            st.sequences.append(record.sequence)
+                        else:  # a lockstep block: its steps are the channel's samples
+                            steps = block.states()
+                            st.count += len(steps)
+                            st.last_ns = steps[-1].header.t_ns
+                            st.sequences.extend(s.header.seq & 0xFFFFFFFF for s in steps)
+                        st.messages += 1
                         count += 1
-                        st.last_ns = record.publish_time
-                        st.sequences.append(record.sequence)
                         if keep_messages:
                             messages.setdefault(cid, []).append(record)
                         if st.topic.endswith("/episodes"):

@@ -219,18 +219,46 @@ class RefinementConfig:
             raise ValueError(f"gain must be in (0, 1], got {self.gain}")
 
 
+@dataclass
+class RefinementResult:
+    """What `compare_methods` gives: `results` (the results.json shape: final-iteration DTW and RMS
+    force per speed, outcomes, learning curves, protective stops) and the final iteration of each
+    (method, speed), whose references the rollouts and policies use. `write()` is the one way a
+    refinement is saved (the CLI and the scheduler both call it)."""
+
+    results: dict
+    finals: dict[tuple[str, int], Iteration]
+
+    @property
+    def table_md(self) -> str:
+        return results_table_md(self.results)
+
+    def write(self, out: str | Path) -> list[Path]:
+        """results.json, references.npz (final reference per method and speed), table.md."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        refs = save_references(out / "references.npz", {key: it.reference for key, it in self.finals.items()})
+        (out / "results.json").write_text(json.dumps(self.results, indent=1))
+        (out / "table.md").write_text(self.table_md)
+        return [out / "results.json", refs, out / "table.md"]
+
+
 def compare_methods(
     execute: Execute,
     demo: Demonstration,
     config: RefinementConfig,
     task: str,
     progress: Callable[[Iteration], None] | None = None,
-) -> dict:
-    """Playback, IRLC (matched budget, from scratch at each speed) and I2RLC over `config.speeds`,
-    in the results.json shape: final-iteration DTW and RMS force per speed, learning curves and
-    protective stops."""
+) -> RefinementResult:
+    """Playback, IRLC (matched budget, from scratch at each speed) and I2RLC over `config.speeds`."""
     speeds = config.speeds
-    report = progress or (lambda _it: None)
+    finals: dict[tuple[str, int], Iteration] = {}
+
+    def report(it: Iteration) -> None:
+        finals[(it.method, it.speed)] = it  # the last one seen per method and speed is the final
+        if progress is not None:
+            progress(it)
+
     methods: dict[str, dict] = {
         "playback": {"dtw_mm": {}, "rms_force_n": {}},
         "irlc": {"dtw_mm": {}, "rms_force_n": {}, "curve_dtw_mm": {}, "protective_stops": []},
@@ -279,7 +307,7 @@ def compare_methods(
             m["rms_force_n"][str(n)] = last.rms_force_n
             outcome("irlc", last)
         m["curve_dtw_mm"][str(n)] = irlc_curve
-    return {
+    results = {
         "task": task,
         "gain": config.gain,
         "iterations": config.iterations,
@@ -288,6 +316,7 @@ def compare_methods(
         "methods_run": list(config.methods),
         "methods": methods,
     }
+    return RefinementResult(results, finals)
 
 
 def results_table_md(results: dict) -> str:

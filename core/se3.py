@@ -1,4 +1,4 @@
-"""Pose trajectories: positions and rotation matrices sampled at a fixed rate, and their 6-D form."""
+"""Pose trajectories (positions and rotation matrices at a fixed rate, their 6-D form) and the wrench convention."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from core.timing import REFERENCE_RATE_HZ
+
 
 @dataclass(frozen=True)
 class PoseTrajectory:
@@ -15,7 +17,7 @@ class PoseTrajectory:
 
     positions: np.ndarray
     rotations: np.ndarray
-    rate_hz: float = 50.0
+    rate_hz: float = REFERENCE_RATE_HZ
 
     def __post_init__(self) -> None:
         p, r = np.asarray(self.positions), np.asarray(self.rotations)
@@ -60,6 +62,30 @@ class PoseTrajectory:
         return np.concatenate([self.positions, rv], axis=1)
 
     @staticmethod
-    def from_vectors(vec: np.ndarray, rate_hz: float = 50.0) -> PoseTrajectory:
+    def from_vectors(vec: np.ndarray, rate_hz: float = REFERENCE_RATE_HZ) -> PoseTrajectory:
         vec = np.asarray(vec, float)
         return PoseTrajectory(vec[:, :3].copy(), np.array([pin.exp3(w) for w in vec[:, 3:]]), rate_hz)
+
+
+class WrenchAtTcp:
+    """The F/T sensor's wrench moved to the TCP: the one convention of the rig's wrenches.
+
+    The sensor reports the wrench the environment exerts on the tool, force and moment about the
+    sensor origin, in sensor axes. FDCC works with it in the compliance frame (the TCP), and the
+    follower publishes it with the moment about the TCP, in base axes; the leader's force feedback
+    J^T F uses the TCP Jacobian in those axes (LOCAL_WORLD_ALIGNED), so the three agree. Moving the
+    point matters when the tool is long and the force lateral: the moment changes by r x F.
+    `tcp_offset` / `sensor_offset`: flange -> TCP / flange -> sensor (identity: at the flange)."""
+
+    def __init__(self, tcp_offset: pin.SE3, sensor_offset: pin.SE3 | None = None) -> None:
+        tcp_from_sensor = tcp_offset.actInv(sensor_offset if sensor_offset is not None else pin.SE3.Identity())
+        self.sensor_to_tcp = tcp_from_sensor.toDualActionMatrix()  # (6, 6) on [force, moment]
+
+    def tcp(self, wrench_sensor: np.ndarray) -> np.ndarray:
+        """Moment about the TCP, TCP axes."""
+        return self.sensor_to_tcp @ wrench_sensor
+
+    def base(self, wrench_sensor: np.ndarray, rotation_base_tcp: np.ndarray) -> np.ndarray:
+        """Moment about the TCP, base axes (what the follower publishes)."""
+        w = self.sensor_to_tcp @ wrench_sensor
+        return np.concatenate((rotation_base_tcp @ w[:3], rotation_base_tcp @ w[3:]))

@@ -18,7 +18,7 @@ from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.messages import FollowerState, Header, LeaderJoints, PoseCommand, decode, encode
-from core.recording import read_recording
+from core.recording import decoded, read_recording
 from core.robot import Kinematics
 from core.sim.scenes import build_scene
 from tools.chaos import log_events, wait_for_event
@@ -97,9 +97,10 @@ def test_teleop_demo_is_recorded_with_full_rate_streams(tmp_path):
     # The follower tracked the leader: TCP of the leader's joints vs the follower's measured TCP.
     kin = Kinematics(build_scene("peg-in-hole").tcp_offset)
     leader = np.array([kin.fk(np.array(decode(m.data).q)).translation for m in rec.topic("test/teleop/leader/joints")])
+    # Lockstep states travel as one follower_steps block per tick; read back as per-step states.
+    assert {decode(m.data).TYPE for m in rec.topic("test/teleop/follower/state")} == {"follower_steps"}
     ends = {}
-    for m in rec.topic("test/teleop/follower/state"):
-        s = decode(m.data)
+    for s in decoded(rec.topic("test/teleop/follower/state"), FollowerState):
         if s.step % 10 == 9:
             ends[s.header.tick] = np.array(s.position)
     follower = np.array([ends[k] for k in range(len(leader))])

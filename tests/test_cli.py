@@ -46,3 +46,54 @@ def test_bad_arguments_are_named(args, message):
     out = hasten(*args)
     assert out.returncode == 2
     assert message in out.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["eval", "policy.pt", "--offset", "0.03"], "--offset"),
+        (["eval", "policy.pt", "--offsets", "0.03"], "unrecognized arguments: --offsets"),  # one format: --offset DX,DY
+        (["demo", "--recipe", "huge"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_of_other_commands_are_named(args, message):
+    out = hasten(*args)
+    assert out.returncode == 2
+    assert message in out.stderr
+
+
+def test_cli_defaults_are_the_configs():
+    from core.config import FollowerParams, PolicyParams, RigConfig, SchedulerParams
+    from core.safety import SafetyLimits
+    from tools.cli import build_parser
+    from tools.cli_common import resolve_lazy
+
+    parser = build_parser()
+    for command in ("demo", "refine"):
+        args = parser.parse_args([command])
+        assert args.speeds == list(SchedulerParams.speeds) and args.iters == SchedulerParams.iterations
+        assert args.gain == SchedulerParams.gain and args.task == RigConfig.task
+    assert parser.parse_args(["refine"]).bound == (SchedulerParams.max_deviation_m, SchedulerParams.max_deviation_rad)
+    sim = resolve_lazy(parser.parse_args(["sim"]))
+    assert sim.force_limit == SafetyLimits().force_limit_n and sim.offset == RigConfig.offset
+    ev = parser.parse_args(["eval", "p.pt", "--offset", "0,-0.03", "--offset", "0.01,0"])
+    assert ev.offset == [(0.0, -0.03), (0.01, 0.0)] and ev.mode == PolicyParams.mode and ev.m == PolicyParams.ensemble_m
+    assert parser.parse_args(["dataset", "s.mcap", "--out", "d"]).camera == FollowerParams.camera
+
+
+def test_recipe_choices_are_the_trainers():
+    from core.act.train import RECIPES
+    from tools.il import RECIPE_NAMES
+
+    assert set(RECIPE_NAMES) == set(RECIPES)
+
+
+def test_every_reporting_command_has_json():
+    from tools.cli import build_parser
+
+    parser = build_parser()
+    reporting = [["sim"], ["demo"], ["refine"], ["launch", "x.toml"], ["inspect", "f"], ["dataset", "s", "--out", "d"]]
+    reporting += [["train", "d", "--out", "p"], ["eval", "p.pt"]]
+    reporting += [["bench", b] for b in ("sim", "refine", "zenoh", "robustness", "act")]
+    for argv in reporting:
+        assert parser.parse_args([*argv, "--json"]).json is True, argv

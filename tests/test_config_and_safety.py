@@ -4,10 +4,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from core.config import ConfigError, load_config
+from core.config import ACTOR_KINDS, ConfigError, load_config
 from core.safety import ReferenceGate, SafetyLimits
+from core.tasks import parse_offset
 
-TELEOP = Path(__file__).resolve().parents[1] / "deploy" / "sim-teleop.toml"
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+TELEOP = DEPLOY / "sim-teleop.toml"
 
 
 def test_the_teleop_config_loads():
@@ -38,6 +40,127 @@ def test_config_errors_name_the_file_and_key(tmp_path, text, where):
         load_config(path)
     assert str(path) in str(err.value)
     assert where in str(err.value)
+
+
+@pytest.mark.parametrize("path", sorted(DEPLOY.glob("*.toml")), ids=lambda p: p.name)
+def test_every_deploy_config_loads(path):
+    # The files the actors read (a policy's checkpoint) are checked separately: they exist on the rig.
+    cfg = load_config(path, paths=False)
+    assert cfg.actors and {a.kind for a in cfg.actors.values()} <= set(ACTOR_KINDS)
+
+
+def test_deploy_paths_are_checked_where_given(tmp_path):
+    policy = DEPLOY / "sim-policy.toml"
+    checkpoint = tmp_path / "policy.pt"
+    with pytest.raises(ConfigError, match=r"sim-policy.toml: actors.policy.checkpoint: .*policy.pt: no such file"):
+        load_config(policy, {"actors.policy.checkpoint": str(checkpoint)})
+    checkpoint.write_bytes(b"")
+    assert load_config(policy, {"actors.policy.checkpoint": str(checkpoint)}).actors["policy"].params.checkpoint == str(
+        checkpoint
+    )
+
+
+def test_paths_are_checked_only_for_the_actors_of_this_host(tmp_path):
+    path = tmp_path / "two.toml"
+    path.write_text(
+        "[actors.follower]\nkind = 'follower'\n[actors.policy]\nkind = 'policy'\nhost = 'gpu'\ncheckpoint = 'nowhere/policy.pt'\n"
+    )
+    assert load_config(path, host="local").actors["policy"].common.host == "gpu"
+    with pytest.raises(ConfigError, match="actors.policy.checkpoint"):
+        load_config(path, host="gpu")
+    with pytest.raises(ConfigError, match="actors.policy.checkpoint"):
+        load_config(path)
+
+
+def test_the_registry_names_each_kinds_class():
+    import importlib
+
+    for kind, entry in ACTOR_KINDS.items():
+        module, cls = entry.entry.split(":")
+        assert getattr(importlib.import_module(module), cls).kind == kind
+    order = sorted(ACTOR_KINDS, key=lambda k: ACTOR_KINDS[k].start_order)
+    assert order[:2] == ["recorder", "follower"]  # sinks before producers
+
+
+FOLLOWER = "[actors.follower]\nkind = 'follower'\n"
+RT_UR = "[rig]\nclock = 'realtime'\n[actors.follower]\nkind = 'follower'\nbackend = 'ur_rtde'\nrobot_ip = '10.0.0.2'\n"
+DXL = "[rig]\nclock = 'realtime'\n" + FOLLOWER + "[actors.l]\nkind = 'leader'\nbackend = 'dynamixel'\n"
+
+
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        # time: the sim scene and the F/T filter are built for 500 Hz; any rate is whole steps per 50 Hz tick
+        (FOLLOWER + "rate_hz = 250\n", "actors.follower.rate_hz: a sim follower runs at 500 Hz"),
+        (FOLLOWER + "rate_hz = 0\n", "actors.follower.rate_hz: must be > 0"),
+        (RT_UR + "rate_hz = 333\n", "actors.follower.rate_hz: the follower runs at 500 Hz"),
+        (RT_UR.replace("realtime", "lockstep"), "actors.follower.backend: lockstep clock needs the sim backend"),
+        (FOLLOWER + "camera_rate_hz = 30\n", "actors.follower.camera_rate_hz: must divide the control rate"),
+        (FOLLOWER + "camera_rate_hz = 1000\n", "actors.follower.camera_rate_hz: must divide the control rate"),
+        (FOLLOWER + "camera_rate_hz = -1\n", "actors.follower.camera_rate_hz: must be >= 0"),
+        (FOLLOWER + "camera_width = 0\n", "actors.follower.camera_width"),
+        (RT_UR.replace("robot_ip = '10.0.0.2'\n", ""), "actors.follower.robot_ip: missing"),
+        (FOLLOWER + "[actors.l]\nkind = 'leader'\nrate_hz = 100\n", "actors.l.rate_hz: references are published once per 50 Hz"),
+        # the leader arm: six servos, one id, offset and sign each
+        (FOLLOWER + "[actors.l]\nkind = 'leader'\nids = [1, 2, 3, 4, 5]\n", "actors.l.ids: expected 6 values"),
+        (FOLLOWER + "[actors.l]\nkind = 'leader'\noffsets = [0, 0, 0, 0, 0, 0, 0]\n", "actors.l.offsets: expected 6 values"),
+        (FOLLOWER + "[actors.l]\nkind = 'leader'\nsigns = [1, 1, 2, 1, 1, 1]\n", "actors.l.signs: each sign is 1 or -1"),
+        (FOLLOWER + "[actors.l]\nkind = 'leader'\nids = [1, 1, 3, 4, 5, 6]\n", "actors.l.ids: expected distinct"),
+        (DXL, "actors.l.port: missing"),
+        (DXL + "port = '/dev/hasten-no-such-port'\n", "actors.l.port: /dev/hasten-no-such-port: no such file"),
+        (
+            DXL.replace("realtime", "lockstep") + "port = 'loop://'\n",
+            "actors.l.backend: the dynamixel leader runs on the wall clock",
+        ),
+        # paths that must exist when given
+        (
+            FOLLOWER + "[actors.s]\nkind = 'scheduler'\nsession = 'nowhere/session.mcap'\n",
+            "actors.s.session: nowhere/session.mcap",
+        ),
+        (
+            FOLLOWER + "[actors.s]\nkind = 'scheduler'\nmode = 'rollouts'\nreferences = 'nowhere/r.npz'\n",
+            "actors.s.references: nowhere/r.npz: no such file",
+        ),
+        (FOLLOWER + "[actors.p]\nkind = 'policy'\ncheckpoint = 'nowhere/policy.pt'\n", "actors.p.checkpoint: nowhere/policy.pt"),
+        (FOLLOWER + "[actors.p]\nkind = 'policy'\n", "actors.p.checkpoint: missing"),
+        # offsets, timeouts, the rest
+        ("[rig]\noffset = [0.5, 0.0]\n" + FOLLOWER, "rig.offset: offset (0.5, 0.0) must be within +-0.10 m"),
+        (FOLLOWER + "[actors.p]\nkind = 'policy'\ncheckpoint = 'x'\nstart_offset = [0, 0.2]\n", "actors.p.start_offset"),
+        (FOLLOWER + "[actors.r]\nkind = 'recorder'\nflush_s = 0\n", "actors.r.flush_s: must be > 0"),
+        (FOLLOWER + "[actors.r]\nkind = 'recorder'\nqueue = 0\n", "actors.r.queue: must be >= 1"),
+        ("[supervisor]\npoll_s = 0\n" + FOLLOWER, "supervisor.poll_s: must be > 0"),
+        (FOLLOWER + "max_restarts = -1\n", "actors.follower.max_restarts: must be >= 0"),
+        (FOLLOWER + "[actors.s]\nkind = 'scheduler'\nstart_timeout_s = 0\n", "actors.s.start_timeout_s: must be > 0"),
+    ],
+)
+def test_config_refusals_name_the_file_and_key(tmp_path, text, where):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert str(err.value).startswith(f"{path}: "), err.value
+    assert where in str(err.value), err.value
+
+
+def test_rates_the_code_honours_are_accepted(tmp_path):
+    path = tmp_path / "ok.toml"
+    path.write_text(RT_UR + "rate_hz = 500\ncamera_rate_hz = 0\n")
+    assert load_config(path).actors["follower"].params.rate_hz == 500
+    # One control rate for every backend: the tick structure (10 steps) is built on it.
+    path.write_text(RT_UR + "rate_hz = 1000\ncamera_rate_hz = 0\n")
+    with pytest.raises(ConfigError, match="actors.follower.rate_hz: the follower runs at 500 Hz"):
+        load_config(path)
+    path.write_text(FOLLOWER + "camera_rate_hz = 500\n[actors.l]\nkind = 'leader'\nrate_hz = 50\n")
+    assert load_config(path).actors["follower"].params.camera_rate_hz == 500
+
+
+def test_one_offset_format_for_the_cli_and_the_config():
+    assert parse_offset("0.03,-0.01") == parse_offset([0.03, -0.01]) == (0.03, -0.01)
+    for bad in ("3cm", "0.1,0.2,0.3", [0.0], "nan,0"):
+        with pytest.raises(ValueError, match="offset"):
+            parse_offset(bad)
+    with pytest.raises(ValueError, match="within"):
+        parse_offset("0.5,0")
 
 
 DOWN = pin.exp3(np.array([np.pi, 0.0, 0.0]))

@@ -9,6 +9,7 @@ from scipy.signal import butter, lfilter
 from core.fdcc import Fdcc, FdccGains, WrenchFilter
 from core.metrics import dtw
 from core.robot import HOME_Q
+from core.safety import SafetyLimits
 from core.se3 import PoseTrajectory
 from core.sim.demos import REF_RATE_HZ, min_jerk, tool_down_rotation
 from core.sim.env import FtNoise, SimArm
@@ -23,8 +24,8 @@ def hold(position: np.ndarray, seconds: float) -> PoseTrajectory:
     return PoseTrajectory(np.repeat(position[None], n, 0), np.repeat(tool_down_rotation()[None], n, 0))
 
 
-def follower(task: str) -> SimFollower:
-    return SimFollower(SimArm(build_scene(task), FtNoise(0.0, 0.0)))
+def follower(task: str, force_limit_n: float = SafetyLimits.force_limit_n) -> SimFollower:
+    return SimFollower(SimArm(build_scene(task), FtNoise(0.0, 0.0)), limits=SafetyLimits(force_limit_n=force_limit_n))
 
 
 def free_space_start(fol: SimFollower) -> np.ndarray:
@@ -33,7 +34,7 @@ def free_space_start(fol: SimFollower) -> np.ndarray:
 
 def test_servo_follows_a_small_joint_step_within_milliseconds():
     fol = follower("peg-in-hole")
-    q0 = fol.kin.ik(fol.kin.fk(HOME_Q), HOME_Q)
+    q0 = fol.controller.kin.ik(fol.controller.kin.fk(HOME_Q), HOME_Q)
     for joint in range(6):
         fol.arm.reset(q0)
         q_cmd = q0.copy()
@@ -76,7 +77,7 @@ def test_stiffness_is_in_the_tcp_frame():
     """Kc is given in the compliance (TCP) frame; the tool points down, so TCP x is world y."""
     gains = FdccGains(stiffness=(600.0, 300.0, 300.0, 100.0, 100.0, 100.0))
     fol = SimFollower(SimArm(build_scene("peg-in-hole"), FtNoise(0.0, 0.0)), gains=gains)
-    tcp_x_in_world = fol.kin.fk(HOME_Q).rotation[:, 0]
+    tcp_x_in_world = fol.controller.kin.fk(HOME_Q).rotation[:, 0]
     assert abs(tcp_x_in_world[1]) == pytest.approx(1.0, abs=1e-3)
     start = free_space_start(fol)
     tool = mujoco.mj_name2id(fol.arm.model, mujoco.mjtObj.mjOBJ_BODY, "tool")
@@ -91,8 +92,7 @@ def test_stiffness_is_in_the_tcp_frame():
 
 
 def test_force_above_the_limit_is_a_protective_stop_and_the_arm_holds():
-    fol = follower("peg-in-hole")
-    fol.force_limit_n = 20.0
+    fol = follower("peg-in-hole", force_limit_n=20.0)
     start = free_space_start(fol)
     fol.execute(hold(start, 0.5))
     fol.arm.data.xfrc_applied[mujoco.mj_name2id(fol.arm.model, mujoco.mjtObj.mjOBJ_BODY, "tool"), :3] = (25.0, 0, 0)
@@ -101,7 +101,7 @@ def test_force_above_the_limit_is_a_protective_stop_and_the_arm_holds():
     assert len(ex.measured) == ex.stop_index + 1 < 100  # the run ended at the stop
     assert ex.peak_force_n > 20.0
     # Held: after the stop the virtual velocity is gone and the command is the measured pose.
-    assert np.abs(fol.fdcc.state.v).max() == 0.0
+    assert np.abs(fol.controller.fdcc.state.v).max() == 0.0
 
 
 def test_pressing_into_the_board_matches_stiffness_in_series_with_the_holder_spring():

@@ -21,10 +21,10 @@ from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.messages import (
-    STEPS_PER_TICK,
     CameraFrame,
     Episode,
     FollowerState,
+    FollowerSteps,
     Header,
     LeaderJoints,
     PoseCommand,
@@ -35,6 +35,7 @@ from core.recording import REJECTED_TOPIC, part_paths, read_recording
 from core.safety import SafetyLimits
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
+from core.timing import STEPS_PER_TICK
 from tools.chaos import log_events, start_launch, wait_for_event
 from tools.fuzz import FAR_TICK, Fuzzer
 
@@ -65,8 +66,8 @@ class Outsider:
                 s = decode(sample.payload.to_bytes())
             except ValueError:
                 return
-            with self._lock:
-                self.states.append(s)
+            with self._lock:  # lockstep: a tick's steps come as one follower_steps block
+                self.states.extend(s.states() if isinstance(s, FollowerSteps) else [s])
 
         self.session.declare_subscriber(self.keys.follower_state, on_state)
 

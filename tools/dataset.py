@@ -14,8 +14,9 @@ import numpy as np
 import pinocchio as pin
 
 from core.act.data import Dataset, Episode, Stats, pose_features
-from core.messages import CameraFrame, FollowerState, PoseCommand, ends_tick
+from core.messages import CameraFrame, FollowerState, PoseCommand
 from core.recording import decoded, read_recording
+from core.timing import ends_tick
 
 
 def _topic(rec, suffix: str, path: Path) -> str:

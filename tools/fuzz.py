@@ -21,11 +21,13 @@ import random
 import msgpack
 
 from core.messages import (
+    KEY_CARRIES,
     MAX_INT,
     ActorStatus,
     CameraFrame,
     Episode,
     FollowerState,
+    FollowerSteps,
     Header,
     LeaderFeedback,
     LeaderJoints,
@@ -53,6 +55,18 @@ def templates() -> dict[str, dict]:
             ref_position=[-0.45, -0.13, 0.15],
             ref_rotvec=[3.14, 0.0, 0.0],
             status="ok",
+            rejected=0,
+            header=h,
+        ),
+        FollowerSteps(
+            first_step=FAR_TICK * 10,
+            q=[[0.0, -1.9, 1.9, -1.57, -1.57, 0.0]] * 10,
+            position=[[-0.45, -0.13, 0.15]] * 10,
+            rotvec=[[3.14, 0.0, 0.0]] * 10,
+            wrench=[[0.0, 0.0, 4.0, 0.0, 0.0, 0.0]] * 10,
+            ref_position=[[-0.45, -0.13, 0.15]] * 10,
+            ref_rotvec=[[3.14, 0.0, 0.0]] * 10,
+            status=["ok"] * 10,
             rejected=0,
             header=h,
         ),
@@ -109,7 +123,8 @@ class Fuzzer:
         elif r < 0.13:
             kind, data = "oversized", self._oversized(message_type)
         elif r < 0.20:
-            other = self.rng.choice([t for t in self.templates if t != message_type])
+            carried = {c.TYPE for c in KEY_CARRIES[message_type]}  # a follower-state key also carries blocks
+            other = self.rng.choice([t for t in self.templates if t not in carried])
             kind, data = "wrong-type", msgpack.packb(self.templates[other])
         elif r < 0.25 and self.sent:
             kind, data = "replayed", self.rng.choice(self.sent)

@@ -10,6 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
+from core.config import FollowerParams, PolicyParams
+from tools.cli_common import given, offset_arg, positive_int, print_json
+
+RECIPE_NAMES = ("default", "short", "tiny")  # core/act/train.py RECIPES (torch: not imported for --help)
+EXTRA_TICKS = 10  # an evaluation rollout runs the training episodes' length plus this many ticks
+EVAL_TASKS = ("peg-in-hole", "flat-erase")
+
 
 def _bar(done: int, total: int, text: str) -> None:
     bar = "#" * int(30 * done / total)
@@ -23,6 +30,21 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     out = ds.save(args.out)
     h, w = ds.image_shape
     skipped = ds.info["skipped_protective_stop"]
+    if args.json:
+        print_json(
+            {
+                "out": str(out),
+                "episodes": len(ds.episodes),
+                "samples": len(ds),
+                "skipped_protective_stop": skipped,
+                "image_width": w,
+                "image_height": h,
+                "camera": ds.info["camera"],
+                "tasks": ds.info["tasks"],
+                "sources": ds.info["source"],
+            }
+        )
+        return 0
     print(
         f"dataset {out}/: {len(ds.episodes)} episodes ({skipped} skipped: protective stop), {len(ds)} samples,"
         f" images {w}x{h}, tasks {', '.join(ds.info['tasks'])}"
@@ -51,10 +73,13 @@ def cmd_train(args: argparse.Namespace) -> int:
             _bar(step, recipe.steps, f"loss {parts['loss']:.4f} (L1 {parts['l1']:.4f}, KL {parts['kl']:.4f})  {rate:.1f} steps/s")
 
     summary = train(ds, args.out, recipe, resume=not args.no_resume, progress=progress)
-    if summary["finished"]:
+    policy = Path(args.out) / "policy.pt"
+    if args.json:
+        print_json({**summary, "policy": str(policy) if summary["finished"] else None})
+    elif summary["finished"]:
         print(
             f"\ntrained {summary['steps']} steps ({summary['parameters']:,} parameters, {summary['device']}):"
-            f" loss {summary['first_loss']:.4f} -> {summary['final_loss_mean_last_50']:.4f}; {Path(args.out) / 'policy.pt'}"
+            f" loss {summary['first_loss']:.4f} -> {summary['final_loss_mean_last_50']:.4f}; {policy}"
         )
     return 0
 
@@ -62,14 +87,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 def evaluate(
     checkpoint: str | Path,
     task: str,
-    offsets: list[float] | None,
+    offsets: list[tuple[float, float]] | None,
     rollouts: int,
-    mode: str = "ensemble",
-    m: float = 0.01,
+    mode: str = PolicyParams.mode,
+    m: float = PolicyParams.ensemble_m,
     seed: int = 0,
     quiet: bool = False,
-    extra_ticks: int = 10,
+    extra_ticks: int = EXTRA_TICKS,
 ) -> dict:
+    """`offsets`: (dx, dy) in metres, of the start pose (peg-in-hole) or of the board and its line
+    (flat-erase); None: the paper's (peg: the trained start and 3 cm either side in y; erasing: the
+    seven line patterns)."""
     from core.act.policy import Policy, PolicyRunner
     from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN, demo_time_to_insert, run_policy_rollout, summarise
 
@@ -79,13 +107,12 @@ def evaluate(
     # has seen nothing (on the board it starts a second pass along the line).
     ticks = extra_ticks + (policy.episode_ticks or 100)
     if task == "peg-in-hole":
-        positions = {f"{o:+.3f}": (0.0, o) for o in (offsets if offsets is not None else [-0.03, 0.0, 0.03])}
+        chosen = offsets if offsets is not None else [(0.0, y) for y in (-0.03, 0.0, 0.03)]
+        positions = {_position_key(o): o for o in chosen}
     elif task == "flat-erase":
-        chosen = ERASE_PATTERNS if offsets is None else {i + 1: o for i, o in enumerate(offsets)}
-        positions = {
-            f"pattern {k} ({'S' if offsets is None and k in ERASE_SEEN else 'U' if offsets is None else '?'}) {o:+.3f}": (0.0, o)
-            for k, o in chosen.items()
-        }
+        patterns = {k: (0.0, y) for k, y in ERASE_PATTERNS.items()} if offsets is None else dict(enumerate(offsets, 1))
+        seen = {k: "?" if offsets is not None else "S" if k in ERASE_SEEN else "U" for k in patterns}
+        positions = {f"pattern {k} ({seen[k]}) {_position_key(o)}": o for k, o in patterns.items()}
     else:
         raise ValueError(f"hasten eval: task {task!r} is not evaluated (peg-in-hole or flat-erase)")
     results: dict = {}
@@ -108,6 +135,12 @@ def evaluate(
     report["episode_ticks"] = policy.episode_ticks
     report["rollout_ticks"] = ticks
     return report
+
+
+def _position_key(offset: tuple[float, float]) -> str:
+    """A position's key in the report: its y offset (`+0.030`), or `DX,DY` when it moves in x too."""
+    dx, dy = offset
+    return f"{dy:+.3f}" if dx == 0 else f"{dx:+.3f},{dy:+.3f}"
 
 
 def eval_table_md(report: dict) -> str:
@@ -145,11 +178,10 @@ def eval_table_md(report: dict) -> str:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    offsets = [float(x) for x in args.offsets.split(",")] if args.offsets else None
     report = evaluate(
         args.checkpoint,
         args.task,
-        offsets,
+        args.offset,
         args.rollouts,
         args.mode,
         args.m,
@@ -158,7 +190,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         extra_ticks=args.extra_ticks,
     )
     if args.json:
-        print(json.dumps(report))
+        print_json(report)
     else:
         print(eval_table_md(report))
     if args.out:
@@ -216,9 +248,9 @@ def bench_act(repeats: int = 200, train_steps: int = 20) -> dict:
 
 
 def cmd_bench_act(args: argparse.Namespace) -> int:
-    r = bench_act(repeats=args.repeats)
+    r = bench_act(**given(args, "repeats"))
     if args.json:
-        print(json.dumps(r))
+        print_json(r)
     else:
         print(
             f"ACT chunk inference ({r['image']} image, chunk {r['chunk_size']}, batch 1, {r['threads']} threads):"
@@ -228,34 +260,49 @@ def cmd_bench_act(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parsers(sub, tasks: tuple[str, ...], positive_int) -> None:
+def add_parsers(sub, json_help: str) -> None:
     ds = sub.add_parser("dataset", help="recorded rollout episodes (MCAP) -> ACT training data")
     ds.add_argument("sessions", nargs="+", help="MCAP files with rollout episodes")
     ds.add_argument("--out", required=True, help="dataset folder (data.npz, stats.json, info.json)")
-    ds.add_argument("--camera", default="front")
+    ds.add_argument("--camera", default=FollowerParams.camera, help="the follower camera's name (default %(default)s)")
     ds.add_argument("--method", help="only rollouts of this method (e.g. i2rlc)")
     ds.add_argument("--speed", type=positive_int, help="only rollouts at this speed")
+    ds.add_argument("--json", action="store_true", help=json_help)
     ds.set_defaults(func=cmd_dataset)
 
     tr = sub.add_parser("train", help="train ACT on a dataset (checkpoints, resumes, seeded)")
     tr.add_argument("dataset")
     tr.add_argument("--out", required=True, help="folder for checkpoint.pt (latest) and policy.pt (final)")
-    tr.add_argument("--recipe", choices=["default", "short", "tiny"], default="default")
-    tr.add_argument("--steps", type=positive_int)
-    tr.add_argument("--batch-size", type=positive_int)
-    tr.add_argument("--seed", type=int)
+    tr.add_argument("--recipe", choices=RECIPE_NAMES, default="default")
+    tr.add_argument("--steps", type=positive_int, help="(default: the recipe's)")
+    tr.add_argument("--batch-size", type=positive_int, help="(default: the recipe's)")
+    tr.add_argument("--seed", type=int, help="(default: the recipe's)")
     tr.add_argument("--no-resume", action="store_true", help="start over even if OUT/checkpoint.pt exists")
+    tr.add_argument("--json", action="store_true", help=json_help)
     tr.set_defaults(func=cmd_train)
 
     ev = sub.add_parser("eval", help="roll a trained policy out in the simulator")
     ev.add_argument("checkpoint")
-    ev.add_argument("--task", choices=["peg-in-hole", "flat-erase"], default="peg-in-hole")
-    ev.add_argument("--offsets", help="comma-separated y offsets in m (peg: of the start; erasing: of the line)")
-    ev.add_argument("--rollouts", type=positive_int, default=20)
-    ev.add_argument("--mode", choices=["ensemble", "queue"], default="ensemble")
-    ev.add_argument("--m", type=float, default=0.01, help="temporal ensembling coefficient")
+    ev.add_argument("--task", choices=EVAL_TASKS, default="peg-in-hole")
+    ev.add_argument(
+        "--offset",
+        type=offset_arg,
+        action="append",
+        help="DX,DY in m, repeatable (peg: of the start; erasing: of the board and its line);"
+        " default: the paper's positions (peg: y -0.03, 0, +0.03; erasing: the seven line patterns)",
+    )
+    ev.add_argument("--rollouts", type=positive_int, default=20, help="per position (default %(default)s)")
+    ev.add_argument("--mode", choices=["ensemble", "queue"], default=PolicyParams.mode)
+    ev.add_argument(
+        "--m", type=float, default=PolicyParams.ensemble_m, help="temporal ensembling coefficient (default %(default)s)"
+    )
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--extra-ticks", type=int, default=10, help="rollout length = the training episodes' + this many 50 Hz ticks")
+    ev.add_argument(
+        "--extra-ticks",
+        type=int,
+        default=EXTRA_TICKS,
+        help="rollout length = the training episodes' + this many 50 Hz ticks (default %(default)s)",
+    )
     ev.add_argument("--out", help="also write the JSON report here")
-    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--json", action="store_true", help=json_help)
     ev.set_defaults(func=cmd_eval)

@@ -17,8 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from tools.cli import ROOT_DEPLOY, record_and_refine, run_rig
+from core.tasks import format_offset
 from tools.il import _bar, eval_table_md, evaluate
+from tools.rig_runs import ROOT_DEPLOY, record_and_refine, run_rig
 
 PEG_ROLLOUTS = 30
 ERASE_ROLLOUTS_PER_PATTERN = 20
@@ -55,7 +56,7 @@ def _rollouts(
         *(f"actors.scheduler.{k}={v}" for k, v in noise.items() if k != "offset"),
     ]
     if "offset" in noise:
-        sets.append(f"rig.offset=[{noise['offset'][0]}, {noise['offset'][1]}]")
+        sets.append(f"rig.offset={format_offset(noise['offset'])}")
     return run_rig(ROOT_DEPLOY / "sim-rollouts.toml", sets, out, label)
 
 
@@ -129,7 +130,8 @@ def il_tables_md(reports: dict) -> str:
     return "\n".join(lines)
 
 
-def with_policy(args: argparse.Namespace, out: Path, tasks: list[str]) -> int:
+def with_policy(args: argparse.Namespace, out: Path, tasks: list[str]) -> tuple[int, dict]:
+    """The IL pipeline for `tasks`; (exit code, {task: {method: the `hasten eval` report}})."""
     reports: dict = {}
     try:
         for task in tasks:
@@ -141,9 +143,9 @@ def with_policy(args: argparse.Namespace, out: Path, tasks: list[str]) -> int:
                 print(f"[{task}] no imitation-learning part (the paper trains on flat-erase and peg-in-hole)", flush=True)
     except (RuntimeError, ValueError, FileNotFoundError) as exc:
         print(f"hasten demo --with-policy: {exc}", file=sys.stderr)
-        return 1
+        return 1, reports
     tables = il_tables_md(reports)
     (out / "il_tables.md").write_text(tables)
     print(tables)
     print(f"imitation learning: {out}/il_tables.md")
-    return 0
+    return 0, reports

@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 
 from core.robot import Kinematics
+from core.timing import CONTROL_RATE_HZ
 
 SERVOJ_LOOKAHEAD_S = 0.1  # ur_rtde defaults: lookahead 0.03-0.2 s, gain 100-2000
 SERVOJ_GAIN = 300
@@ -35,7 +36,7 @@ def flange_wrench_from_base(wrench_base: np.ndarray, rot_base_flange: np.ndarray
 class UrRtdeArm:
     """The `ArmBackend` of core/follower.py for a real UR e-Series arm."""
 
-    def __init__(self, robot_ip: str, rate_hz: float = 500.0) -> None:
+    def __init__(self, robot_ip: str, rate_hz: float = CONTROL_RATE_HZ) -> None:
         if not robot_ip:
             raise ValueError("follower backend ur_rtde needs robot_ip (e.g. 192.168.1.10)")
         try:

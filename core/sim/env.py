@@ -14,8 +14,8 @@ import numpy as np
 
 from core.robot import JOINT_NAMES
 from core.sim.scenes import ARM_GROUP, CAMERA_SIZE, TOOL_GROUP, Scene
+from core.timing import CONTROL_DT  # one step() is one control period
 
-CONTROL_DT = 0.002  # s, 500 Hz as servoJ on the UR5e
 PHYSICS_STEPS_PER_CONTROL = 1
 
 
@@ -169,9 +169,23 @@ class SimArm:
         return {"insertion_depth_mm": round(depth * 1000, 2), "inserted": bool(depth >= INSERTED_MIN_DEPTH_M)}
 
     # --- rendering -------------------------------------------------------------------------------
-    def render(self, camera: str = "front", show_robot: bool = True, size: tuple[int, int] = CAMERA_SIZE) -> np.ndarray:
+    def snapshot(self, into: mujoco.MjData | None = None) -> mujoco.MjData:
+        """A copy of the simulation state to render from another thread (`render(data=...)`)."""
+        if into is None:
+            into = mujoco.MjData(self.model)
+        mujoco.mj_copyData(into, self.model, self.data)
+        return into
+
+    def render(
+        self,
+        camera: str = "front",
+        show_robot: bool = True,
+        size: tuple[int, int] = CAMERA_SIZE,
+        data: mujoco.MjData | None = None,
+    ) -> np.ndarray:
         """An RGB image (H, W, 3) from a scene camera, `size` = (width, height) up to 480 x 360;
-        needs MUJOCO_GL=egl on a headless machine."""
+        needs MUJOCO_GL=egl on a headless machine. `data`: a `snapshot()` to render instead of the
+        live state (its GL context then lives on the rendering thread)."""
         renderer = self._renderers.get(size)
         if renderer is None:
             renderer = self._renderers[size] = mujoco.Renderer(self.model, size[1], size[0])
@@ -189,7 +203,7 @@ class SimArm:
         opt = mujoco.MjvOption()
         opt.geomgroup[ARM_GROUP] = int(show_robot)
         opt.geomgroup[TOOL_GROUP] = int(show_robot)
-        renderer.update_scene(self.data, camera=camera, scene_option=opt)
+        renderer.update_scene(self.data if data is None else data, camera=camera, scene_option=opt)
         return renderer.render().copy()
 
     def _upload_ink(self, renderer: mujoco.Renderer) -> None:

@@ -23,15 +23,15 @@ import numpy as np
 import pinocchio as pin
 
 from core.act.policy import Observation, PolicyRunner
-from core.follower import FollowerController
-from core.messages import STEPS_PER_TICK
+from core.follower import FollowerController, start_playback, wire_rotation
 from core.metrics import dtw, rms_force
 from core.robot import HOME_Q, Kinematics
 from core.safety import SafetyLimits
 from core.sim.demos import demo_reference
-from core.sim.env import CONTROL_DT, INSERTED_MIN_DEPTH_M, SimArm
+from core.sim.env import INSERTED_MIN_DEPTH_M, SimArm
 from core.sim.ink import erased_fraction_from_images
 from core.sim.scenes import build_scene
+from core.timing import ticks_to_s
 
 START_JITTER_M = 0.002
 
@@ -80,7 +80,6 @@ def run_policy_rollout(
     forces = []
     path = []
     inserted_at = None
-    step = 0
     for k in range(ticks):
         pose = controller.pose
         obs = Observation(
@@ -90,10 +89,7 @@ def run_policy_rollout(
             wrench=controller.wrench_base.copy(),
         )
         p_ref, r_ref = runner.step(obs)
-        controller.offer(p_ref, r_ref, step * CONTROL_DT)  # a refused reference: the gate holds, as on the rig
-        for _ in range(STEPS_PER_TICK):
-            controller.step(step * CONTROL_DT, watchdog=False)
-            step += 1
+        controller.run_tick(k, p_ref, r_ref)  # a refused reference: the gate holds, as on the rig
         forces.append(controller.wrench_base[:3].copy())
         path.append(controller.pose.translation.copy())
         if controller.gate.stopped:
@@ -113,7 +109,7 @@ def run_policy_rollout(
     if erasing:
         after = arm.render("board_top", show_robot=False)
         result.erased_fraction = erased_fraction_from_images(before, after)
-        result.duration_s = len(forces) / 50.0
+        result.duration_s = ticks_to_s(len(forces))
         # Mean distance per aligned pair between where the pad went and where the line's own
         # demonstration went (XY): finer than the erased rate, which a 40 x 24 mm pad saturates.
         result.path_dtw_xy_mm = dtw(np.array(path)[:, :2], demo.positions[:, :2]).mean * 1000
@@ -121,25 +117,23 @@ def run_policy_rollout(
         depth = arm.insertion_depth()
         result.insertion_depth_mm = depth * 1000
         result.success = bool(depth >= INSERTED_MIN_DEPTH_M and not stop)
-        result.duration_s = inserted_at / 50.0 if inserted_at is not None else None
+        result.duration_s = ticks_to_s(inserted_at) if inserted_at is not None else None
     arm.close()
     return result
 
 
 def demo_time_to_insert(scene_offset: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float | None]:
     """(duration of the human-speed demonstration, time at which its peg was first 20 mm in)."""
-    from core.sim.playback import SimFollower
-
     scene = build_scene("peg-in-hole", scene_offset)
     arm = SimArm(scene)
-    follower = SimFollower(arm)
+    controller = FollowerController(arm, scene.tcp_offset, SafetyLimits(), 0.0)
     ref = demo_reference(scene)
-    follower.start_at(ref)
+    start_playback(controller, ref)
     t_in = None
     for k in range(len(ref)):
-        follower.execute(ref.__class__(ref.positions[k : k + 1], ref.rotations[k : k + 1]), start=False)
+        controller.run_tick(k, ref.positions[k], wire_rotation(ref.rotations[k]))
         if arm.insertion_depth() >= INSERTED_MIN_DEPTH_M:
-            t_in = (k + 1) / 50.0
+            t_in = ticks_to_s(k + 1)
             break
     arm.close()
     return ref.duration_s, t_in

@@ -6,11 +6,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.follower import Execution
 from core.metrics import dtw, rms_force
+from core.safety import SafetyLimits
 from core.sim.demos import demo_reference
 from core.sim.env import INSERTED_MIN_DEPTH_M, FtNoise, SimArm
 from core.sim.ink import erased_fraction_from_images
-from core.sim.playback import DEFAULT_FORCE_LIMIT_N, Execution, SimFollower
+from core.sim.playback import SimFollower
 from core.sim.scenes import build_scene
 
 
@@ -25,7 +27,7 @@ def run_speed(
     task: str,
     speed: int,
     offset: tuple[float, float] = (0.0, 0.0),
-    force_limit_n: float = DEFAULT_FORCE_LIMIT_N,
+    force_limit_n: float = SafetyLimits.force_limit_n,
     noise: FtNoise | None = None,
     render: bool = False,
     measure_images: bool = True,
@@ -39,7 +41,7 @@ def run_speed(
         raise ValueError(f"--speed must be a positive integer, got {speed}")
     scene = build_scene(task, offset)
     arm = SimArm(scene, noise)
-    follower = SimFollower(arm, force_limit_n=force_limit_n)
+    follower = SimFollower(arm, limits=SafetyLimits(force_limit_n=force_limit_n))
     demo = demo_reference(scene)
     demo_exec = follower.execute(demo)
     desired = demo_exec.measured.downsample(speed)

@@ -20,8 +20,8 @@ import pinocchio as pin
 from core.robot import UR5E_MJCF
 from core.sim.ink import InkArc, InkGrid
 from core.sim.surfaces import Surface
+from core.tasks import TASKS
 
-TASKS = ("flat-erase", "curved-erase", "peg-in-hole")
 NOMINAL_CENTER_XY = (-0.45, -0.13)  # in front of the base, where the arm has good manipulability
 
 BOARD_TOP_Z = 0.10

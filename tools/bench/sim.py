@@ -2,8 +2,9 @@
 
 Both loops run the same scene through the same motion, side by side in one process: first the
 demonstration is executed once through FDCC and its joint commands recorded; "MuJoCo alone"
-replays those commands (set ctrl, one 2 ms physics step per tick), "FDCC" runs the full
-control tick (read F/T, filter, FDCC update, command, step). Medians over repeats.
+replays those commands (set ctrl, one 2 ms physics step per tick), "FDCC" runs the follower's
+control tick (core/follower.py: read F/T, filter, force limit, gate, FDCC update, command, step).
+Medians over repeats.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ import time
 import numpy as np
 
 from core.sim.demos import demo_reference
-from core.sim.env import CONTROL_DT, PHYSICS_STEPS_PER_CONTROL, SimArm
+from core.sim.env import PHYSICS_STEPS_PER_CONTROL, SimArm
 from core.sim.playback import SimFollower
 from core.sim.scenes import TASKS, build_scene
+from core.timing import CONTROL_DT
 
 TICKS = 4000  # 8 s of the demonstration: approach and contact
 
@@ -26,22 +28,17 @@ def _bench_scene(task: str, repeats: int) -> dict:
     arm = SimArm(scene)
     follower = SimFollower(arm)
     reference = demo_reference(scene)
-    per_ref = follower.ticks_per_reference
-    n_ref = TICKS // per_ref
+    controller = follower.controller
+    n_ref = TICKS // controller.steps_per_tick
 
     def fdcc_loop() -> tuple[float, np.ndarray]:
         follower.start_at(reference)
-        fdcc, filt = follower.fdcc, follower.filter
-        cmds = np.empty((TICKS, 6))
+        cmds = []
+        record = lambda: cmds.append(controller.q_cmd)  # noqa: E731
         t0 = time.perf_counter()
         for k in range(n_ref):
-            p_ref, r_ref = reference.positions[k], reference.rotations[k]
-            for i in range(per_ref):
-                q_cmd = fdcc.step(arm.q(), p_ref, r_ref, filt(arm.wrench()))
-                arm.command(q_cmd)
-                arm.step()
-                cmds[k * per_ref + i] = q_cmd
-        return time.perf_counter() - t0, cmds
+            controller.run_tick(k, reference.positions[k], reference.rotations[k], on_step=record)
+        return time.perf_counter() - t0, np.array(cmds)
 
     def mujoco_loop(cmds: np.ndarray) -> float:
         follower.start_at(reference)

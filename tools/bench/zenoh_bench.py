@@ -4,7 +4,10 @@
   sender's wall clock in the payload to the receiver's (same machine, same clock), 500 msgs/s;
 - loop period: the real follower actor (sim backend, realtime) for `duration_s`, periods from the
   sender timestamps of its 500 Hz state; a missed deadline is a period over 1.5x nominal;
-- lockstep: the sim-teleop rig (peg-in-hole, no camera) in lockstep, simulated over wall time;
+- stalled recorder: the same loop while a recorder records the state, SIGSTOPped for 2 s a third of
+  the way in; the steps from the stall to 0.5 s after it are reported apart;
+- lockstep: the sim-teleop rig (peg-in-hole, no camera) in lockstep, simulated over wall time, with
+  the recorder recording every control step (and without it);
 - recorder: a publisher process at the rig's full rate (500 Hz state, 50 Hz leader joints, 50 Hz
   160x120 camera frames) into the real recorder actor; recorded over sent, and its CPU share.
 """
@@ -24,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from actors.runtime import free_local_port
+from core.timing import ticks_to_s
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -138,7 +142,10 @@ def bench_latency(n: int = 1000) -> dict:
     return _percentiles(lat, (50, 99))
 
 
-def bench_follower_loop(duration_s: float) -> dict:
+def bench_follower_loop(duration_s: float, stall_recorder_s: float = 0.0) -> dict:
+    """The realtime follower's state periods. With `stall_recorder_s`, a recorder records the state
+    and is stopped (SIGSTOP) for that long a third of the way in: a slow subscriber must cost the
+    arm nothing (late steps during the stall are counted apart)."""
     import zenoh
 
     from actors.runtime import router_config, zenoh_config
@@ -148,10 +155,16 @@ def bench_follower_loop(duration_s: float) -> dict:
     port = free_local_port()
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     with tempfile.TemporaryDirectory() as d:
-        cfg = _config(
-            Path(d), port, "realtime", '[actors.follower]\nkind = "follower"\nsource = "pose"\n[actors.leader]\nkind = "leader"\n'
-        )
+        actors = '[actors.follower]\nkind = "follower"\nsource = "pose"\n[actors.leader]\nkind = "leader"\n'
+        if stall_recorder_s:
+            actors += '[actors.recorder]\nkind = "recorder"\n'
+        cfg = _config(Path(d), port, "realtime", actors)
         follower = _run(["tools.cli", "actor", "follower", "--config", str(cfg)], stderr=subprocess.DEVNULL)
+        recorder = None
+        if stall_recorder_s:
+            recorder = _run(
+                ["tools.cli", "actor", "recorder", "--config", str(cfg), "--session", "stall"], stderr=subprocess.DEVNULL
+            )
         s = zenoh.open(zenoh_config(ZenohConfig(embedded_router=f"tcp/127.0.0.1:{port}")))
         sub = s.declare_subscriber("bench/rig/follower/state", zenoh.handlers.FifoChannel(1 << 17))
         t: list[int] = []
@@ -160,37 +173,62 @@ def bench_follower_loop(duration_s: float) -> dict:
             if time.monotonic() > first:
                 raise RuntimeError("the follower published no state within 60 s")
             time.sleep(0.01)
-        end = time.monotonic() + duration_s
+        if recorder is not None:
+            time.sleep(3.0)  # the recorder is up and subscribed
+        start = time.monotonic()
+        end = start + duration_s
+        stall_at, stalled = start + duration_s / 3, None
         while time.monotonic() < end:
+            if recorder is not None and stalled is None and time.monotonic() >= stall_at:
+                stalled = (time.time_ns(), time.time_ns() + int(stall_recorder_s * 1e9))
+                recorder.send_signal(signal.SIGSTOP)
+            if recorder is not None and stalled is not None and time.time_ns() >= stalled[1] and recorder.poll() is None:
+                recorder.send_signal(signal.SIGCONT)
             sample = sub.try_recv()
             if sample is None:
                 time.sleep(0.001)
                 continue
             t.append(decode(sample.payload.to_bytes()).header.t_ns)
-        follower.send_signal(signal.SIGTERM)
-        follower.wait(timeout=30)
+        for proc in (follower, recorder):
+            if proc is not None:
+                proc.send_signal(signal.SIGCONT)
+                proc.send_signal(signal.SIGTERM)
+                proc.wait(timeout=30)
         s.close()
     router.close()
-    periods = np.diff(np.array(t)) / 1000.0
+    stamps = np.array(t)
+    periods = np.diff(stamps) / 1000.0
     out = _percentiles(periods, (50, 99, 99.9))
-    return out | {"missed": int(np.sum(periods > 1.5 * 2000.0)), "ticks": len(periods)}
+    out |= {"missed": int(np.sum(periods > 1.5 * 2000.0)), "ticks": len(periods)}
+    if stalled is not None:
+        # Steps stamped from the stall until 0.5 s after it ended (the recorder's backlog drains).
+        during = (stamps[1:] >= stalled[0]) & (stamps[1:] <= stalled[1] + 500_000_000)
+        p = periods[during]
+        out |= {
+            "stall_steps": int(p.size),
+            "stall_missed": int(np.sum(p > 1.5 * 2000.0)),
+            "stall_max_us": round(float(p.max()), 1),
+        }
+        out |= {"stall_" + k: v for k, v in _percentiles(p, (50, 99, 99.9)).items()}
+    return out
 
 
-def bench_lockstep() -> float:
+def bench_lockstep(recorder: bool = True) -> float:
+    """The sim-teleop rig in lockstep, simulated seconds per wall second; with the recorder
+    recording every control step (the rig as refinement runs it)."""
     port = free_local_port()
     with tempfile.TemporaryDirectory() as d:
-        cfg = _config(
-            Path(d),
-            port,
-            "lockstep",
-            '[actors.follower]\nkind = "follower"\n[actors.leader]\nkind = "leader"\nwait_for = ["follower"]\n',
-        )
+        actors = '[actors.follower]\nkind = "follower"\n[actors.leader]\nkind = "leader"\nwait_for = ["follower"]\n'
+        if recorder:
+            actors = actors.replace('wait_for = ["follower"]', 'wait_for = ["follower", "recorder"]')
+            actors += '[actors.recorder]\nkind = "recorder"\n'
+        cfg = _config(Path(d), port, "lockstep", actors)
         proc = _run(["tools.cli", "launch", str(cfg), "--quiet"], stderr=subprocess.PIPE, text=True)
         _, err = proc.communicate(timeout=600)
     done = [json.loads(line) for line in err.splitlines() if '"demo_done"' in line]
     if not done:
         raise RuntimeError(f"lockstep rig did not finish:\n{err[-2000:]}")
-    return round((done[0]["ticks"] + done[0].get("preroll_ticks", 0)) * 0.02 / done[0]["wall_s"], 2)
+    return round(ticks_to_s(done[0]["ticks"] + done[0].get("preroll_ticks", 0)) / done[0]["wall_s"], 2)
 
 
 def bench_recorder(seconds: float = 10.0) -> dict:
@@ -247,14 +285,20 @@ def _cpu_s(pid: int) -> float:
 def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
     latencies = [bench_latency() for _ in range(repeats)]
     loop = bench_follower_loop(duration_s)
-    lockstep = statistics.median(bench_lockstep() for _ in range(max(1, repeats // 2)))
+    stall = bench_follower_loop(min(duration_s, 20.0), stall_recorder_s=2.0)
+    runs = max(1, repeats // 2)
+    lockstep = statistics.median(bench_lockstep(recorder=True) for _ in range(runs))
+    lockstep_bare = statistics.median(bench_lockstep(recorder=False) for _ in range(runs))
     recorder = bench_recorder()
     return {
         "latency_us": {k: statistics.median(x[k] for x in latencies) for k in ("p50", "p99")},
         "loop_period_us": {k: loop[k] for k in ("p50", "p99", "p999")},
         "missed_deadlines": loop["missed"],
         "loop_ticks": loop["ticks"],
+        "stalled_recorder": {k: v for k, v in stall.items() if k.startswith("stall_")}
+        | {"loop_period_us": {k: stall[k] for k in ("p50", "p99", "p999")}},
         "lockstep_realtime_factor": lockstep,
+        "lockstep_realtime_factor_unrecorded": lockstep_bare,
         "recorder_msgs_per_s": recorder["msgs_per_s"],
         "recorder_lost": recorder["lost"],
         "recorder_cpu_share": recorder["cpu_share"],

@@ -1,0 +1,110 @@
+"""`--json` of the commands, run as a user would: exactly one JSON object on stdout with the keys
+docs/cli.md documents, progress on stderr.
+
+One chain through the cheap commands: `hasten launch --json` records two noisy rollouts through the
+actors (lockstep, 32x32 camera), `hasten dataset --json` turns them into training data, `hasten train
+--json` takes two steps, `hasten eval --json` rolls the policy out once."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from actors.runtime import free_local_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hasten_json(*args: str, timeout: float = 300) -> dict:
+    env = dict(os.environ, MUJOCO_GL="egl")
+    run = subprocess.run(
+        [sys.executable, "-m", "tools.cli", *args, "--json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    lines = run.stdout.strip().splitlines()
+    assert len(lines) == 1, run.stdout[-2000:]  # exactly one JSON object, nothing else on stdout
+    return json.loads(lines[0])
+
+
+@pytest.fixture(scope="module")
+def rollouts(tmp_path_factory) -> tuple[Path, dict]:
+    from core.refine import save_references
+    from core.sim.demos import demo_reference
+    from core.sim.scenes import build_scene
+
+    tmp = tmp_path_factory.mktemp("json")
+    ref = demo_reference(build_scene("peg-in-hole")).downsample(10)
+    references = save_references(tmp / "references.npz", {("i2rlc", 10): ref})
+    mcap = tmp / "rollouts.mcap"
+    sets = {
+        "rig.out_dir": f'"{tmp}"',
+        "zenoh.embedded_router": f'"tcp/127.0.0.1:{free_local_port()}"',
+        "actors.recorder.path": f'"{mcap}"',
+        "actors.scheduler.references": f'"{references}"',
+        "actors.scheduler.rollouts": "2",
+        "actors.follower.camera_rate_hz": "50.0",
+        "actors.follower.camera_width": "32",
+        "actors.follower.camera_height": "32",
+    }
+    args = [x for k, v in sets.items() for x in ("--set", f"{k}={v}")]
+    summary = hasten_json("launch", str(ROOT / "deploy" / "sim-rollouts.toml"), "--session", "j1", *args)
+    return mcap, summary
+
+
+def test_launch_json_is_a_summary_of_the_run(rollouts):
+    mcap, summary = rollouts
+    assert set(summary) == {"session", "exit_code", "recording", "written", "inspect"}
+    assert summary["session"] == "j1" and summary["exit_code"] == 0
+    assert summary["recording"] == str(mcap) and summary["written"] is True
+    assert set(summary["inspect"]) == {"channels", "episodes", "aborted", "truncated", "parts"}
+    rollout_episodes = [e for e in summary["inspect"]["episodes"] if e["kind"] == "rollout"]
+    assert len(rollout_episodes) == 2
+    assert {"topic", "count", "rate_hz"} <= set(summary["inspect"]["channels"][0])
+
+
+def test_inspect_json(rollouts):
+    mcap, summary = rollouts
+    report = hasten_json("inspect", str(mcap))
+    assert report == summary["inspect"]
+
+
+def test_dataset_train_eval_json(rollouts, tmp_path):
+    mcap, _ = rollouts
+    ds = hasten_json("dataset", str(mcap), "--out", str(tmp_path / "ds"))
+    assert set(ds) == {
+        "out",
+        "episodes",
+        "samples",
+        "skipped_protective_stop",
+        "image_width",
+        "image_height",
+        "camera",
+        "tasks",
+        "sources",
+    }
+    assert ds["episodes"] == 2 and ds["samples"] > 0 and (ds["image_width"], ds["image_height"]) == (32, 32)
+    assert ds["tasks"] == ["peg-in-hole"] and ds["camera"] == "front" and ds["sources"] == [str(mcap)]
+
+    tr = hasten_json("train", ds["out"], "--out", str(tmp_path / "policy"), "--recipe", "tiny", "--steps", "2")
+    assert {"steps", "finished", "parameters", "device", "first_loss", "final_loss_mean_last_50", "recipe", "policy"} <= set(tr)
+    assert tr["steps"] == 2 and tr["finished"] and Path(tr["policy"]).exists()
+
+    ev = hasten_json("eval", tr["policy"], "--task", "peg-in-hole", "--rollouts", "1", "--offset", "0,0.01")
+    assert {"task", "demo_duration_s", "positions", "episode_ticks", "rollout_ticks"} <= set(ev)
+    assert list(ev["positions"]) == ["+0.010"] and ev["positions"]["+0.010"]["rollouts"] == 1
+    assert {"success_rate", "rms_force_n", "protective_stops"} <= set(ev["positions"]["+0.010"])
+
+
+def test_demo_json_is_a_summary_of_the_main_job(tmp_path):
+    out = tmp_path / "demo"
+    d = hasten_json("demo", "--task", "peg-in-hole", "--speeds", "2", "--iters", "1", "--out", str(out))
+    assert set(d) == {"out", "tasks", "policy", "il_tables", "exit_code"}
+    assert d["out"] == str(out) and d["exit_code"] == 0 and d["policy"] is None and d["il_tables"] is None
+    task = d["tasks"]["peg-in-hole"]
+    assert set(task) == {"session", "refine_recording", "references", "results"}
+    assert all(Path(task[k]).exists() for k in ("session", "refine_recording", "references"))
+    assert task["results"]["speeds"] == [2] and set(task["results"]["methods"]) == {"playback", "irlc", "i2rlc"}
+    assert task["results"] == json.loads((out / "peg-in-hole" / "results.json").read_text())

@@ -1,0 +1,133 @@
+"""One control tick: in-process playback and the follower actor in lockstep are the same plant.
+
+The same reference with the same noise realisation, executed in-process (`SimFollower`, as
+`hasten sim` / `hasten refine` / the benchmarks run it) and through the real follower actor over
+Zenoh (a client that knows only the wire format: reset_scene, one pose command per tick, one
+follower_steps block back), gives bit-identical measured trajectories and forces. The gate is in
+both: a reference that leaves the workspace box is refused in-process too.
+"""
+
+import os
+import subprocess
+import sys
+import time
+
+import msgpack
+import numpy as np
+import pinocchio as pin
+import pytest
+import zenoh
+from rig import ROOT
+
+from actors.runtime import free_local_port, router_config, zenoh_config
+from core.config import ZenohConfig
+from core.follower import Execution
+from core.keys import RigKeys
+from core.messages import FollowerSteps, Header, PoseCommand, decode, encode
+from core.safety import SafetyLimits
+from core.se3 import PoseTrajectory
+from core.sim.demos import demo_reference
+from core.sim.env import FtNoise, SimArm
+from core.sim.playback import SimFollower
+from core.sim.scenes import build_scene
+
+TASK = "flat-erase"
+NS = "test/onetick"
+
+
+def reference() -> PoseTrajectory:
+    """The erasing demonstration at 6x: approach, contact with the board, wiping."""
+    return demo_reference(build_scene(TASK)).downsample(6)
+
+
+@pytest.fixture(scope="module")
+def follower_actor(tmp_path_factory):
+    d = tmp_path_factory.mktemp("onetick")
+    port = free_local_port()
+    cfg = d / "rig.toml"
+    cfg.write_text(
+        f'[rig]\nnamespace = "{NS}"\nclock = "lockstep"\ntask = "{TASK}"\nout_dir = "{d / "runs"}"\n'
+        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
+        '[actors.follower]\nkind = "follower"\nsource = "pose"\nft_noise_n = 1.0\n'
+    )
+    router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "actor", "follower", "--config", str(cfg)],
+        cwd=ROOT,
+        env=dict(os.environ, MUJOCO_GL="egl"),
+        stderr=subprocess.DEVNULL,
+    )
+    session = zenoh.open(zenoh_config(ZenohConfig(embedded_router=f"tcp/127.0.0.1:{port}")))
+    keys = RigKeys(NS)
+    deadline = time.monotonic() + 60
+    while not list(session.liveliness().get(keys.alive("follower"), timeout=1.0)):
+        assert time.monotonic() < deadline, "the follower did not come up"
+        time.sleep(0.2)
+    yield session, keys
+    session.close()
+    proc.terminate()
+    proc.wait(timeout=30)
+    router.close()
+
+
+def play_through_actor(session: zenoh.Session, keys: RigKeys, ref: PoseTrajectory, first_tick: int) -> Execution:
+    first = ref.pose(0)
+    request = {"position": first.translation.tolist(), "rotvec": pin.log3(first.rotation).tolist()}
+    request |= {"noise_run": ref.noise_run(), "tick": first_tick}
+    replies = list(session.get(keys.rpc("follower", "reset_scene"), payload=msgpack.packb(request), timeout=10.0))
+    assert replies and replies[0].ok is not None, "reset_scene failed"
+    blocks = session.declare_subscriber(keys.follower_state, zenoh.handlers.FifoChannel(1 << 12))
+    cmd = session.declare_publisher(keys.follower_cmd_pose, congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.3)  # the routes of the new subscriber and publisher
+    states = []
+    for k in range(len(ref)):
+        tick = first_tick + k
+        position, rotvec = ref.positions[k].tolist(), pin.log3(ref.rotations[k]).tolist()
+        cmd.put(encode(PoseCommand(position=position, rotvec=rotvec, header=Header(seq=k, t_ns=0, tick=tick))))
+        while True:
+            msg = decode(blocks.recv().payload.to_bytes())
+            if isinstance(msg, FollowerSteps) and msg.header.tick == tick:
+                break
+        assert len(msg.status) == 10 and msg.first_step == 10 * tick
+        states.append(msg.state(-1))
+        if states[-1].status == "protective_stop":
+            break
+    blocks.undeclare()
+    cmd.undeclare()
+    return Execution.from_tick_states(states, ref.rate_hz)
+
+
+def test_in_process_and_through_the_actors_are_bit_identical(follower_actor):
+    session, keys = follower_actor
+    ref = reference()
+    through = play_through_actor(session, keys, ref, first_tick=1000)
+    # A fresh in-process follower, with the actor's sensor noise (ft_noise_n = 1 N, 0.05 Nm).
+    local = SimFollower(SimArm(build_scene(TASK), FtNoise(1.0, 0.05))).execute(ref)
+    assert len(through.measured) == len(local.measured) == len(ref)
+    assert np.array_equal(through.measured.positions, local.measured.positions)
+    assert np.array_equal(through.measured.rotations, local.measured.rotations)
+    assert np.array_equal(through.forces, local.forces)
+    assert np.abs(local.forces[:, 2]).max() > 2.0  # it did press on the board (the noise mattered)
+    # Another noise realisation moves the result: the equality above is not vacuous.
+    other = PoseTrajectory(ref.positions + 1e-9, ref.rotations, ref.rate_hz)
+    assert not np.array_equal(SimFollower(SimArm(build_scene(TASK), FtNoise(1.0, 0.05))).execute(other).forces, local.forces)
+
+
+def test_a_reference_outside_the_workspace_box_is_refused_in_process():
+    limits = SafetyLimits()
+    top = limits.workspace_max[2]
+    scene = build_scene("peg-in-hole")
+    rot = demo_reference(scene).rotations[0]
+    # In free air 2 cm under the box's ceiling; then 1 s of references 1 cm above it (a 3 cm step,
+    # within the jump limit: only the box refuses it), then back.
+    z = np.r_[np.full(50, top - 0.02), np.full(50, top + 0.01), np.full(50, top - 0.02)]
+    positions = np.c_[np.full_like(z, scene.center[0]), np.full_like(z, scene.center[1]), z]
+    ref = PoseTrajectory(positions, np.repeat(rot[None], len(z), 0))
+    fol = SimFollower(SimArm(scene), limits=limits)
+    ex = fol.execute(ref)
+    assert not ex.protective_stop
+    # The arm held 2 cm under the ceiling: it never went towards the refused references.
+    assert ex.measured.positions[:, 2].max() < top - 0.015
+    assert fol.controller.offer(positions[60], rot, 0.0).startswith("position")  # the gate's reason
+    with pytest.raises(ValueError, match="outside the workspace box"):
+        fol.start_at(PoseTrajectory(positions[50:100], ref.rotations[50:100], ref.rate_hz))

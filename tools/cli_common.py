@@ -1,0 +1,113 @@
+"""What every `hasten` command shares: argument types (one parser per format, e.g. offsets are
+`DX,DY` in metres everywhere, read by `core.tasks.parse_offset`), defaults taken from where they are
+defined, and the `--json` contract: exactly one JSON object on stdout, everything else on stderr.
+
+Imports nothing heavy: `hasten --help` loads this module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from core.tasks import parse_offset
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def offset_arg(text: str) -> tuple[float, float]:
+    """`--offset DX,DY` (metres), the same format and checks as `rig.offset = [dx, dy]` in a config."""
+    try:
+        return parse_offset(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--offset: {exc}") from None
+
+
+def speeds_arg(text: str) -> list[int]:
+    try:
+        if "-" in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            return list(range(lo, hi + 1))
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speeds wants 2-10 or 2,4,6, got {text!r}") from None
+
+
+def bound_arg(text: str) -> tuple[float, float] | None:
+    if text.lower() == "none":
+        return None
+    try:
+        m, rad = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--bound wants M,RAD (e.g. 0.03,0.3) or none, got {text!r}") from None
+    return m, rad
+
+
+def speeds_text(speeds: tuple[int, ...] | list[int]) -> str:
+    """How `--help` shows a default list of speeds (the `speeds_arg` format)."""
+    s = list(speeds)
+    return f"{s[0]}-{s[-1]}" if s == list(range(s[0], s[-1] + 1)) else ",".join(map(str, s))
+
+
+class LazyDefault:
+    """A default that lives in a module too heavy for `--help` (pinocchio, torch): resolved by
+    `resolve_lazy` after parsing, shown as `text` in the help."""
+
+    def __init__(self, get: Callable[[], Any], text: str) -> None:
+        self.get, self.text = get, text
+
+    def __repr__(self) -> str:
+        return self.text
+
+    __str__ = __repr__
+
+
+def resolve_lazy(args: argparse.Namespace) -> argparse.Namespace:
+    for key, value in vars(args).items():
+        if isinstance(value, LazyDefault):
+            setattr(args, key, value.get())
+    return args
+
+
+def given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The options among `names` the user gave (None = not given): the callee keeps its own defaults."""
+    return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
+
+
+@contextlib.contextmanager
+def stdout_to_stderr(active: bool = True) -> Iterator[None]:
+    """While active, everything written to stdout (this process's and its children's: the actors'
+    tables and progress) goes to stderr, so that `--json` leaves exactly one object on stdout."""
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def print_json(obj: Any) -> None:
+    """The one JSON object a `--json` command prints."""
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()

@@ -1,0 +1,59 @@
+"""Supervisor runs of the deploy configs, as `hasten demo` and `hasten demo --with-policy` chain them:
+a teleoperated demonstration (sim-teleop.toml) refined over the actors (sim-refine.toml), and the IL
+pipeline's rollouts (sim-rollouts.toml)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from core.config import SchedulerParams
+from core.tasks import format_offset
+
+ROOT_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+
+
+def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
+    """One supervisor run of a deploy config with overrides, its actors' logs under out/logs/."""
+    from actors.supervisor import Supervisor
+    from core.config import load_config, parse_set
+
+    log = out / "logs" / f"{label.replace(' ', '-')}-{config_path.stem}.jsonl"
+    print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
+    config = load_config(config_path, parse_set(sets))
+    extra = [x for item in sets for x in ("--set", item)]
+    code = Supervisor(config, None, out.name, extra, log_path=log).run()
+    if code != 0:
+        print(f"hasten: {config_path.name} for {label} failed (exit {code}); see {log}", file=sys.stderr)
+    return code
+
+
+def record_and_refine(
+    task: str, task_dir: Path, demo_mcap: Path, out: Path, speeds: list[int], iters: int, gain: float,
+    offset: tuple[float, float] = (0.0, 0.0), methods: tuple[str, ...] = SchedulerParams.methods, label: str = "",
+) -> int:  # fmt: skip
+    """A teleoperated demonstration (sim-teleop.toml) refined over the actors (sim-refine.toml)."""
+    task_dir.mkdir(parents=True, exist_ok=True)
+    rig = [f'rig.task="{task}"', f"rig.offset={format_offset(offset)}"]
+    methods_toml = "[" + ", ".join(f'"{m}"' for m in methods) + "]"
+    runs = [
+        (ROOT_DEPLOY / "sim-teleop.toml", [*rig, f'actors.recorder.path="{demo_mcap}"']),
+        (
+            ROOT_DEPLOY / "sim-refine.toml",
+            [
+                *rig,
+                f'actors.recorder.path="{task_dir / "refine.mcap"}"',
+                f'actors.scheduler.session="{demo_mcap}"',
+                f'actors.scheduler.out="{task_dir}"',
+                "actors.scheduler.speeds=[" + ", ".join(str(n) for n in speeds) + "]",
+                f"actors.scheduler.iterations={iters}",
+                f"actors.scheduler.gain={gain}",
+                f"actors.scheduler.methods={methods_toml}",
+            ],
+        ),
+    ]
+    for config_path, sets in runs:
+        code = run_rig(config_path, sets, out, label or task)
+        if code != 0:
+            return code
+    return 0
