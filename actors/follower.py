@@ -37,18 +37,16 @@ from core.messages import (
     Header,
     LeaderJoints,
     PoseCommand,
+    ResetSceneRequest,
     decode_empty_request,
     decode_reset_scene,
     encode,
 )
-from core.robot import HOME_Q, Kinematics
 from core.safety import StreamOrder
-from core.sim.demos import tool_down_rotation
 from core.sim.env import FtNoise, SimArm
-from core.sim.scenes import build_scene
+from core.sim.plant import arm_for, filter_for, gains_for, power_on_q, zeroes_each_session
 from core.timing import CycleTimer, first_step, step_t_ns
 
-START_HEIGHT_M = 0.06  # the arm starts above the task centre, tool down
 REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
 # Realtime: within a live stream a command's tick is 1..25 ticks (up to 0.5 s) after the last
 # accepted one. A tick further ahead is not this stream (a second producer, a forgery): refused.
@@ -108,13 +106,19 @@ class FollowerActor(Actor):
     def run(self) -> int:
         params: FollowerParams = self.config.actors[self.name].params
         rig = self.config.rig
+        gains = wrench_filter = None  # the real arm: the paper's gains and the Butterworth filter
+        zero_each_session = False
         if params.backend == "sim":
-            scene = build_scene(rig.task, rig.offset)
-            arm = SimArm(scene, FtNoise(force_std_n=params.ft_noise_n, torque_std_nm=params.ft_noise_n * 0.05))
+            profile = rig.rig_profile()
+            noise = FtNoise(force_std_n=params.ft_noise_n, torque_std_nm=params.ft_noise_n * 0.05, seed=profile.seed)
+            arm = arm_for(rig.task, rig.offset, profile, noise)
+            scene = arm.scene
+            gains, wrench_filter = gains_for(profile), filter_for(profile)
+            zero_each_session = zeroes_each_session(profile)
+            self.log("profile", name=profile.name)
             self._sim = arm
             tcp = scene.tcp_offset
-            start = pin.SE3(tool_down_rotation(), scene.center + np.array([0.0, 0.0, START_HEIGHT_M]))
-            arm.reset(Kinematics(tcp).ik(start, HOME_Q))
+            arm.reset(power_on_q(scene))  # as a follower built in-process starts (SimFollower)
         else:
             from actors.backends.ur_rtde import UrRtdeArm, ur_tool_offset
 
@@ -125,7 +129,14 @@ class FollowerActor(Actor):
         self.arm = arm
         self.lockstep = rig.clock == "lockstep"
         self.controller = FollowerController(
-            arm, tcp, params.safety, 0.0 if self.lockstep else time.monotonic(), rate_hz=params.rate_hz
+            arm,
+            tcp,
+            params.safety,
+            0.0 if self.lockstep else time.monotonic(),
+            gains=gains,
+            rate_hz=params.rate_hz,
+            wrench_filter=wrench_filter,
+            zero_each_session=zero_each_session,
         )
         self.ref_tick = 0
         # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0).
@@ -211,12 +222,13 @@ class FollowerActor(Actor):
             raise ValueError("reset_scene exists only for the sim backend")
         req = decode_reset_scene(payload)
         pose = pin.SE3(pin.exp3(np.array(req.rotvec)), np.array(req.position))
-        self._on_control_thread(lambda: self._reset_scene(pose, req.noise_run, req.tick))
+        self._on_control_thread(lambda: self._reset_scene(pose, req))
         return {}
 
-    def _reset_scene(self, pose: pin.SE3, noise_run: int, tick: int | None) -> None:
+    def _reset_scene(self, pose: pin.SE3, req: ResetSceneRequest) -> None:
+        tick = req.tick
         now = first_step(tick) * self.controller.dt if self.lockstep and tick is not None else self._now()
-        self.controller.reset_scene(pose, noise_run, now)
+        self.controller.reset_scene(pose, req.noise_run, now, session=req.session, session_time_s=req.session_time_s)
         if self.lockstep:
             self.expected_tick = tick
         self.order.reset()

@@ -35,7 +35,9 @@ from core.messages import (
 from core.robot import HOME_Q, Kinematics
 from core.safety import FeedbackGuard, StreamOrder
 from core.sim.demos import demo_reference
+from core.sim.plant import operator_for
 from core.sim.scenes import build_scene
+from core.sim.teleop import VisualCorrection
 from core.timing import STEPS_PER_TICK, CycleTimer, tick_t_ns
 
 LOCKSTEP_WAIT_S = 10.0
@@ -63,7 +65,11 @@ class LeaderActor(Actor):
         lockstep = rig.clock == "lockstep"
         scene = build_scene(rig.task, rig.offset)
         kin = Kinematics(scene.tcp_offset)
-        demo = demo_reference(scene)
+        # The rig profile's simulated person (their encoders' quantisation included, and their eyes:
+        # slow offsets of the follower they see are corrected), or the script played blind.
+        profile = rig.rig_profile()
+        demo = demo_reference(scene, operator_for(profile))
+        eyes = VisualCorrection() if profile.operator.model == "human" else None
         self.log("waiting_for", actors=list(params.wait_for))
         self.wait_alive(params.wait_for, params.start_timeout_s)
         # Lockstep: one block per tick, its last state is what matters; realtime: every state (newest wins).
@@ -101,15 +107,22 @@ class LeaderActor(Actor):
                     wrench = self.guard.wrench(time.monotonic())
 
         # Pre-roll, as an operator aligns the arms before demonstrating: hold the start pose until
-        # the follower has reached it. Not part of the episode.
+        # the follower has reached it (by eye, where the person corrects what they see). Not part of
+        # the episode.
+        waited = False  # whether the state of the last pre-roll tick has been waited for
         while tick < PREROLL_MAX_TICKS:
             next_tick()
+            waited = True
             if self.stopping.is_set():
                 return 1
             if self._last_position is not None and np.linalg.norm(self._last_position - start_pos) < PREROLL_TOLERANCE_M:
                 break
+            if eyes is not None:
+                aligned = pin.SE3(demo.pose(0).rotation, start_pos + eyes.update(start_pos, self._last_position))
+                q = kin.ik(aligned, q, tol=1e-12, max_iter=20)
             joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=Header(seq=tick, t_ns=t_ns(tick), tick=tick))))
             tick += 1
+            waited = False
         first = tick
         episode = Episode(
             event="start", episode=0, kind="demo", task=rig.task, method="teleop", header=Header(t_ns=t_ns(first), tick=first)
@@ -119,13 +132,14 @@ class LeaderActor(Actor):
             if self.stopping.is_set():
                 self.log("interrupted", tick=tick)
                 return 1
-            if k > 0:
+            if k > 0 or not waited:  # (a pre-roll that ran out has not waited for its last state)
                 next_tick()
             # The operator's hand yields to the rendered feedback force (its own compliance).
             feedback_force = params.force_feedback_gain * wrench[:3]
             hand_offset += 0.2 * (feedback_force / params.operator_stiffness_n_per_m - hand_offset)
             target = demo.pose(k)
-            target = pin.SE3(target.rotation, target.translation + hand_offset)
+            seen = eyes.update(demo.positions[max(k - 1, 0)], self._last_position) if eyes else 0.0
+            target = pin.SE3(target.rotation, target.translation + hand_offset + seen)
             q = kin.ik(target, q, tol=1e-12, max_iter=20)
             header = Header(seq=tick, t_ns=t_ns(tick), tick=tick)
             joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=header)))

@@ -364,10 +364,18 @@ class Actor:
             raise RpcError(f"{actor} {verb}: reply is not a map")
         return reply
 
-    def reset_sim_scene(self, position: np.ndarray, rotation: np.ndarray, noise_run: int = 0, tick: int | None = None) -> None:
+    def reset_sim_scene(
+        self,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        noise_run: int = 0,
+        tick: int | None = None,
+        session: int | None = None,
+        session_time_s: float | None = None,
+    ) -> None:
         """Sim: fresh scene, arm settled at this TCP pose, this F/T noise realisation; `tick` = the
-        next tick this producer will send. A protective stop left by the last run is cleared first
-        (the scene reset itself refuses to clear one)."""
+        next tick this producer will send; `session` = the F/T sensor session. A protective stop
+        left by the last run is cleared first (the scene reset itself refuses to clear one)."""
         request = {
             "position": np.asarray(position, float).tolist(),
             "rotvec": pin.log3(rotation).tolist(),
@@ -375,6 +383,10 @@ class Actor:
         }
         if tick is not None:
             request["tick"] = tick
+        if session is not None:
+            request["session"] = session
+        if session_time_s is not None:
+            request["session_time_s"] = session_time_s
         try:
             self.call("follower", "reset_scene", request)
         except RpcError as exc:

@@ -23,6 +23,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -39,8 +40,10 @@ from core.refine import (
     CheckpointedExecute,
     Demonstration,
     RefinementConfig,
+    SessionClock,
     compare_methods,
     load_reference,
+    sensor_session,
 )
 from core.robot import Kinematics
 from core.rollouts import RolloutNoise, noisy_reference
@@ -157,6 +160,7 @@ class SchedulerActor(Actor):
         self.journal = RunJournal(journal, self.launch_id)
         self.episode_kind = "playback"
         self.label = {"method": "", "speed": 1, "iteration": 0}
+        self.session_time_s: Callable[[], float | None] = lambda: None  # set by the refinement or the rollouts
         self.done_keys: set[str] = set()
 
     # --- the rig's actors -------------------------------------------------------------------------
@@ -234,12 +238,16 @@ class SchedulerActor(Actor):
         a restarted scheduler skips the rollouts it finished (the same draws, from the seed)."""
         rig = self.config.rig
         noise = RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
+        clock = SessionClock(rig.rig_profile().ft.reset_duration_s)
+        rollout_time = [0.0]
+        self.session_time_s = lambda: rollout_time[0]
         rng = np.random.default_rng(params.seed)
         self.episode_kind = "rollout"
         self.done_keys = {f"rollout-{k}" for k in self.journal.rows}
         self._resume()
         for k in range(params.rollouts):
             noisy = noisy_reference(reference, noise, rng)  # drawn in order whether or not it runs again
+            rollout_time[0] = clock.start(sensor_session("rollout", speed), noisy.duration_s)  # likewise
             if str(k) not in self.journal.rows:
                 self.label.update(method=params.method, speed=speed, iteration=k + 1)
                 ex = self._execute(noisy, key=f"rollout-{k}")
@@ -270,8 +278,13 @@ class SchedulerActor(Actor):
             speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound, methods=params.methods
         )
         # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
-        execute = CheckpointedExecute(lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref)), out / "checkpoint.npz")
-        execute.label = lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration)
+        execute = CheckpointedExecute(
+            lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref, execute.session)),
+            out / "checkpoint.npz",
+            on_label=lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration),
+            reset_duration_s=rig.rig_profile().ft.reset_duration_s,
+        )
+        self.session_time_s = lambda: execute.session_time_s  # the sensor session's time of this playback
         self.done_keys = set(execute.cache)
         self._resume()
         speeds = list(params.speeds)
@@ -330,6 +343,12 @@ class SchedulerActor(Actor):
                 self._recover()
         raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
 
+    def _sensor_session(self) -> int:
+        """The F/T session of this playback: rollouts are a sitting of their own."""
+        if self.episode_kind == "rollout":
+            return sensor_session("rollout", self.label["speed"])
+        return sensor_session(self.label["method"], self.label["speed"])
+
     def _play(self, reference: PoseTrajectory, key: str) -> Execution:
         if self.stopping.is_set():
             raise InterruptedError("stopping")
@@ -339,7 +358,14 @@ class SchedulerActor(Actor):
         first = reference.pose(0)
         # the sensor noise of this reference, as in-process; the follower steps from tick ep.first_tick
         try:
-            self.reset_sim_scene(first.translation, first.rotation, noise_run=reference.noise_run(), tick=ep.first_tick)
+            self.reset_sim_scene(
+                first.translation,
+                first.rotation,
+                noise_run=reference.noise_run(),
+                tick=ep.first_tick,
+                session=self._sensor_session(),
+                session_time_s=self.session_time_s(),
+            )
         except RpcError as exc:
             if "no reply" not in str(exc):
                 raise  # the follower refused the reset: running it again would not help

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from core.keys import validate_namespace
+from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
 from core.timing import CONTROL_RATE_HZ, REFERENCE_RATE_HZ
 
@@ -63,6 +64,24 @@ class RigConfig:
     task: str = "flat-erase"
     offset: tuple[float, float] = (0.0, 0.0)
     out_dir: str = "runs"
+    profile: str = DEFAULT_PROFILE  # the simulated plant (core/sim/profile.py): rig | ideal
+    plant: dict = field(default_factory=dict)  # overrides of the profile, e.g. [rig.plant.ft] bias_force_std_n = 2.0
+
+    def rig_profile(self) -> RigProfile:
+        """The profile with this config's overrides (validated by parse_config)."""
+        return get_profile(self.profile, flatten_overrides(self.plant))
+
+
+def flatten_overrides(table: dict, prefix: str = "") -> dict[str, object]:
+    """{"ft": {"bias_force_std_n": 2}} -> {"ft.bias_force_std_n": 2}."""
+    out: dict[str, object] = {}
+    for key, value in table.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten_overrides(value, name + "."))
+        else:
+            out[name] = value
+    return out
 
 
 @dataclass(frozen=True)
@@ -421,6 +440,12 @@ def parse_config(data: dict, path: Path) -> LaunchConfig:
     _choice(rig.clock, ("realtime", "lockstep"), f"{p}: rig.clock")
     _choice(rig.task, TASKS, f"{p}: rig.task")
     _offset(rig.offset, f"{p}: rig.offset")
+    if not isinstance(rig.plant, dict):
+        raise ConfigError(f"{p}: rig.plant: expected a table, got {rig.plant!r}")
+    try:
+        rig.rig_profile()
+    except ValueError as exc:
+        raise ConfigError(f"{p}: rig.profile / rig.plant: {exc}") from None
     zen = _build(ZenohConfig, data.get("zenoh", {}), f"{p}: zenoh")
     _choice(zen.mode, ("peer", "client"), f"{p}: zenoh.mode")
     sup = _build(SupervisorConfig, data.get("supervisor", {}), f"{p}: supervisor")

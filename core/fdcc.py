@@ -11,11 +11,21 @@ Per control cycle (shared/notes/fdcc-irlc.md §1.3-1.8):
         q_sim  = q_sim + v_sim dt_int ;  v_sim = damping * (v_sim + qdd dt_int)
     command q_sim to the joint position servos
 
+Two backends compute the same cycle: "compiled" (default) runs all iterations in one numba call
+(`core.fdcc_kernel`: ~3 us per step with 1 iteration, ~9 us with 10), "pinocchio" calls
+`pin.computeFrameJacobian` and `pin.aba` per iteration (~16 us each) and is the reference the
+kernel is tested against (tests/test_fdcc_kernel.py: equal to ~1e-12).
+
 Deliberate differences from the reference implementation, and why:
-- The pose error of the first iteration uses FK of the freshly synchronised q_meas, not the stale
-  FK of the previous cycle's q_sim (§1.3): FK is computed anyway for the Jacobian, and the stale
-  pose is an artefact of KDL caching, not part of the method.
-- The compliance frame is the TCP (C = E), so the moment reference-point caveat of §1.13.6 vanishes.
+- By default (`FdccGains.first_pose="measured"`) the pose error of the first iteration uses FK of
+  the freshly synchronised q_meas, not the stale FK of the previous cycle's q_sim (§1.3): FK is
+  computed anyway for the Jacobian, and the stale pose is an artefact of KDL caching, not part of
+  the method. `first_pose="commanded"` reproduces FZI (the Jacobian, inertia and frame rotations
+  of that iteration stay at q_meas, as there).
+- By default (`ee_mass_at="tcp"`) the virtual 1 kg end effector sits at the TCP; FZI puts it at
+  `end_effector_link`, which OMRON's configs set to the flange (`ee_mass_at="flange"`).
+- The compliance frame and the Jacobian's reference point are both the TCP (C = E for the wrench),
+  so the moment reference-point caveat of §1.13.6 vanishes; `ee_mass_at` moves only the mass.
 - `reset()` clears the virtual velocity; callers use it on a protective stop or a watchdog hold,
   where the reference code would let the kept velocity push the arm on release (sim-pitfalls §5).
   After a reset the D term starts from the first net wrench it sees, so a restart in contact does
@@ -37,9 +47,14 @@ import numpy as np
 import pinocchio as pin
 from scipy.signal import butter
 
-from core.robot import TCP_FRAME, load_pinocchio_model
+from core import fdcc_kernel
+from core.robot import FLANGE_FRAME, TCP_FRAME, load_pinocchio_model
 from core.se3 import WrenchAtTcp
 from core.timing import CONTROL_RATE_HZ
+
+FIRST_POSES = ("measured", "commanded")
+EE_MASS_PLACES = ("tcp", "flange")
+BACKENDS = ("compiled", "pinocchio")
 
 
 @dataclass(frozen=True)
@@ -56,6 +71,12 @@ class FdccGains:
     velocity_damping: float = 0.9  # FZI's 10 % damping per internal step
     max_distance: float = 1.0  # m, pose error clamp
     max_angle: float = 1.0  # rad, pose error clamp
+    # Pose of the first iteration's error: FK of q_meas ("measured") or, as FZI's cached KDL pose,
+    # of the previous cycle's command ("commanded"; after reset() that is the reset q).
+    first_pose: str = "measured"
+    # Where the virtual 1 kg / unit-inertia end effector sits: "tcp" or, as FZI with OMRON's
+    # end_effector_link = tool0, "flange".
+    ee_mass_at: str = "tcp"
 
     def __post_init__(self) -> None:
         for name in ("stiffness", "p", "d"):
@@ -66,6 +87,10 @@ class FdccGains:
             raise ValueError(f"FdccGains.iterations must be >= 1, got {self.iterations}")
         if not 0.0 < self.velocity_damping <= 1.0:
             raise ValueError(f"FdccGains.velocity_damping must be in (0, 1], got {self.velocity_damping}")
+        if self.first_pose not in FIRST_POSES:
+            raise ValueError(f"FdccGains.first_pose must be one of {FIRST_POSES}, got {self.first_pose!r}")
+        if self.ee_mass_at not in EE_MASS_PLACES:
+            raise ValueError(f"FdccGains.ee_mass_at must be one of {EE_MASS_PLACES}, got {self.ee_mass_at!r}")
 
 
 class WrenchFilter:
@@ -129,12 +154,17 @@ class Fdcc:
         tcp_offset: pin.SE3,
         sensor_offset: pin.SE3 | None = None,
         gains: FdccGains | None = None,
+        backend: str = "compiled",
     ) -> None:
         """`tcp_offset`: flange -> TCP (= end effector and compliance frame).
-        `sensor_offset`: flange -> F/T sensor frame S (identity: the sensor sits at the flange)."""
+        `sensor_offset`: flange -> F/T sensor frame S (identity: the sensor sits at the flange).
+        `backend`: "compiled" (numba kernel, the default) or "pinocchio" (the reference)."""
+        if backend not in BACKENDS:
+            raise ValueError(f"Fdcc backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
         self.gains = gains or FdccGains()
         g = self.gains
-        self.model = self._virtual_model(tcp_offset, g.link_mass)
+        self.model = self._virtual_model(tcp_offset, g.link_mass, g.ee_mass_at)
         self.data = self.model.createData()
         self.tcp_id = self.model.getFrameId(TCP_FRAME)
         self.lower = self.model.lowerPositionLimit.copy()
@@ -144,6 +174,7 @@ class Fdcc:
         self._wrench_s_to_c = WrenchAtTcp(tcp_offset, sensor_offset).sensor_to_tcp  # KDL Frame * Wrench
         self._k = np.array(g.stiffness, dtype=float)
         self._isotropic = bool(np.all(self._k[:3] == self._k[0]) and np.all(self._k[3:] == self._k[3]))
+        self._commanded_first_pose = g.first_pose == "commanded"
         self._rot6 = np.zeros((6, 6))
         self._zero_v = np.zeros(self.model.nv)
         self._clamp_check_sq = min(g.max_distance, g.max_angle) ** 2
@@ -153,18 +184,50 @@ class Fdcc:
         self._damped_dt = g.velocity_damping * g.dt_internal
         self.state: FdccState | None = None
         self.measured_pose = np.eye(4)  # homogeneous TCP pose at the last step's q_meas
+        if backend == "compiled":
+            # The geometry comes from the same virtual model the reference uses (ValueError if the
+            # kernel cannot represent it), the gains from the values precomputed above.
+            self._chain = fdcc_kernel.chain_from_model(self.model, self.tcp_id)
+            self._ctrl = fdcc_kernel.controller_params(
+                self._k,
+                self._p_plus_d,
+                self._d,
+                self._wrench_s_to_c,
+                g.dt_internal,
+                g.velocity_damping,
+                self._damped_dt,
+                g.max_distance,
+                g.max_angle,
+                self._clamp_check_sq,
+                g.iterations,
+                self._isotropic,
+                self._commanded_first_pose,
+            )
+            self._zero6 = np.zeros(6)
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from numba's cache) now, not in the first control cycle, where a
+        seconds-long compile would stall a real arm's command stream."""
+        q = np.clip(np.zeros(self.model.nq), self.lower, self.upper)
+        pose = self.tcp_pose(q)
+        z = self._zero6
+        fdcc_kernel.fdcc_cycle(
+            self._chain, self._ctrl, q, q, z, z, False, pose.translation.copy(), pose.rotation.copy(), z,
+            np.empty(18), np.empty((4, 4)),
+        )  # fmt: skip
 
     @staticmethod
-    def _virtual_model(tcp_offset: pin.SE3, link_mass: float) -> pin.Model:
+    def _virtual_model(tcp_offset: pin.SE3, link_mass: float, ee_mass_at: str = "tcp") -> pin.Model:
         """FZI's generic model (§1.8): each moving link a point mass at its joint origin, the end
-        effector a 1 kg body with unit rotational inertia at the TCP, no gravity."""
+        effector a 1 kg body with unit rotational inertia at the TCP (or the flange), no gravity."""
         model = load_pinocchio_model(tcp_offset)
         model.gravity = pin.Motion.Zero()
         model.armature[:] = 0.0  # the MJCF's rotor inertia belongs to the real arm, not the virtual one
         for jid in range(1, model.njoints):
             model.inertias[jid] = pin.Inertia(link_mass, np.zeros(3), 1e-6 * np.eye(3))
-        tcp = model.frames[model.getFrameId(TCP_FRAME)]
-        model.inertias[tcp.parentJoint] = model.inertias[tcp.parentJoint] + tcp.placement.act(
+        ee = model.frames[model.getFrameId(TCP_FRAME if ee_mass_at == "tcp" else FLANGE_FRAME)]
+        model.inertias[ee.parentJoint] = model.inertias[ee.parentJoint] + ee.placement.act(
             pin.Inertia(1.0, np.zeros(3), np.eye(3))
         )
         return model
@@ -185,8 +248,42 @@ class Fdcc:
         """
         if self.state is None:
             self.reset(q_meas)
+        if self.backend == "compiled":
+            return self._step_compiled(q_meas, p_ref, r_ref, wrench_s)
+        return self._step_pinocchio(q_meas, p_ref, r_ref, wrench_s)
+
+    def _step_compiled(self, q_meas: np.ndarray, p_ref: np.ndarray, r_ref: np.ndarray, wrench_s: np.ndarray) -> np.ndarray:
+        st = self.state
+        prev = st.prev_net_wrench
+        out = np.empty(18)  # fresh every cycle: callers may keep the last command (state.q)
+        pose = np.empty((4, 4))
+        # One dtype and layout, so numba never compiles a second specialisation mid-run.
+        fdcc_kernel.fdcc_cycle(
+            self._chain,
+            self._ctrl,
+            np.ascontiguousarray(q_meas, dtype=np.float64),
+            st.q,
+            st.v,
+            self._zero6 if prev is None else prev,
+            prev is not None,
+            np.ascontiguousarray(p_ref, dtype=np.float64),
+            np.ascontiguousarray(r_ref, dtype=np.float64),
+            np.ascontiguousarray(wrench_s, dtype=np.float64),
+            out,
+            pose,
+        )
+        st.q, st.v, st.prev_net_wrench = out[:6], out[6:12], out[12:]
+        self.measured_pose = pose
+        return st.q
+
+    def _step_pinocchio(self, q_meas: np.ndarray, p_ref: np.ndarray, r_ref: np.ndarray, wrench_s: np.ndarray) -> np.ndarray:
         g = self.gains
         model, data, st = self.model, self.data, self.state
+        if self._commanded_first_pose:
+            # FZI's KDL pose is refreshed at the end of each solver iteration only: the first error
+            # of this cycle is taken from FK of the previous cycle's command.
+            pin.forwardKinematics(model, data, st.q)
+            cached_pose = pin.updateFramePlacement(model, data, self.tcp_id).homogeneous.copy()
         q = q_meas  # position re-sync (not mutated: q is rebound below); st.v is kept
         v = st.v
         wrench_c = self._wrench_s_to_c @ wrench_s
@@ -199,8 +296,9 @@ class Fdcc:
             if _ == 0:
                 self.measured_pose = pose.copy()  # TCP at q_meas, for callers that need it too
             rot = pose[:3, :3]
+            err_pose = cached_pose if _ == 0 and self._commanded_first_pose else pose
             # Pose error in base axes, each part clamped as FZI does.
-            err = np.concatenate((p_ref - pose[:3, 3], pin.log3(r_ref @ rot.T)))
+            err = np.concatenate((p_ref - err_pose[:3, 3], pin.log3(r_ref @ err_pose[:3, :3].T)))
             if err @ err > self._clamp_check_sq:  # rare: only then look at each part
                 dist = math.sqrt(err[:3] @ err[:3])
                 if dist > g.max_distance:
@@ -208,7 +306,8 @@ class Fdcc:
                 angle = math.sqrt(err[3:] @ err[3:])
                 if angle > g.max_angle:
                     err[3:] *= g.max_angle / angle
-            # Spring in the compliance frame (= TCP) plus the sensed wrench there, rotated to base.
+            # Spring in the compliance frame (= TCP, at the current q even when the error is
+            # "commanded", as FZI's displayInBaseLink) plus the sensed wrench there, rotated to base.
             rot6[:3, :3] = rot
             rot6[3:, 3:] = rot
             if self._isotropic:  # R diag(k) R^T = k I per block: no need to rotate the error

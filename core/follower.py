@@ -25,12 +25,14 @@ import numpy as np
 import pinocchio as pin
 
 from core.fdcc import Fdcc, FdccGains, WrenchFilter
+from core.ft_filter import OmronFtFilter
 from core.robot import HOME_Q, Kinematics
 from core.safety import ReferenceGate, SafetyLimits
 from core.se3 import PoseTrajectory, WrenchAtTcp
 from core.timing import CONTROL_RATE_HZ, first_step, steps_per_tick
 
 IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
+ZEROING_SAMPLES = 25  # 50 ms of the arm at rest after a scene reset, before zeroing (fills both filters)
 
 
 class ArmBackend(Protocol):
@@ -41,7 +43,12 @@ class ArmBackend(Protocol):
 
 
 class SimBackend(ArmBackend, Protocol):
-    def reset(self, q: np.ndarray, noise_run: int = 0) -> None: ...
+    session: int | None
+
+    def reset(
+        self, q: np.ndarray, noise_run: int = 0, session: int | None = None, session_time_s: float | None = None
+    ) -> None: ...
+    def zeroing_wrenches(self, n: int) -> np.ndarray: ...
     def outcome(self) -> dict: ...
 
 
@@ -68,11 +75,22 @@ class FollowerController:
         now_s: float,
         gains: FdccGains | None = None,
         rate_hz: float = CONTROL_RATE_HZ,
+        wrench_filter: WrenchFilter | OmronFtFilter | None = None,
+        zero_each_session: bool = False,
     ) -> None:
+        """`wrench_filter`: the F/T filter before FDCC (default: the 10 Hz Butterworth, restarted at
+        each scene reset; an `OmronFtFilter` runs on through resets, like OMRON's node).
+        `zero_each_session`: at the start of each sensor session the filtered wrench is zeroed as
+        OMRON's `zero_ftsensor` does it: the offset is one filtered sample of the arm at rest,
+        noise included (otherwise the simulated arm's noise-free tare is the only zeroing)."""
         self.arm = arm
         self.kin = Kinematics(tcp_offset)
         self.fdcc = Fdcc(tcp_offset, gains=gains)
-        self.filter = WrenchFilter(rate_hz=rate_hz)
+        self.filter = wrench_filter if wrench_filter is not None else WrenchFilter(rate_hz=rate_hz)
+        self.zero_each_session = zero_each_session
+        self.ft_offset = np.zeros(6)  # subtracted from the filtered wrench (the zeroing)
+        if zero_each_session and getattr(arm, "session", None) is not None:
+            self._zero(arm)  # a simulated arm at rest in its first session: its zeroing
         self.to_tcp = WrenchAtTcp(tcp_offset)
         self.limits = limits
         self.dt = 1.0 / rate_hz
@@ -101,11 +119,15 @@ class FollowerController:
         self.fdcc.reset(self.q)
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
-    def reset_scene(self, pose: pin.SE3, noise_run: int, now_s: float) -> None:
+    def reset_scene(
+        self, pose: pin.SE3, noise_run: int, now_s: float, session: int | None = None, session_time_s: float | None = None
+    ) -> None:
         """Sim: a fresh scene with the arm settled at the TCP `pose` (inside the workspace box,
-        reachable), this F/T noise realisation; the controller restarted there. Refused during a
-        protective stop. IK starts from a fixed seed, not the current joints: the same request
-        gives the same arm whatever the follower did before (or whether it was restarted)."""
+        reachable), this F/T noise realisation, in sensor session `session` (None: the current
+        one) at `session_time_s` since its zeroing (None: the arm's own clock); the controller
+        restarted there. Refused during a protective stop. IK starts from a
+        fixed seed, not the current joints: the same request gives the same arm whatever the
+        follower did before (or whether it was restarted)."""
         lim = self.limits
         p = pose.translation
         if np.any(p < lim.workspace_min) or np.any(p > lim.workspace_max):
@@ -119,18 +141,33 @@ class FollowerController:
         if np.linalg.norm(self.kin.fk(q).translation - p) > IK_TOLERANCE_M:
             raise ValueError(f"reset_scene: the arm cannot reach {np.round(p, 4).tolist()}")
         arm: SimBackend = self.arm  # type: ignore[assignment]
-        arm.reset(q, noise_run=noise_run)
-        self.filter.reset()
+        arm.reset(q, noise_run=noise_run, session=session, session_time_s=session_time_s)
+        if not isinstance(self.filter, OmronFtFilter):
+            self.filter.reset()
+        if self.zero_each_session:
+            self._zero(arm)  # the session's zeroing offset (the same for every reset in it)
+        elif isinstance(self.filter, OmronFtFilter):
+            for _ in range(ZEROING_SAMPLES):  # the node runs on through the move back, the arm at rest
+                self.filter(arm.wrench())
         self.q = arm.q()
         self.fdcc.reset(self.q)
         self.pose = self.kin.fk(self.q)
         self.wrench_base = np.zeros(6)
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
+    def _zero(self, arm: SimBackend) -> None:
+        """OMRON's zero_ftsensor at the session's start: the filter fed readings of the arm at rest,
+        then one filtered sample becomes the offset (its noise included). The readings are the
+        session's (`zeroing_wrenches`), so every reset in a session restores the same offset and
+        filter state: the run does not depend on the follower's history."""
+        for w in arm.zeroing_wrenches(ZEROING_SAMPLES):
+            filtered = self.filter(w)
+        self.ft_offset = np.array(filtered)
+
     def step(self, now_s: float, watchdog: bool = True) -> None:
         arm = self.arm
         q = arm.q()
-        w = self.filter(arm.wrench())
+        w = self.filter(arm.wrench()) - self.ft_offset
         self.q = q
         self.just_stopped = False
         if not self.gate.stopped and w[:3] @ w[:3] > self.limits.force_limit_n**2:
@@ -211,25 +248,40 @@ def wire_rotation(rotation: np.ndarray) -> np.ndarray:
     return pin.exp3(pin.log3(rotation))
 
 
-def start_playback(controller: FollowerController, reference: PoseTrajectory, first_tick: int = 0) -> None:
+def start_playback(
+    controller: FollowerController,
+    reference: PoseTrajectory,
+    first_tick: int = 0,
+    session: int | None = None,
+    session_time_s: float | None = None,
+) -> None:
     """The scene reset a playback starts with (the scheduler's `reset_scene` RPC): the arm at the
-    reference's first pose, its noise realisation; a protective stop left by a last run cleared."""
+    reference's first pose, its noise realisation, sensor session `session` (None: the current);
+    a protective stop left by a last run cleared."""
     first = reference.pose(0)
     now = first_step(first_tick) * controller.dt
     if controller.gate.stopped:
         controller.reset_stop(now)
-    controller.reset_scene(pin.SE3(wire_rotation(first.rotation), first.translation), reference.noise_run(), now)
+    pose = pin.SE3(wire_rotation(first.rotation), first.translation)
+    controller.reset_scene(pose, reference.noise_run(), now, session=session, session_time_s=session_time_s)
     controller.step_index = first_step(first_tick)
 
 
-def execute(controller: FollowerController, reference: PoseTrajectory, start: bool = True, first_tick: int = 0) -> Execution:
+def execute(
+    controller: FollowerController,
+    reference: PoseTrajectory,
+    start: bool = True,
+    first_tick: int = 0,
+    session: int | None = None,
+    session_time_s: float | None = None,
+) -> Execution:
     """Play `reference` in lockstep through the control tick, as the scheduler plays it through the
-    actors: a scene reset at its first pose with its noise realisation (clearing a protective stop
-    first), then one tick per sample, measured from the end-of-tick states. Poses travel as on the
-    wire (rotation vectors), so the two give the same trajectory. `start=False` continues from where
-    the arm is, ticks following the last one."""
+    actors: a scene reset at its first pose with its noise realisation and sensor session (clearing
+    a protective stop first), then one tick per sample, measured from the end-of-tick states. Poses
+    travel as on the wire (rotation vectors), so the two give the same trajectory. `start=False`
+    continues from where the arm is, ticks following the last one."""
     if start:
-        start_playback(controller, reference, first_tick)
+        start_playback(controller, reference, first_tick, session, session_time_s)
     tick = -(-controller.step_index // controller.steps_per_tick)  # the tick after the last one run
     states = []
     for k in range(len(reference)):

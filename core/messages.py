@@ -406,12 +406,16 @@ def _status_inputs(mtype: str, value: Any, name: str = "inputs", width: int = 4)
 @dataclass(frozen=True)
 class ResetSceneRequest:
     """Sim: fresh scene, arm settled at this TCP pose, F/T noise realisation `noise_run`; `tick`, when
-    given, is the next tick the producer will send (the follower steps for that tick and on only)."""
+    given, is the next tick the producer will send (the follower steps for that tick and on only);
+    `session`, when given, the F/T sensor session (a new one is zeroed and draws its bias), and
+    `session_time_s` the time since that session's zeroing (what its drift has had)."""
 
     position: list[float]
     rotvec: list[float]
     noise_run: int = 0
     tick: int | None = None
+    session: int | None = None
+    session_time_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -447,17 +451,28 @@ def decode_empty_request(verb: str, payload: bytes | None) -> None:
 
 
 def decode_reset_scene(payload: bytes | None) -> ResetSceneRequest:
-    raw = _request_map("reset_scene", payload, {"position", "rotvec", "noise_run", "tick"})
+    raw = _request_map("reset_scene", payload, {"position", "rotvec", "noise_run", "tick", "session", "session_time_s"})
     for name in ("position", "rotvec"):
         if name not in raw:
             raise MessageError("reset_scene", name, "missing")
     tick = raw.get("tick")
+    session = raw.get("session")
     return ResetSceneRequest(
         position=_vector("reset_scene", "position", raw["position"], 3, POSITION_LIMIT_M),
         rotvec=_vector("reset_scene", "rotvec", raw["rotvec"], 3, ROTVEC_LIMIT),
         noise_run=_int("reset_scene", "noise_run", raw.get("noise_run", 0), 0, 2**32 - 1),
         tick=None if tick is None else _int("reset_scene", "tick", tick),
+        session=None if session is None else _int("reset_scene", "session", session, 0, 2**32 - 1),
+        session_time_s=_session_time(raw.get("session_time_s")),
     )
+
+
+def _session_time(value: object) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not 0 <= value <= 1e6:
+        raise MessageError("reset_scene", "session_time_s", f"must be a number of seconds in 0..1e6, got {value!r}"[:MAX_TEXT])
+    return float(value)
 
 
 def decode_sync(payload: bytes | None) -> SyncRequest:

@@ -82,6 +82,41 @@ def subsample_to(traj: PoseTrajectory, length: int) -> PoseTrajectory:
     return PoseTrajectory(traj.positions[idx], traj.rotations[idx], traj.rate_hz)
 
 
+# Sensor sessions (core/sim/env.py): one sitting between F/T zeroings each. The demonstration is
+# recorded in one, the playback sweep runs in one, each IRLC run (one speed, from scratch) in one,
+# the I2RLC run (all its stages, back to back) in one, rollouts in one. The simulated sensor draws
+# its bias and drift per session, so what the demonstration's sensor got wrong differs from what a
+# refinement's does, and a refinement can learn its own session's error but not the demonstration's.
+DEMO_SESSION = 0
+
+
+class SessionClock:
+    """The time since each session's zeroing at the start of each of its playbacks: the playbacks
+    before it in the session (their durations) and a reset between each two. Kept by the producer
+    and sent with each scene reset, so the sensor's drift of a run is a fact of the run, not of
+    the follower process that plays it (a restart, a replay from a checkpoint give the same)."""
+
+    def __init__(self, reset_duration_s: float) -> None:
+        self.reset_duration_s = reset_duration_s
+        self._elapsed: dict[int, float] = {}
+
+    def start(self, session: int, duration_s: float) -> float:
+        """A playback of `duration_s` begins in `session`: the session's time at its start."""
+        t = self._elapsed.get(session, 0.0)
+        self._elapsed[session] = t + duration_s + self.reset_duration_s
+        return t
+
+
+def sensor_session(method: str, speed: int) -> int:
+    """The sensor session of a run of `method` at `speed` (see above)."""
+    fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2}
+    if method in fixed:
+        return fixed[method]
+    if method == "irlc":
+        return 100 + int(speed)
+    return 3  # rollouts and anything else: one more sitting
+
+
 @dataclass
 class Iteration:
     method: str
@@ -371,10 +406,22 @@ def results_table_md(results: dict) -> str:
 class CheckpointedExecute:
     """Wraps an `execute` so that every execution is saved (atomically) to an .npz file as it
     completes; a restarted run replays the saved executions instead of running them again, so it
-    resumes where it stopped with the same results."""
+    resumes where it stopped with the same results. An execution is keyed by its reference and its
+    sensor session (the same reference in another session is another run: another sensor bias).
+    `on_label` receives core.refine's label of each playback (method, speed, iteration)."""
 
-    def __init__(self, execute: Execute, path: str | Path) -> None:
+    def __init__(
+        self,
+        execute: Execute,
+        path: str | Path,
+        on_label: Callable[[str, int, int], None] | None = None,
+        reset_duration_s: float = 5.0,
+    ) -> None:
         self.execute = execute
+        self.on_label = on_label
+        self.session: int | None = None  # of the next playback, from its label
+        self.session_time_s = 0.0  # of the playback being executed (replayed ones advance it too)
+        self.clock = SessionClock(reset_duration_s)
         self.path = Path(path)
         self.cache: dict[str, dict[str, np.ndarray]] = {}
         self.replayed = 0
@@ -384,12 +431,18 @@ class CheckpointedExecute:
                     key, _, part = name.partition(".")
                     self.cache.setdefault(key, {})[part] = data[name]
 
+    def label(self, method: str, speed: int, iteration: int) -> None:
+        self.session = sensor_session(method, speed)
+        if self.on_label is not None:
+            self.on_label(method, speed, iteration)
+
     @staticmethod
-    def key(reference: PoseTrajectory) -> str:
-        return reference.digest()[:20]
+    def key(reference: PoseTrajectory, session: int | None = None) -> str:
+        return reference.digest()[:20] + ("" if session is None else f"-s{session}")
 
     def __call__(self, reference: PoseTrajectory) -> ExecutionLike:
-        k = self.key(reference)
+        k = self.key(reference, self.session)
+        self.session_time_s = self.clock.start(self.session or 0, reference.duration_s)
         if k in self.cache:
             self.replayed += 1
             c = self.cache[k]

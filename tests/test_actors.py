@@ -26,9 +26,10 @@ from tools.chaos import log_events, wait_for_event
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def write_config(tmp_path: Path, clock: str, port: int, namespace: str, extra: str = "") -> Path:
+def write_config(tmp_path: Path, clock: str, port: int, namespace: str, extra: str = "", profile: str = "rig") -> Path:
     text = f"""
 [rig]
+profile = "{profile}"
 namespace = "{namespace}"
 clock = "{clock}"
 task = "peg-in-hole"
@@ -77,7 +78,9 @@ def launch(config: Path, log: Path) -> subprocess.Popen:
 
 
 def test_teleop_demo_is_recorded_with_full_rate_streams(tmp_path):
-    config = write_config(tmp_path, "lockstep", free_local_port(), "test/teleop")
+    # The ideal plant: the follower trails the leader by its compliance lag alone (on the rig the
+    # person also leads the sensor's bias away, tests/test_rig.py).
+    config = write_config(tmp_path, "lockstep", free_local_port(), "test/teleop", profile="ideal")
     proc = launch(config, tmp_path / "log.jsonl")
     out, _ = proc.communicate(timeout=240)
     assert proc.returncode == 0, (tmp_path / "log.jsonl").read_text()[-3000:]
@@ -145,7 +148,8 @@ def test_killed_follower_is_restarted_and_the_gap_is_recorded(tmp_path):
 
 def test_bad_commands_are_rejected_counted_and_the_arm_holds(tmp_path):
     port = free_local_port()
-    config = write_config(tmp_path, "realtime", port, "test/bad", extra="")
+    # The ideal plant: on the rig the arm also settles onto its sensor's bias (b / Kc) by itself.
+    config = write_config(tmp_path, "realtime", port, "test/bad", extra="", profile="ideal")
     text = config.read_text().replace('kind = "follower"', 'kind = "follower"\nsource = "pose"')
     config.write_text(text)
     env = dict(os.environ, MUJOCO_GL="egl")
@@ -260,13 +264,15 @@ def test_protective_stop_is_reported_and_cleared_only_by_reset(tmp_path):
 
 def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_checkpoint(tmp_path):
     port = free_local_port()
-    teleop = write_config(tmp_path, "lockstep", port, "test/ref")
+    # The scheduler's mechanics on the ideal plant (the rig's comparison: hasten demo, README).
+    teleop = write_config(tmp_path, "lockstep", port, "test/ref", profile="ideal")
     proc = launch(teleop, tmp_path / "teleop.jsonl")
     proc.communicate(timeout=240)
     assert proc.returncode == 0
     refine = tmp_path / "refine.toml"
     refine.write_text(
-        f'[rig]\nnamespace = "test/ref"\nclock = "lockstep"\ntask = "peg-in-hole"\nout_dir = "{tmp_path / "runs"}"\n'
+        f'[rig]\nprofile = "ideal"\nnamespace = "test/ref"\nclock = "lockstep"\ntask = "peg-in-hole"\n'
+        f'out_dir = "{tmp_path / "runs"}"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "scheduler"\n'
         '[actors.recorder]\nkind = "recorder"\n[actors.follower]\nkind = "follower"\nsource = "pose"\n'
         '[actors.scheduler]\nkind = "scheduler"\nspeeds = [2, 3]\niterations = 2\nwait_for = ["follower", "recorder"]\n'

@@ -8,6 +8,7 @@ import sys
 import pytest
 
 SIM_KEYS = {"task", "speed", "duration_s", "tracking_dtw_mm", "rms_force_n", "peak_force_n", "protective_stop"}
+SIM_KEYS |= {"profile", "profile_parameters"}
 
 
 def hasten(*args: str) -> subprocess.CompletedProcess:
@@ -20,8 +21,9 @@ def test_sim_json_is_one_object_with_the_documented_keys(tmp_path):
     out = hasten("sim", "--task", "flat-erase", "--speed", "10", "--json", "--render", str(image))
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)  # exactly one JSON document on stdout
-    assert set(report) == SIM_KEYS | {"erased_fraction"}
-    assert report["speed"] == 10 and report["duration_s"] == pytest.approx(2.6)
+    assert set(report) == SIM_KEYS | {"erased_fraction", "demo_erased_fraction"}
+    assert report["profile"] == "rig" and report["profile_parameters"]["solver.iterations"] == 10
+    assert report["speed"] == 10 and report["duration_s"] == pytest.approx(2.6, abs=0.6)  # the person's pace varies
     assert report["tracking_dtw_mm"] > 1.0  # 10x playback does not track the demonstration
     assert image.stat().st_size > 10_000 and image.read_bytes()[:4] == b"\x89PNG"
 
@@ -30,7 +32,7 @@ def test_sim_peg_reports_insertion():
     out = hasten("sim", "--task", "peg-in-hole", "--speed", "2", "--json")
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    assert set(report) == SIM_KEYS | {"inserted", "insertion_depth_mm"}
+    assert set(report) == SIM_KEYS | {"inserted", "insertion_depth_mm", "demo_inserted"}
 
 
 @pytest.mark.parametrize(

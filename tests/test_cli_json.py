@@ -41,6 +41,7 @@ def rollouts(tmp_path_factory) -> tuple[Path, dict]:
     mcap = tmp / "rollouts.mcap"
     sets = {
         "rig.out_dir": f'"{tmp}"',
+        "rig.profile": '"ideal"',  # the commands' JSON, on rollouts that all run to the end
         "zenoh.embedded_router": f'"tcp/127.0.0.1:{free_local_port()}"',
         "actors.recorder.path": f'"{mcap}"',
         "actors.scheduler.references": f'"{references}"',
@@ -101,7 +102,8 @@ def test_dataset_train_eval_json(rollouts, tmp_path):
 def test_demo_json_is_a_summary_of_the_main_job(tmp_path):
     out = tmp_path / "demo"
     d = hasten_json("demo", "--task", "peg-in-hole", "--speeds", "2", "--iters", "1", "--out", str(out))
-    assert set(d) == {"out", "tasks", "policy", "il_tables", "exit_code"}
+    assert set(d) == {"out", "profile", "tasks", "policy", "il_tables", "exit_code"}
+    assert d["profile"] == "rig"
     assert d["out"] == str(out) and d["exit_code"] == 0 and d["policy"] is None and d["il_tables"] is None
     task = d["tasks"]["peg-in-hole"]
     assert set(task) == {"session", "refine_recording", "references", "results"}

@@ -22,6 +22,7 @@ def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:
     mcap = tmp_path / "rollouts.mcap"
     sets = {
         "rig.out_dir": f'"{tmp_path}"',
+        "rig.profile": '"ideal"',  # the dataset's mechanics; the rig's rollouts: hasten demo --with-policy
         "zenoh.embedded_router": f'"tcp/127.0.0.1:{free_local_port()}"',
         "actors.recorder.path": f'"{mcap}"',
         "actors.scheduler.references": f'"{references}"',

@@ -121,7 +121,7 @@ def test_dynamixel_leader_actor_drives_the_simulated_follower(tmp_path):
         bus.set_position(k + 1, q0[k])
     cfg = tmp_path / "rig.toml"
     cfg.write_text(
-        f'[rig]\nnamespace = "test/dxl"\nclock = "realtime"\ntask = "peg-in-hole"\n'
+        f'[rig]\nprofile = "ideal"\nnamespace = "test/dxl"\nclock = "realtime"\ntask = "peg-in-hole"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
         f'[actors.follower]\nkind = "follower"\n[actors.leader]\nkind = "leader"\nbackend = "dynamixel"\nport = "{bus.port}"\n'
     )
@@ -184,7 +184,7 @@ def test_the_leader_never_renders_a_forged_wrench(tmp_path):
         bus.set_position(k + 1, q0[k])
     cfg = tmp_path / "rig.toml"
     cfg.write_text(
-        f'[rig]\nnamespace = "test/ff"\nclock = "realtime"\ntask = "peg-in-hole"\n'
+        f'[rig]\nprofile = "ideal"\nnamespace = "test/ff"\nclock = "realtime"\ntask = "peg-in-hole"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
         f'[actors.leader]\nkind = "leader"\nbackend = "dynamixel"\nport = "{bus.port}"\nwait_for = []\n'
     )

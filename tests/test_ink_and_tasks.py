@@ -59,21 +59,25 @@ def test_demonstration_is_human_paced_and_smooth(task):
 
 @pytest.mark.parametrize("task", ["flat-erase", "curved-erase"])
 def test_erasing_demo_at_1x_erases_the_line(task):
+    # The rig profile (default): the simulated person's demonstration, in its own sensor session.
     report = run_speed(task, 1).report
-    assert report["erased_fraction"] >= 0.9
+    assert report["demo_erased_fraction"] >= 0.9
     assert not report["protective_stop"]
     assert 2.0 < report["rms_force_n"] < 10.0  # contact held at a few newtons
+    # The ideal profile: the scripted demonstration played again erases it too.
+    assert run_speed(task, 1, profile="ideal").report["erased_fraction"] >= 0.9
 
 
 def test_peg_demo_at_1x_inserts_the_peg():
-    report = run_speed("peg-in-hole", 1).report
+    assert run_speed("peg-in-hole", 1).report["demo_inserted"]
+    report = run_speed("peg-in-hole", 1, profile="ideal").report
     assert report["inserted"] and report["insertion_depth_mm"] > 25.0
 
 
 def test_offset_moves_the_task():
     nominal, shifted = build_scene("peg-in-hole"), build_scene("peg-in-hole", (0.03, 0.0))
     assert shifted.center - nominal.center == pytest.approx(np.array([0.03, 0.0, 0.0]))
-    assert run_speed("peg-in-hole", 1, offset=(0.03, 0.0)).report["inserted"]
+    assert run_speed("peg-in-hole", 1, offset=(0.03, 0.0)).report["demo_inserted"]
     with pytest.raises(ValueError, match="offset"):
         build_scene("peg-in-hole", (0.5, 0.0))
 

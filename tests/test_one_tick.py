@@ -28,7 +28,9 @@ from core.safety import SafetyLimits
 from core.se3 import PoseTrajectory
 from core.sim.demos import demo_reference
 from core.sim.env import FtNoise, SimArm
+from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
+from core.sim.profile import RIG
 from core.sim.scenes import build_scene
 
 TASK = "flat-erase"
@@ -49,7 +51,7 @@ def follower_actor(tmp_path_factory):
         f'[rig]\nnamespace = "{NS}"\nclock = "lockstep"\ntask = "{TASK}"\nout_dir = "{d / "runs"}"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
         '[actors.follower]\nkind = "follower"\nsource = "pose"\nft_noise_n = 1.0\n'
-    )
+    )  # the default rig profile (servo model, 10 iterations, sensor bias of session 0, Preston ink)
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "actor", "follower", "--config", str(cfg)],
@@ -101,8 +103,8 @@ def test_in_process_and_through_the_actors_are_bit_identical(follower_actor):
     session, keys = follower_actor
     ref = reference()
     through = play_through_actor(session, keys, ref, first_tick=1000)
-    # A fresh in-process follower, with the actor's sensor noise (ft_noise_n = 1 N, 0.05 Nm).
-    local = SimFollower(SimArm(build_scene(TASK), FtNoise(1.0, 0.05))).execute(ref)
+    # A fresh in-process follower on the same profile, with the actor's sensor noise (ft_noise_n = 1 N, 0.05 Nm).
+    local = SimFollower(arm_for(TASK, (0.0, 0.0), RIG, FtNoise(1.0, 0.05))).execute(ref)
     assert len(through.measured) == len(local.measured) == len(ref)
     assert np.array_equal(through.measured.positions, local.measured.positions)
     assert np.array_equal(through.measured.rotations, local.measured.rotations)
@@ -110,7 +112,7 @@ def test_in_process_and_through_the_actors_are_bit_identical(follower_actor):
     assert np.abs(local.forces[:, 2]).max() > 2.0  # it did press on the board (the noise mattered)
     # Another noise realisation moves the result: the equality above is not vacuous.
     other = PoseTrajectory(ref.positions + 1e-9, ref.rotations, ref.rate_hz)
-    assert not np.array_equal(SimFollower(SimArm(build_scene(TASK), FtNoise(1.0, 0.05))).execute(other).forces, local.forces)
+    assert not np.array_equal(SimFollower(arm_for(TASK, (0.0, 0.0), RIG, FtNoise(1.0, 0.05))).execute(other).forces, local.forces)
 
 
 def test_a_reference_outside_the_workspace_box_is_refused_in_process():

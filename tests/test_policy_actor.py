@@ -78,6 +78,7 @@ def test_policy_actor_in_lockstep_drives_the_follower(tmp_path, fuzzed):
     config = tmp_path / "rig.toml"
     config.write_text(f"""
 [rig]
+profile = "ideal"  # the policy actor's mechanics: tracking to the millimetre
 namespace = "test/policy"
 clock = "lockstep"
 task = "peg-in-hole"

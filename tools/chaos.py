@@ -117,18 +117,29 @@ def launch_with_kills(
 
 class ChaosRig:
     """A lockstep peg-in-hole rig in `root`: one recorded demonstration, then refinements and
-    rollouts of it, each its own launch and session (every actor restarted on failure)."""
+    rollouts of it, each its own launch and session (every actor restarted on failure). On the
+    `ideal` plant by default: what is measured is the messaging's robustness, on runs that all
+    finish (the rig profile's sensor bias puts protective stops into short refinements)."""
 
     def __init__(
-        self, root: Path, namespace: str, port: int, speeds: tuple[int, ...] = (2, 3), iterations: int = 2, rollouts: int = 3
+        self,
+        root: Path,
+        namespace: str,
+        port: int,
+        speeds: tuple[int, ...] = (2, 3),
+        iterations: int = 2,
+        rollouts: int = 3,
+        profile: str = "ideal",
     ) -> None:
         self.root, self.namespace, self.port = Path(root), namespace, port
+        self.profile = profile
         self.speeds, self.iterations, self.rollouts = speeds, iterations, rollouts
         self.demo = self.root / "runs" / "demo" / "session.mcap"
 
     def _rig(self, exit_with: str) -> str:
         return (
-            f'[rig]\nnamespace = "{self.namespace}"\nclock = "lockstep"\ntask = "peg-in-hole"\nout_dir = "{self.root / "runs"}"\n'
+            f'[rig]\nprofile = "{self.profile}"\nnamespace = "{self.namespace}"\nclock = "lockstep"\ntask = "peg-in-hole"\n'
+            f'out_dir = "{self.root / "runs"}"\n'
             f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{self.port}"\n[supervisor]\nexit_with = "{exit_with}"\n'
             '[actors.recorder]\nkind = "recorder"\nbackoff_s = 0.2\n'
         )

@@ -11,11 +11,13 @@ from core.config import ACTOR_KINDS, RigConfig, SchedulerParams
 from core.tasks import TASKS
 from tools.cli_common import (
     LazyDefault,
+    add_profile_options,
     bound_arg,
     given,
     offset_arg,
     positive_int,
     print_json,
+    profile_from_args,
     resolve_lazy,
     speeds_arg,
     speeds_text,
@@ -28,9 +30,19 @@ from tools.il import RECIPE_NAMES, add_parsers, cmd_bench_act
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from core.sim.profile import flatten
     from core.sim.runs import run_speed
 
-    run = run_speed(args.task, args.speed, args.offset, force_limit_n=args.force_limit, render=bool(args.render))
+    profile = profile_from_args(args)
+    if args.task == "all" or args.speeds is not None or args.seeds > 1:
+        from tools.playback_table import playback_table, table_md
+
+        tasks = list(TASKS) if args.task == "all" else [args.task]
+        result = playback_table(tasks, args.speeds or [args.speed], profile, args.seeds, quiet=args.json)
+        print_json(result) if args.json else print(table_md(result))
+        return 0
+    run = run_speed(args.task, args.speed, args.offset, profile=profile, force_limit_n=args.force_limit, render=bool(args.render))
+    run.report["profile_parameters"] = flatten(profile)
     if args.render:
         from PIL import Image
 
@@ -63,20 +75,19 @@ def cmd_refine(args: argparse.Namespace) -> int:
     import sys as _sys
 
     from core.refine import Demonstration, RefinementConfig, compare_methods
-    from core.sim.demos import demo_reference
-    from core.sim.env import SimArm
+    from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
-    from core.sim.scenes import build_scene
+    from core.sim.teleop import demonstrate
 
     config = RefinementConfig(speeds=args.speeds, iterations=args.iters, gain=args.gain, bound=args.bound)
     tasks = list(TASKS) if args.task == "all" else [args.task]
     out = Path(args.out)
     summary = {}
+    profile = profile_from_args(args)
     for task in tasks:
-        scene = build_scene(task)
-        follower = SimFollower(SimArm(scene))  # the follower's one control tick, in-process
-        ref = demo_reference(scene)
-        demo = Demonstration(reference=ref, measured=follower.execute(ref).measured)
+        follower = SimFollower(arm_for(task, (0.0, 0.0), profile))  # the follower's one control tick, in-process
+        ref, demo_exec = demonstrate(follower, profile)
+        demo = Demonstration(reference=ref, measured=demo_exec.measured)
 
         def progress(it, task=task) -> None:
             if args.quiet:
@@ -87,7 +98,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
                 file=_sys.stderr,
             )
 
-        result = compare_methods(follower.execute, demo, config, task, progress=progress)
+        result = compare_methods(follower, demo, config, task, progress=progress)  # follower.label: sessions
         result.write(out / task)
         summary[task] = result.results
         if not args.json:
@@ -212,15 +223,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: a teleoperated demonstration in the simulator, refined with playback, IRLC and
     I2RLC through the actors, for one task or all three; with --with-policy also the IL pipeline."""
     from actors.supervisor import new_session_id
-    from tools.rig_runs import record_and_refine
+    from tools.rig_runs import record_and_refine, use_profile
 
+    profile = profile_from_args(args)  # checked here, before any actor starts
+    use_profile(args.profile, args.plant)
     out_dir = RigConfig.out_dir
     out = Path(args.out) if args.out else Path(out_dir) / new_session_id(out_dir)
     tasks = list(TASKS) if args.task == "all" else [args.task]
     recorded = [p for p in [out / "session.mcap", *(out / t / "session.mcap" for t in tasks)] if p.exists()]
     if recorded:
         raise ValueError(f"{recorded[0]} exists: recordings are never overwritten; give hasten demo a new --out")
-    summary: dict = {"out": str(out), "tasks": {}, "policy": None, "il_tables": None, "exit_code": 0}
+    summary: dict = {"out": str(out), "profile": profile.name, "tasks": {}, "policy": None, "il_tables": None, "exit_code": 0}
     with stdout_to_stderr(args.json):  # the actors' progress and tables
         for task in tasks:
             task_dir = out / task
@@ -311,6 +324,7 @@ def _refine_options(p: argparse.ArgumentParser) -> None:
         "--iters", type=positive_int, default=SchedulerParams.iterations, help="iterations per speed, I (default %(default)s)"
     )
     p.add_argument("--gain", type=float, default=SchedulerParams.gain, help="learning gain l (default %(default)s)")
+    add_profile_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -318,8 +332,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("sim", help="play a task's demonstration N-fold faster through FDCC in MuJoCo")
-    sim.add_argument("--task", choices=TASKS, default=RigConfig.task)
+    sim.add_argument("--task", choices=[*TASKS, "all"], default=RigConfig.task)
     sim.add_argument("--speed", type=positive_int, default=1, help="speed-up factor n (downsampling)")
+    sim.add_argument("--speeds", type=speeds_arg, help="several speeds, e.g. 3-10: the playback table beside the paper's")
+    sim.add_argument("--seeds", type=positive_int, default=1, help="plant/operator seeds 0..N-1; the table shows medians")
+    add_profile_options(sim)
     sim.add_argument("--offset", type=offset_arg, default=RigConfig.offset, help="task position offset DX,DY in metres")
     sim.add_argument(
         "--force-limit",
@@ -338,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--recipe", choices=RECIPE_NAMES, default="short", help="--with-policy: training recipe")
     demo.add_argument("--eval-rollouts", type=positive_int, default=5, help="--with-policy: rollouts per position")
     demo.add_argument("--json", action="store_true", help=JSON_HELP)
+    sub.add_parser("sweep", help="IRLC vs I2RLC over a grid of plant parameters, through the actors (hasten sweep --help)")
     demo.set_defaults(func=cmd_demo)
 
     refine = sub.add_parser("refine", help="playback, IRLC and I2RLC of a task's demonstration, in-process on the simulator")
@@ -415,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["sweep"]:  # its own parser (tools/sweep.py): grid points run in worker processes
+        from tools.sweep import main as sweep_main
+
+        return sweep_main(argv[1:])
     args = resolve_lazy(build_parser().parse_args(argv))
     try:
         return args.func(args)

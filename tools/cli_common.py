@@ -111,3 +111,33 @@ def print_json(obj: Any) -> None:
     """The one JSON object a `--json` command prints."""
     sys.stdout.write(json.dumps(obj) + "\n")
     sys.stdout.flush()
+
+
+def add_profile_options(p: argparse.ArgumentParser) -> None:
+    """`--profile NAME` and `--plant KEY=VALUE` (the simulated plant, core/sim/profile.py)."""
+    from core.sim.profile import DEFAULT_PROFILE, PROFILES
+
+    p.add_argument(
+        "--profile",
+        choices=list(PROFILES),
+        default=DEFAULT_PROFILE,
+        help="simulated plant (default %(default)s; README: Rig profiles)",
+    )
+    p.add_argument(
+        "--plant",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a profile parameter, e.g. ft.bias_force_std_n=2.0 (repeatable)",
+    )
+
+
+def profile_from_args(args: argparse.Namespace):
+    """The RigProfile the options name; a bad override is an error naming it."""
+    from core.config import parse_set
+    from core.sim.profile import get_profile
+
+    try:
+        return get_profile(args.profile, parse_set(args.plant))
+    except ValueError as exc:
+        raise SystemExit(f"hasten: --plant: {exc}") from None

@@ -13,11 +13,23 @@ from core.tasks import format_offset
 ROOT_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
 
+# The simulated plant every rig of this process runs on (`use_profile`): --set items for rig.profile
+# and rig.plant, put before each run's own overrides.
+_PROFILE_SETS: list[str] = []
+
+
+def use_profile(name: str, plant: list[str], extra: list[str] = ()) -> None:
+    """Every later `run_rig` runs on rig profile `name` with `plant` overrides (KEY=VALUE, TOML), and
+    the `extra` --set items (a sweep point's namespace and router)."""
+    _PROFILE_SETS[:] = [f'rig.profile="{name}"', *(f"rig.plant.{item}" for item in plant), *extra]
+
+
 def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
     """One supervisor run of a deploy config with overrides, its actors' logs under out/logs/."""
     from actors.supervisor import Supervisor
     from core.config import load_config, parse_set
 
+    sets = [*_PROFILE_SETS, *sets]
     log = out / "logs" / f"{label.replace(' ', '-')}-{config_path.stem}.jsonl"
     print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
     config = load_config(config_path, parse_set(sets))

@@ -1,8 +1,17 @@
 """The simulated follower: MuJoCo UR5e + task scene + F/T sensor + joint position servos + ink.
 
-One `step()` is one 2 ms control period (two 1 ms physics steps). The F/T reading is what a flange
-sensor reports: the wrench the environment exerts on the tool, in the sensor frame, zeroed at
-start (as `zeroFtSensor` on a UR), with Gaussian noise of the e-Series sensor's order.
+One `step()` is one 2 ms control period. What is between the controller and the physics is set by
+the rig profile (core/sim/profile.py):
+
+- servos: a command reaches the stiff MuJoCo position actuators after the command latency and
+  servoj's transport delay (whole control periods), through a first-order lag (servoj's lookahead
+  filter, modelled: UR does not publish it);
+- F/T sensor: the wrench the environment exerts on the tool, in the sensor frame, with the tool's
+  weight tared out at each scene reset (the UR's payload compensation), white noise, and per
+  session a bias and a drift rate (seeded by (seed, session)), bounded by the datasheet accuracy.
+  A session is one sitting between zeroings: the demonstration, a playback sweep, one refinement
+  run; scene resets inside a session advance its clock (drift goes on);
+- ink: cleared under the pad at >= 1 N (ideal) or worn by Preston's law (rig).
 """
 
 from __future__ import annotations
@@ -13,6 +22,7 @@ import mujoco
 import numpy as np
 
 from core.robot import JOINT_NAMES
+from core.sim.profile import IDEAL, RigProfile
 from core.sim.scenes import ARM_GROUP, CAMERA_SIZE, TOOL_GROUP, Scene
 from core.timing import CONTROL_DT  # one step() is one control period
 
@@ -31,7 +41,6 @@ class FtNoise:
     seed: int = 0
 
 
-INK_MIN_FORCE_N = 1.0  # pad normal force needed to wipe ink off
 INSERTED_MIN_DEPTH_M = 0.020  # peg counts as inserted at >= 20 mm inside the 40 mm hole
 # The footprint is wiped every 4th tick (8 ms): at 10x the pad moves < 2 mm in that time, far less
 # than its 24 mm width, and wiping every tick would cost as much as the physics step.
@@ -41,11 +50,15 @@ WIPE_EVERY_TICKS = 4
 class SimArm:
     """A task scene with its arm, stepped at the control rate."""
 
-    def __init__(self, scene: Scene, noise: FtNoise | None = None) -> None:
+    def __init__(self, scene: Scene, noise: FtNoise | None = None, profile: RigProfile | None = None) -> None:
+        """`profile` (default ideal) sets servos, sensor errors and ink law; `noise` overrides the
+        profile's white sensor noise (and its seed)."""
         self.scene = scene
         self.model = scene.model
         self.data = mujoco.MjData(self.model)
-        self.noise = noise or FtNoise()
+        self.profile = profile = profile or IDEAL
+        ft = profile.ft
+        self.noise = noise or FtNoise(ft.noise_force_std_n, ft.noise_torque_std_nm, profile.seed)
         self._rng = np.random.default_rng(self.noise.seed)
         m = self.model
         self._qadr = np.array([m.joint(n).qposadr[0] for n in JOINT_NAMES])
@@ -69,18 +82,69 @@ class SimArm:
         self._ink_version = 0
         self.time = 0.0
         self._tick = 0
+        # Servo: commands wait `delay` periods in a ring, then a first-order lag (servoj).
+        servo = profile.servo
+        self._delay_steps = int(round(servo.total_delay_s / CONTROL_DT))
+        self._lag_alpha = 1.0 - float(np.exp(-CONTROL_DT / servo.lag_s)) if servo.lag_s > 0 else 1.0
+        self._cmd_ring = np.zeros((self._delay_steps + 1, 6))
+        self._cmd_head = 0
+        self._servo_q = np.zeros(6)
+        # Sensor errors per session.
+        self._err_max = np.array([ft.max_error_force_n] * 3 + [ft.max_error_torque_nm] * 3)
+        self._bias_std = np.array([ft.bias_force_std_n] * 3 + [ft.bias_torque_std_nm] * 3)
+        self._drift_std = np.array([ft.drift_force_std_n_per_min] * 3 + [ft.drift_torque_std_nm_per_min] * 3) / 60.0
+        self._sensor_errors = bool(self._bias_std.any() or self._drift_std.any())
+        self.session: int | None = None
+        self.session_time = 0.0  # s since the session's zeroing
+        self.session_bias = np.zeros(6)
+        self.session_drift = np.zeros(6)  # per second
+        # Ink: Preston wear needs the pad's slide since the last wipe.
+        ink = profile.ink
+        self._preston = ink.removal == "preston"
+        self._pad_area = ink.pad_length_m * ink.pad_width_m
+        self._last_wipe_uv: tuple[float, float] | None = None
+
+    # --- sessions --------------------------------------------------------------------------------
+    def start_session(self, session: int) -> None:
+        """A new sitting: the sensor is zeroed now; this session's bias and drift are drawn."""
+        self.session = int(session)
+        self.session_time = 0.0
+        if self._sensor_errors:
+            rng = np.random.default_rng([self.noise.seed, 0x5E55, int(session) & 0xFFFFFFFF])
+            self.session_bias = self._bias_std * rng.standard_normal(6)
+            self.session_drift = self._drift_std * rng.standard_normal(6)
+
+    def sensor_error(self) -> np.ndarray:
+        """This session's bias + drift now, bounded by the datasheet accuracy (zero on an ideal sensor)."""
+        if not self._sensor_errors:
+            return np.zeros(6)
+        return np.clip(self.session_bias + self.session_drift * self.session_time, -self._err_max, self._err_max)
 
     # --- state -----------------------------------------------------------------------------------
-    def reset(self, q: np.ndarray, noise_run: int = 0) -> None:
-        """Put the arm at `q` at rest, settle the tool, and zero the F/T sensor there.
+    def reset(self, q: np.ndarray, noise_run: int = 0, session: int | None = None, session_time_s: float | None = None) -> None:
+        """Put the arm at `q` at rest, settle the tool, and tare the tool's weight there.
+
+        `session`: the sitting this run belongs to (None: the current one, or session 0 at first);
+        a new one draws its sensor bias and drift. `session_time_s`: the time since that session's
+        zeroing (what the drift has had; the producer keeps it, `core.refine.SessionClock`); None:
+        0, the session's start. Either way a run does not depend on what this arm did before (a
+        restarted follower gives the same run); between resets the clock runs with the steps.
 
         `noise_run` picks the sensor-noise realisation of this run: a real sensor's noise differs
         from run to run, and noise that repeated exactly would be a disturbance an iterative
         learner could learn away (it favoured the method with more iterations at one speed).
         The same (seed, run) gives the same noise, so runs stay reproducible."""
+        if session is None:
+            session = 0 if self.session is None else self.session
+        if session != self.session:
+            self.start_session(session)
+        self.session_time = 0.0 if session_time_s is None else float(session_time_s)
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._qadr] = q
         self.data.ctrl[:6] = q
+        self._cmd_ring[:] = q
+        self._servo_q = np.array(q, dtype=float)
+        self._last_wipe_uv = None
         mujoco.mj_forward(self.model, self.data)
         for _ in range(100):  # let the holder spring and servos settle (0.2 s)
             mujoco.mj_step(self.model, self.data)
@@ -107,7 +171,21 @@ class SimArm:
         return self._raw_wrench() - self._tare
 
     def wrench(self) -> np.ndarray:
-        """What the F/T sensor reports: tared, noisy, sensor frame (force N, torque Nm)."""
+        """What the F/T sensor reports: tared, noisy, biased, sensor frame (force N, torque Nm)."""
+        if self._sensor_errors:
+            return self._noisy_wrench() + self.sensor_error()
+        return self._noisy_wrench()
+
+    def zeroing_wrenches(self, n: int) -> np.ndarray:
+        """The `n` readings the session's zeroing took, at rest: the sensor's noise, not the
+        session's error (the bias is by definition what the datasheet's accuracy leaves after
+        zeroing; the drift starts from zero there). Drawn from (seed, session) alone: the zeroing
+        is a fact of the session, the same whichever run asks (a restarted follower included)."""
+        rng = np.random.default_rng([self.noise.seed, 0x2E50, int(self.session or 0) & 0xFFFFFFFF])
+        noise = self._noise_std * rng.standard_normal((n, 6))
+        return noise + (self._raw_wrench() - self._tare)
+
+    def _noisy_wrench(self) -> np.ndarray:
         if self._noise_block is None:
             return self._raw_wrench() - self._tare
         if self._noise_next == len(self._noise_block):
@@ -124,26 +202,58 @@ class SimArm:
 
     # --- stepping --------------------------------------------------------------------------------
     def command(self, q_cmd: np.ndarray) -> None:
-        self.data.ctrl[:6] = q_cmd
+        """The joint command of this period; it reaches the actuators after the servo's delay."""
+        if self._delay_steps == 0 and self._lag_alpha == 1.0:
+            self.data.ctrl[:6] = q_cmd
+            return
+        self._cmd_ring[self._cmd_head] = q_cmd
+        self._cmd_head = (self._cmd_head + 1) % len(self._cmd_ring)
+        target = self._cmd_ring[self._cmd_head]  # the command of `delay` periods ago
+        self._servo_q += self._lag_alpha * (target - self._servo_q)
+        self.data.ctrl[:6] = self._servo_q
 
     def step(self) -> None:
-        """Advance one control period; wipe ink under the pad if it presses hard enough."""
+        """Advance one control period; wipe ink under the pad."""
         for _ in range(PHYSICS_STEPS_PER_CONTROL):
             mujoco.mj_step(self.model, self.data)
         self.time += CONTROL_DT
+        self.session_time += CONTROL_DT
         self._tick += 1
-        if (
-            self._touch_adr >= 0
-            and self._tick % WIPE_EVERY_TICKS == 0
-            and self.data.sensordata[self._touch_adr] >= INK_MIN_FORCE_N
-        ):
-            self._wipe()
+        if self._touch_adr >= 0 and self._tick % WIPE_EVERY_TICKS == 0:
+            force = self.data.sensordata[self._touch_adr]
+            if self._preston:
+                self._wear(force)
+            elif force >= self.profile.ink.min_force_n:
+                self._wipe()
 
-    def _wipe(self) -> None:
+    def _pad_on_surface(self) -> tuple[float, float, float]:
         scene = self.scene
         u, v, _ = scene.surface.project(self.data.xpos[self._pad_body])
         x_axis = self.data.xmat[self._pad_body][0::3]  # first column of the row-major matrix
-        scene.ink.erase(u, v, scene.surface.yaw(u, x_axis), scene.pad_half)
+        return u, v, scene.surface.yaw(u, x_axis)
+
+    def _wipe(self) -> None:
+        u, v, yaw = self._pad_on_surface()
+        self.scene.ink.erase(u, v, yaw, self.scene.pad_half)
+
+    def _wear(self, force: float) -> None:
+        """Preston: thickness k (p - p0) ds off the cells under the pad, p the mean pad pressure,
+        ds the pad's slide over the board since the last wipe (a pad that presses without sliding,
+        or skims below p0, removes nothing)."""
+        if force <= 0.0:
+            self._last_wipe_uv = None  # lifted: the next touch-down starts a new slide
+            return
+        u, v, yaw = self._pad_on_surface()
+        last = self._last_wipe_uv
+        self._last_wipe_uv = (u, v)
+        if last is None:
+            return
+        ink = self.profile.ink
+        over = force / self._pad_area - ink.pressure_threshold_pa
+        if over <= 0.0:
+            return
+        ds = float(np.hypot(u - last[0], v - last[1]))
+        self.scene.ink.wear(u, v, yaw, self.scene.pad_half, ink.preston_k_per_pa_m * over * ds)
 
     # --- task outcome ----------------------------------------------------------------------------
     def peg_tip(self) -> np.ndarray:

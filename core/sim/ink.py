@@ -1,10 +1,14 @@
 """The ink model and the paper's image-based erased-area rate.
 
-Ink is a boolean grid over the surface's (u, v) coordinates (1 mm cells by default). Each control
-tick the eraser clears the cells under its pad footprint when the pad's normal contact force is at
-least `min_force_n`. The grid is also the board's texture, so rendered images show what is left,
+Ink is a grid of thickness over the surface's (u, v) coordinates (1 mm cells by default; 1 = fresh,
+0 = clean). Two removal laws: `erase()` clears the cells under the pad footprint (the ideal profile:
+any press of >= 1 N wipes everything under the pad), `wear()` removes Preston's k (p - p0) ds from
+them (the rig profile: removal grows with the pad's pressure p above a threshold p0 and with the
+distance slid ds, so a pad that skims, lifts or passes beside the line leaves ink). The grid is the
+board's texture (ink blended into the board by thickness), so rendered images show what is left,
 and the erased-area rate is measured the way the paper does: blue-line masks segmented from images
-before and after, removed area over initial area.
+before and after, removed area over initial area. A cell counts as erased in the model's own count
+when its thickness falls to `ERASED_BELOW`, where its blended colour leaves `blue_mask`.
 """
 
 from __future__ import annotations
@@ -16,6 +20,9 @@ import numpy as np
 
 INK_RGB = (30, 60, 210)  # blue marker
 BOARD_RGB = (245, 245, 240)
+# Thickness at or below which a cell's blended colour is no longer segmented as ink by `blue_mask`
+# (b - r > 60 needs h > 65/185 = 0.351 with these two colours): the model's count and the images agree.
+ERASED_BELOW = 0.35
 
 
 @dataclass(frozen=True)
@@ -44,7 +51,7 @@ class InkGrid:
         self.nv = int(round(size[1] / resolution))
         self.u = (np.arange(self.nu) + 0.5) * resolution - size[0] / 2
         self.v = (np.arange(self.nv) + 0.5) * resolution - size[1] / 2
-        self.ink = np.zeros((self.nv, self.nu), dtype=bool)  # [v index, u index]
+        self.ink = np.zeros((self.nv, self.nu), dtype=np.float32)  # thickness, [v index, u index]
         self.initial_count = 0
         self.dirty = True
 
@@ -58,12 +65,12 @@ class InkGrid:
         rel = np.mod(ang - lo, 2 * np.pi)
         on_arc = rel <= (hi - lo)
         near = np.abs(np.hypot(du, dv) - arc.radius) <= arc.width / 2
-        self.ink = on_arc & near
-        self.initial_count = int(self.ink.sum())
+        self.ink = (on_arc & near).astype(np.float32)
+        self.initial_count = int((self.ink > 0).sum())
         self.dirty = True
 
-    def erase(self, u: float, v: float, yaw: float, half_size: tuple[float, float]) -> int:
-        """Clear cells inside a rectangle centred at (u, v), rotated by `yaw`; returns cells cleared."""
+    def _footprint(self, u: float, v: float, yaw: float, half_size: tuple[float, float]):
+        """(window view, cells inside the rotated rectangle) or None where nothing is inked."""
         reach = math.hypot(*half_size)
         res = self.resolution
         i0 = max(int((u - reach + self.size[0] / 2) / res), 0)
@@ -71,18 +78,40 @@ class InkGrid:
         j0 = max(int((v - reach + self.size[1] / 2) / res), 0)
         j1 = min(int((v + reach + self.size[1] / 2) / res) + 1, self.nv)
         if i0 >= i1 or j0 >= j1:
-            return 0
+            return None
         window = self.ink[j0:j1, i0:i1]
         if not window.any():
-            return 0
+            return None
         du = self.u[i0:i1][None, :] - u
         dv = self.v[j0:j1][:, None] - v
         c, s = math.cos(yaw), math.sin(yaw)
         inside = (np.abs(c * du + s * dv) <= half_size[0]) & (np.abs(-s * du + c * dv) <= half_size[1])
-        hit = window & inside
+        return window, inside & (window > 0)
+
+    def erase(self, u: float, v: float, yaw: float, half_size: tuple[float, float]) -> int:
+        """Clear cells inside a rectangle centred at (u, v), rotated by `yaw`; returns cells cleared."""
+        found = self._footprint(u, v, yaw, half_size)
+        if found is None:
+            return 0
+        window, hit = found
         n = int(hit.sum())
         if n:
-            window[hit] = False
+            window[hit] = 0.0
+            self.dirty = True
+        return n
+
+    def wear(self, u: float, v: float, yaw: float, half_size: tuple[float, float], depth: float) -> int:
+        """Remove `depth` of thickness from the inked cells under the rectangle (Preston's k p ds,
+        computed by the caller); returns the cells touched."""
+        if depth <= 0.0:
+            return 0
+        found = self._footprint(u, v, yaw, half_size)
+        if found is None:
+            return 0
+        window, hit = found
+        n = int(hit.sum())
+        if n:
+            window[hit] = np.maximum(window[hit] - depth, 0.0)
             self.dirty = True
         return n
 
@@ -91,14 +120,14 @@ class InkGrid:
         """The ink model's own count: cells removed over cells drawn."""
         if self.initial_count == 0:
             return 0.0
-        return 1.0 - float(self.ink.sum()) / self.initial_count
+        return 1.0 - float((self.ink > ERASED_BELOW).sum()) / self.initial_count
 
     def texture_rgb(self) -> np.ndarray:
         """(nv, nu, 3) uint8 image of the board: row j is v index j, column i is u index i."""
-        img = np.empty((self.nv, self.nu, 3), dtype=np.uint8)
-        img[:] = BOARD_RGB
-        img[self.ink] = INK_RGB
-        return img
+        board = np.array(BOARD_RGB, np.float32)
+        ink = np.array(INK_RGB, np.float32)
+        h = np.clip(self.ink, 0.0, 1.0)[..., None]
+        return np.rint(board + h * (ink - board)).astype(np.uint8)
 
 
 def blue_mask(image: np.ndarray) -> np.ndarray:

@@ -125,12 +125,12 @@ def _add_sprung_tool(spec: mujoco.MjSpec, holder: SprungHolder, part_name: str) 
     return part
 
 
-def _add_eraser(spec: mujoco.MjSpec) -> pin.SE3:
+def _add_eraser(spec: mujoco.MjSpec, pad_half: tuple[float, float]) -> pin.SE3:
     eraser = _add_sprung_tool(spec, ERASER_HOLDER, "eraser")
     eraser.add_geom(
         name="pad",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=list(PAD_HALF),
+        size=[pad_half[0], pad_half[1], PAD_HALF[2]],
         pos=[0, 0, PAD_HALF[2]],
         mass=0.05,
         rgba=[0.15, 0.15, 0.5, 1],
@@ -142,7 +142,7 @@ def _add_eraser(spec: mujoco.MjSpec) -> pin.SE3:
     eraser.add_site(
         name="pad_touch",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[PAD_HALF[0] + 0.002, PAD_HALF[1] + 0.002, 0.004],
+        size=[pad_half[0] + 0.002, pad_half[1] + 0.002, 0.004],
         pos=[0, 0, 2 * PAD_HALF[2]],
         group=4,
     )
@@ -281,15 +281,22 @@ def _add_hole(spec: mujoco.MjSpec, center: np.ndarray, n_segments: int = 24) -> 
     )
 
 
-def default_arc(task: str) -> InkArc:
+def default_arc(task: str, width: float = 0.008) -> InkArc:
     """The paper's blue arc, in surface coordinates (pattern 0: the trained position)."""
     if task == "flat-erase":
-        return InkArc(center=(0.0, -0.09), radius=0.12, start_angle=np.deg2rad(35), end_angle=np.deg2rad(145))
-    return InkArc(center=(0.0, -0.07), radius=0.11, start_angle=np.deg2rad(40), end_angle=np.deg2rad(140))
+        return InkArc(center=(0.0, -0.09), radius=0.12, start_angle=np.deg2rad(35), end_angle=np.deg2rad(145), width=width)
+    return InkArc(center=(0.0, -0.07), radius=0.11, start_angle=np.deg2rad(40), end_angle=np.deg2rad(140), width=width)
 
 
-def build_scene(task: str, offset: tuple[float, float] = (0.0, 0.0), arc: InkArc | None = None) -> Scene:
-    """Compile the MuJoCo model of `task` with its fixtures shifted by `offset` (dx, dy) metres."""
+def build_scene(
+    task: str,
+    offset: tuple[float, float] = (0.0, 0.0),
+    arc: InkArc | None = None,
+    pad_size: tuple[float, float] = (2 * PAD_HALF[0], 2 * PAD_HALF[1]),
+    line_width: float = 0.008,
+) -> Scene:
+    """Compile the MuJoCo model of `task` with its fixtures shifted by `offset` (dx, dy) metres;
+    `pad_size` (length, width) and `line_width` in metres (a rig profile's `ink` section)."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of {', '.join(TASKS)}")
     dx, dy = (float(x) for x in offset)
@@ -318,17 +325,18 @@ def build_scene(task: str, offset: tuple[float, float] = (0.0, 0.0), arc: InkArc
     )
     scene_kwargs: dict = {}
     if task in ("flat-erase", "curved-erase"):
-        tcp = _add_eraser(spec)
+        pad_half = (pad_size[0] / 2, pad_size[1] / 2)
+        tcp = _add_eraser(spec, pad_half)
         surface = Surface(
             center=np.array([center_xy[0], center_xy[1], BOARD_TOP_Z]),
             size=BOARD_SIZE,
             radius=CURVED_RADIUS if task == "curved-erase" else None,
         )
-        arc = arc or default_arc(task)
+        arc = arc or default_arc(task, line_width)
         grid = InkGrid(BOARD_SIZE)
         grid.draw(arc)
         _add_board(spec, surface, grid)
-        scene_kwargs = dict(surface=surface, arc=arc, ink=grid)
+        scene_kwargs = dict(surface=surface, arc=arc, ink=grid, pad_half=pad_half)
         center = surface.center
     else:
         tcp = _add_peg(spec)

@@ -1,0 +1,271 @@
+"""`hasten sweep`: where does incremental speed pay off? IRLC against I2RLC over a grid of plant parameters.
+
+Each grid point is a whole rig run through the actors: a simulated demonstration recorded
+(sim-teleop.toml) and refined at the top speed (sim-refine.toml: playback, IRLC from scratch at that
+speed, I2RLC 2x..top), on the rig profile with the point's parameters overridden, in its own Zenoh
+namespace with its own router port, so points run side by side (`--parallel`) and on several
+machines (`--shard K/N` with the same command and out folder: machine K runs points K, K+N, ...).
+A point whose `result.json` exists is done: a sweep that was stopped goes on where it was.
+
+Writes `sweep.json` (every point's parameters and results, and I2RLC's advantage: IRLC's final DTW
+minus I2RLC's, I2RLC's erased fraction minus IRLC's, at the top speed; medians over seeds) and
+`sweep.png` (heat maps of the two advantages over the grid; one parameter gives a line plot).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import statistics
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from core.sim.profile import get_profile
+from core.tasks import TASKS
+
+ROUTER_BASE_PORT = 7600  # point i's router listens on ROUTER_BASE_PORT + i (tcp, 127.0.0.1)
+
+
+def parse_grid(items: list[str]) -> list[tuple[str, list[float]]]:
+    """`--grid ft.bias_force_std_n=0,1,2` (one or two of them) -> [(name, values)]; names checked."""
+    grid = []
+    for item in items:
+        name, sep, values = item.partition("=")
+        if not sep or not values:
+            raise ValueError(f"--grid {item!r}: expected NAME=V1,V2,... e.g. ft.bias_force_std_n=0,1,2")
+        try:
+            vals = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise ValueError(f"--grid {item!r}: values must be numbers") from None
+        for v in vals:
+            get_profile("rig", {name.strip(): v})  # an unknown or invalid parameter fails here, named
+        grid.append((name.strip(), vals))
+    if not 1 <= len(grid) <= 2:
+        raise ValueError("--grid: give one or two parameters")
+    return grid
+
+
+def grid_points(grid: list[tuple[str, list[float]]]) -> list[dict[str, float]]:
+    names = [n for n, _ in grid]
+    return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*(v for _, v in grid))]
+
+
+def _toml(value: float) -> str:
+    return repr(float(value))
+
+
+def _seed_dir(point_dir: Path, seed: int, task: str) -> tuple[Path, bool]:
+    """The folder of one seed's run and whether it finished. Recordings are never overwritten: a
+    run that was killed keeps its folder, and the seed runs again in a fresh one beside it."""
+    runs = sorted(point_dir.glob(f"seed-{seed}"), key=str) + sorted(point_dir.glob(f"seed-{seed}-retry-*"), key=str)
+    for run in runs:
+        if (run / task / "results.json").exists():
+            return run, True
+    fresh = point_dir / f"seed-{seed}"
+    k = 1
+    while fresh.exists():
+        fresh = point_dir / f"seed-{seed}-retry-{k}"
+        k += 1
+    return fresh, False
+
+
+def run_point(index: int, params: dict[str, float], args: dict) -> dict:
+    """One grid point (in its own process): for each seed, a demonstration and its refinement at
+    the top speed through the actors; returns the point's result (also written to result.json)."""
+    from tools.rig_runs import record_and_refine, use_profile
+
+    point_dir = Path(args["out"]) / f"point-{index:03d}"
+    point_dir.mkdir(parents=True, exist_ok=True)
+    (point_dir / "point.json").write_text(json.dumps({"index": index, "params": params}, indent=1))
+    per_seed = []
+    for seed in range(args["seeds"]):
+        seed_dir, finished = _seed_dir(point_dir, seed, args["task"])
+        task_dir = seed_dir / args["task"]
+        results_path = task_dir / "results.json"
+        if not finished:
+            plant = [f"{k}={_toml(v)}" for k, v in params.items()] + [f"seed={seed}", f"operator.seed={seed}"]
+            rig = [
+                f'rig.namespace="hasten/sweep/p{index}"',
+                f'zenoh.embedded_router="tcp/127.0.0.1:{ROUTER_BASE_PORT + index % 200}"',
+            ]
+            use_profile(args["profile"], plant, rig)
+            demo_mcap = task_dir / "session.mcap"
+            code = record_and_refine(
+                args["task"], task_dir, demo_mcap, seed_dir, [args["speed"]], args["iters"], args["gain"], label=f"point {index}"
+            )
+            if code != 0 or not results_path.exists():
+                raise RuntimeError(f"point {index} {params} seed {seed}: the rig failed (exit {code}); logs in {seed_dir}/logs")
+        per_seed.append(json.loads(results_path.read_text()))
+    result = {"index": index, "params": params, **summarise(per_seed, args["speed"])}
+    (point_dir / "result.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def summarise(per_seed: list[dict], speed: int) -> dict:
+    """Final DTW, erased fraction, RMS force and protective stops at `speed` per method, medians over
+    seeds, and I2RLC's advantage."""
+    top = str(speed)
+
+    def med(method: str, key: str) -> float | None:
+        vals = [r["methods"][method].get(key, {}).get(top) for r in per_seed]
+        vals = [v for v in vals if v is not None]
+        return round(statistics.median(vals), 4) if vals else None
+
+    out: dict = {"seeds": len(per_seed)}
+    for method in ("playback", "irlc", "i2rlc"):
+        out[method] = {
+            "dtw_mm": med(method, "dtw_mm"),
+            "erased_fraction": med(method, "erased_fraction"),
+            "rms_force_n": med(method, "rms_force_n"),
+            "protective_stops": sum(len(r["methods"][method].get("protective_stops", [])) for r in per_seed),
+        }
+    irlc, i2 = out["irlc"], out["i2rlc"]
+    out["advantage_dtw_mm"] = None if None in (irlc["dtw_mm"], i2["dtw_mm"]) else round(irlc["dtw_mm"] - i2["dtw_mm"], 4)
+    both = None not in (irlc["erased_fraction"], i2["erased_fraction"])
+    out["advantage_erased"] = round(i2["erased_fraction"] - irlc["erased_fraction"], 4) if both else None
+    return out
+
+
+def heat_map(sweep: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    grid = sweep["grid"]
+    points = sorted(sweep["points"], key=lambda p: p["index"])
+    keys = [("advantage_dtw_mm", "IRLC DTW - I2RLC DTW at top speed, mm"), ("advantage_erased", "I2RLC - IRLC erased fraction")]
+    keys = [k for k in keys if any(p.get(k[0]) is not None for p in points)]
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 4.0), dpi=110, squeeze=False)
+    for ax, (key, title) in zip(axes[0], keys, strict=True):
+        if len(grid) == 1:
+            name, values = grid[0]
+            ys = [p.get(key) for p in points]
+            ax.plot(values, [np.nan if y is None else y for y in ys], marker="o")
+            ax.axhline(0.0, color="k", lw=0.8)
+            ax.set_xlabel(name)
+        else:
+            (n0, v0), (n1, v1) = grid
+            z = np.full((len(v0), len(v1)), np.nan)
+            for p in points:
+                i, j = v0.index(p["params"][n0]), v1.index(p["params"][n1])
+                z[i, j] = np.nan if p.get(key) is None else p[key]
+            lim = np.nanmax(np.abs(z)) if np.isfinite(z).any() else 1.0
+            im = ax.imshow(z, origin="lower", cmap="RdBu", vmin=-lim, vmax=lim, aspect="auto")
+            ax.set_xticks(range(len(v1)), [f"{v:g}" for v in v1])
+            ax.set_yticks(range(len(v0)), [f"{v:g}" for v in v0])
+            ax.set_xlabel(n1)
+            ax.set_ylabel(n0)
+            for i in range(len(v0)):
+                for j in range(len(v1)):
+                    if np.isfinite(z[i, j]):
+                        ax.text(j, i, f"{z[i, j]:+.2f}", ha="center", va="center", fontsize=8)
+            fig.colorbar(im, ax=ax, shrink=0.85)
+        ax.set_title(title + "\n(> 0: I2RLC ahead)", fontsize=9)
+    fig.suptitle(
+        f"{sweep['task']}, {sweep['speed']}x, profile {sweep['profile']}, {sweep['seeds']} seed(s) per point", fontsize=10
+    )
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def collect(out: Path, grid, args: dict) -> dict:
+    points = []
+    for result in sorted(out.glob("point-*/result.json")):
+        points.append(json.loads(result.read_text()))
+    sweep = {
+        "task": args["task"],
+        "speed": args["speed"],
+        "profile": args["profile"],
+        "seeds": args["seeds"],
+        "iterations": args["iters"],
+        "gain": args["gain"],
+        "grid": [[n, v] for n, v in grid],
+        "points": points,
+        "complete": len(points) == len(grid_points(grid)),
+    }
+    (out / "sweep.json").write_text(json.dumps(sweep, indent=1))
+    if points:
+        heat_map(sweep, out / "sweep.png")
+    return sweep
+
+
+def progress(done: int, total: int, note: str) -> None:
+    bar = "#" * int(30 * done / total) if total else ""
+    print(
+        f"\r[sweep] {bar:<30} {done:>3}/{total}  {note[:60]:<60}", end="\n" if done == total else "", file=sys.stderr, flush=True
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="hasten sweep", description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", choices=TASKS, default="flat-erase")
+    p.add_argument(
+        "--grid", action="append", required=True, metavar="NAME=V1,V2,...", help="a profile parameter and its values (one or two)"
+    )
+    p.add_argument("--speed", type=int, default=10, help="the top speed compared (default %(default)s)")
+    p.add_argument("--iters", type=int, default=3, help="I2RLC iterations per stage; IRLC gets I*(speed-1) (default %(default)s)")
+    p.add_argument("--gain", type=float, default=0.4)
+    p.add_argument("--seeds", type=int, default=1, help="plant/operator seeds per point (medians reported)")
+    p.add_argument("--profile", default="rig")
+    p.add_argument("--parallel", type=int, default=1, help="grid points at once on this machine (one rig each)")
+    p.add_argument("--shard", default="0/1", metavar="K/N", help="run points K, K+N, ... (several machines, one out folder)")
+    p.add_argument("--out", required=True, help="the sweep's folder (resumable)")
+    p.add_argument("--json", action="store_true", help="print sweep.json's object on stdout at the end")
+    a = p.parse_args(argv)
+    try:
+        grid = parse_grid(a.grid)
+        get_profile(a.profile)
+        k, n = (int(x) for x in a.shard.split("/"))
+        if not 0 <= k < n:
+            raise ValueError
+    except ValueError as exc:
+        print(f"hasten sweep: {exc or f'--shard {a.shard!r}: expected K/N with 0 <= K < N'}", file=sys.stderr)
+        return 2
+    if a.speed < 2 or a.seeds < 1 or a.parallel < 1 or a.iters < 1:
+        print("hasten sweep: --speed >= 2, --seeds, --parallel and --iters >= 1", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    args = {
+        "task": a.task,
+        "speed": a.speed,
+        "iters": a.iters,
+        "gain": a.gain,
+        "seeds": a.seeds,
+        "profile": a.profile,
+        "out": str(out),
+    }
+    points = grid_points(grid)
+    mine = [(i, pt) for i, pt in enumerate(points) if i % n == k]
+    todo = [(i, pt) for i, pt in mine if not (out / f"point-{i:03d}" / "result.json").exists()]
+    done = len(mine) - len(todo)
+    progress(done, len(mine), f"{done} done before" if done else "starting")
+    failed = 0
+    with ProcessPoolExecutor(max_workers=a.parallel) as pool:
+        futures = {pool.submit(run_point, i, pt, args): (i, pt) for i, pt in todo}
+        for fut in as_completed(futures):
+            i, pt = futures[fut]
+            try:
+                r = fut.result()
+                note = f"point {i} {pt}: I2RLC ahead by {r['advantage_dtw_mm']} mm"
+            except Exception as exc:  # one failed point does not stop the others; it runs again next time
+                failed += 1
+                note = f"point {i} failed: {exc}"
+                print(f"\n[sweep] {note}", file=sys.stderr)
+            done += 1
+            progress(done, len(mine), note)
+    sweep = collect(out, grid, args)
+    if a.json:
+        print(json.dumps(sweep))
+    else:
+        print(f"{len(sweep['points'])}/{len(points)} points in {out}/sweep.json, heat map {out}/sweep.png")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
