@@ -205,12 +205,17 @@ class FollowerActor(Actor):
             done.set()
 
     def _rpc_reset(self, payload: bytes | None) -> dict:
-        """Clear a protective stop: hold the current pose, accept references again."""
+        """Clear a protective stop: hold the current pose, accept references again. Without a stop
+        it changes nothing (a stray or forged reset must not restart the controller mid-run)."""
         decode_empty_request("reset", payload)
-        self._on_control_thread(self._reset_stop)
-        return {}
+        cleared = [False]
+        self._on_control_thread(lambda: self._reset_stop(cleared))
+        return {"cleared": cleared[0]}
 
-    def _reset_stop(self) -> None:
+    def _reset_stop(self, cleared: list[bool]) -> None:
+        if not self.controller.gate.stopped:
+            return
+        cleared[0] = True
         self.controller.reset_stop(self._now())
         self.order.reset()
         self.log("reset")

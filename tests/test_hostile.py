@@ -228,7 +228,7 @@ def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_proc
         ok, reply = c.rpc("follower", "reset", b"please")
         assert not ok and "payload" in reply["error"]
         ok, reply = c.rpc("follower", "reset")
-        assert ok and reply == {"ok": True}
+        assert ok and reply == {"ok": True, "cleared": False}  # no stop to clear: nothing changed
         outside = msgpack.packb({"position": [0.3, 0.5, 0.9], "rotvec": list(first.rotvec)})
         ok, reply = c.rpc("follower", "reset_scene", outside)
         assert not ok and "outside the workspace box" in reply["error"]
