@@ -37,7 +37,7 @@ from core.safety import FeedbackGuard, StreamOrder
 from core.sim.demos import demo_reference
 from core.sim.plant import operator_for
 from core.sim.scenes import build_scene
-from core.sim.teleop import VisualCorrection
+from core.sim.teleop import VisualCorrection, VisualCorrectionParams
 from core.timing import STEPS_PER_TICK, CycleTimer, tick_t_ns
 
 LOCKSTEP_WAIT_S = 10.0
@@ -70,6 +70,8 @@ class LeaderActor(Actor):
         profile = rig.rig_profile()
         demo = demo_reference(scene, operator_for(profile))
         eyes = VisualCorrection() if profile.operator.model == "human" else None
+        # Aligning the arms before the demonstration, in free air, the person sees the height too.
+        align = VisualCorrection(VisualCorrectionParams(axes=(1.0, 1.0, 1.0))) if eyes else None
         self.log("waiting_for", actors=list(params.wait_for))
         self.wait_alive(params.wait_for, params.start_timeout_s)
         # Lockstep: one block per tick, its last state is what matters; realtime: every state (newest wins).
@@ -117,8 +119,8 @@ class LeaderActor(Actor):
                 return 1
             if self._last_position is not None and np.linalg.norm(self._last_position - start_pos) < PREROLL_TOLERANCE_M:
                 break
-            if eyes is not None:
-                aligned = pin.SE3(demo.pose(0).rotation, start_pos + eyes.update(start_pos, self._last_position))
+            if align is not None:
+                aligned = pin.SE3(demo.pose(0).rotation, start_pos + align.update(start_pos, self._last_position))
                 q = kin.ik(aligned, q, tol=1e-12, max_iter=20)
             joints_pub.put(encode(LeaderJoints(q=q.tolist(), header=Header(seq=tick, t_ns=t_ns(tick), tick=tick))))
             tick += 1

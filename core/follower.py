@@ -99,8 +99,10 @@ class FollowerController:
         self.fdcc.reset(q)
         pose = self.kin.fk(q)
         self.gate = ReferenceGate(limits, pose.translation, pose.rotation, now_s)
-        self.wrench_base = np.zeros(6)
-        self.pose = pose
+        self._wrench_base: np.ndarray | None = np.zeros(6)
+        self._filtered = np.zeros(6)
+        self._pose: pin.SE3 | None = pose
+        self._pose_h = pose.homogeneous
         self.q = q
         self.just_stopped = False
         self.q_cmd = q  # the last joint command
@@ -155,6 +157,31 @@ class FollowerController:
         self.wrench_base = np.zeros(6)
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
+    # The pose and the published wrench are built when asked for (the states, the stop), not at
+    # every 500 Hz step: SE3 and the 6x6 wrench transform cost ~5 us a step in Python.
+    @property
+    def pose(self) -> pin.SE3:
+        if self._pose is None:
+            h = self._pose_h
+            self._pose = pin.SE3(h[:3, :3], h[:3, 3])
+        return self._pose
+
+    @pose.setter
+    def pose(self, value: pin.SE3) -> None:
+        self._pose = value
+        self._pose_h = value.homogeneous
+
+    @property
+    def wrench_base(self) -> np.ndarray:
+        """The filtered wrench on the tool, moment about the TCP, base axes (after the last step)."""
+        if self._wrench_base is None:
+            self._wrench_base = self.to_tcp.base(self._filtered, self._pose_h[:3, :3])
+        return self._wrench_base
+
+    @wrench_base.setter
+    def wrench_base(self, value: np.ndarray) -> None:
+        self._wrench_base = value
+
     def _zero(self, arm: SimBackend) -> None:
         """OMRON's zero_ftsensor at the session's start: the filter fed readings of the arm at rest,
         then one filtered sample becomes the offset (its noise included). The readings are the
@@ -184,10 +211,11 @@ class FollowerController:
             if self.gate.stale and not was_stale:
                 self.fdcc.reset(q)  # watchdog hold: the kept virtual velocity must not carry on
             self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
-            m = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
-            self.pose = pin.SE3(m[:3, :3], m[:3, 3])
+            self._pose_h = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
+            self._pose = None
         arm.command(self.q_cmd)
-        self.wrench_base = self.to_tcp.base(w, self.pose.rotation)
+        self._filtered = w
+        self._wrench_base = None
         arm.step()
         self.step_index += 1
 

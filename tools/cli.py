@@ -127,6 +127,14 @@ def cmd_bench_robustness(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_bench_step(args: argparse.Namespace) -> int:
+    from tools.bench.step import bench_step, print_table
+
+    result = bench_step()
+    print_json(result) if args.json else print_table(result)
+    return 0
+
+
 def cmd_bench_refine(args: argparse.Namespace) -> int:
     import inspect
 
@@ -356,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--eval-rollouts", type=positive_int, default=5, help="--with-policy: rollouts per position")
     demo.add_argument("--json", action="store_true", help=JSON_HELP)
     sub.add_parser("sweep", help="IRLC vs I2RLC over a grid of plant parameters, through the actors (hasten sweep --help)")
+    sub.add_parser("paper", help="a hasten demo run's tables beside the paper's, its claims tested (hasten paper RUN_DIR)")
     demo.set_defaults(func=cmd_demo)
 
     refine = sub.add_parser("refine", help="playback, IRLC and I2RLC of a task's demonstration, in-process on the simulator")
@@ -406,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sim_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_sim_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
     bench_sim_p.set_defaults(func=cmd_bench)
+    bench_step_p = bench_sub.add_parser("step", help="free-space step response of the whole rig, per profile")
+    bench_step_p.add_argument("--json", action="store_true", help=JSON_HELP)
+    bench_step_p.set_defaults(func=cmd_bench_step)
     bench_refine_p = bench_sub.add_parser("refine", help="I2RLC schedule wall vs simulated time, DTW cost")
     bench_refine_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_refine_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
@@ -438,6 +450,10 @@ def main(argv: list[str] | None = None) -> int:
         from tools.sweep import main as sweep_main
 
         return sweep_main(argv[1:])
+    if argv[:1] == ["paper"]:  # a run's results beside the paper's (tools/paper_table.py)
+        from tools.paper_table import main as paper_main
+
+        return paper_main(argv[1:])
     args = resolve_lazy(build_parser().parse_args(argv))
     try:
         return args.func(args)

@@ -74,6 +74,7 @@ def _seed_dir(point_dir: Path, seed: int, task: str) -> tuple[Path, bool]:
 def run_point(index: int, params: dict[str, float], args: dict) -> dict:
     """One grid point (in its own process): for each seed, a demonstration and its refinement at
     the top speed through the actors; returns the point's result (also written to result.json)."""
+    from tools.cli_common import stdout_to_stderr
     from tools.rig_runs import record_and_refine, use_profile
 
     point_dir = Path(args["out"]) / f"point-{index:03d}"
@@ -92,9 +93,17 @@ def run_point(index: int, params: dict[str, float], args: dict) -> dict:
             ]
             use_profile(args["profile"], plant, rig)
             demo_mcap = task_dir / "session.mcap"
-            code = record_and_refine(
-                args["task"], task_dir, demo_mcap, seed_dir, [args["speed"]], args["iters"], args["gain"], label=f"point {index}"
-            )
+            with stdout_to_stderr(args["json"]):  # the actors' tables; --json leaves one object on stdout
+                code = record_and_refine(
+                    args["task"],
+                    task_dir,
+                    demo_mcap,
+                    seed_dir,
+                    [args["speed"]],
+                    args["iters"],
+                    args["gain"],
+                    label=f"point {index}",
+                )
             if code != 0 or not results_path.exists():
                 raise RuntimeError(f"point {index} {params} seed {seed}: the rig failed (exit {code}); logs in {seed_dir}/logs")
         per_seed.append(json.loads(results_path.read_text()))
@@ -232,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     args = {
+        "json": a.json,
         "task": a.task,
         "speed": a.speed,
         "iters": a.iters,

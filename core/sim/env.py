@@ -42,6 +42,7 @@ class FtNoise:
 
 
 INSERTED_MIN_DEPTH_M = 0.020  # peg counts as inserted at >= 20 mm inside the 40 mm hole
+ERROR_REFRESH_S = 0.05  # the sensor's session error (bias + drift) is recomputed this often
 # The footprint is wiped every 4th tick (8 ms): at 10x the pad moves < 2 mm in that time, far less
 # than its 24 mm width, and wiping every tick would cost as much as the physics step.
 WIPE_EVERY_TICKS = 4
@@ -96,6 +97,8 @@ class SimArm:
         self._sensor_errors = bool(self._bias_std.any() or self._drift_std.any())
         self.session: int | None = None
         self.session_time = 0.0  # s since the session's zeroing
+        self._err_now = np.zeros(6)  # the session's error, refreshed every ERROR_REFRESH_S
+        self._err_until = -1.0
         self.session_bias = np.zeros(6)
         self.session_drift = np.zeros(6)  # per second
         # Ink: Preston wear needs the pad's slide since the last wipe.
@@ -113,12 +116,20 @@ class SimArm:
             rng = np.random.default_rng([self.noise.seed, 0x5E55, int(session) & 0xFFFFFFFF])
             self.session_bias = self._bias_std * rng.standard_normal(6)
             self.session_drift = self._drift_std * rng.standard_normal(6)
+        self._err_until = -1.0
 
     def sensor_error(self) -> np.ndarray:
         """This session's bias + drift now, bounded by the datasheet accuracy (zero on an ideal sensor)."""
         if not self._sensor_errors:
             return np.zeros(6)
         return np.clip(self.session_bias + self.session_drift * self.session_time, -self._err_max, self._err_max)
+
+    def _current_error(self) -> np.ndarray:
+        # Drift moves < 0.01 N in 50 ms: recomputing it every 500 Hz read would cost more than FDCC.
+        if not self.session_time < self._err_until:
+            self._err_now = self.sensor_error()
+            self._err_until = self.session_time + ERROR_REFRESH_S
+        return self._err_now
 
     # --- state -----------------------------------------------------------------------------------
     def reset(self, q: np.ndarray, noise_run: int = 0, session: int | None = None, session_time_s: float | None = None) -> None:
@@ -139,6 +150,7 @@ class SimArm:
         if session != self.session:
             self.start_session(session)
         self.session_time = 0.0 if session_time_s is None else float(session_time_s)
+        self._err_until = -1.0
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._qadr] = q
         self.data.ctrl[:6] = q
@@ -173,7 +185,7 @@ class SimArm:
     def wrench(self) -> np.ndarray:
         """What the F/T sensor reports: tared, noisy, biased, sensor frame (force N, torque Nm)."""
         if self._sensor_errors:
-            return self._noisy_wrench() + self.sensor_error()
+            return self._noisy_wrench() + self._current_error()
         return self._noisy_wrench()
 
     def zeroing_wrenches(self, n: int) -> np.ndarray:

@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 INK_RGB = (30, 60, 210)  # blue marker
 BOARD_RGB = (245, 245, 240)
@@ -69,51 +70,37 @@ class InkGrid:
         self.initial_count = int((self.ink > 0).sum())
         self.dirty = True
 
-    def _footprint(self, u: float, v: float, yaw: float, half_size: tuple[float, float]):
-        """(window view, cells inside the rotated rectangle) or None where nothing is inked."""
+    def _window(self, u: float, v: float, half_size: tuple[float, float]) -> tuple[int, int, int, int]:
+        """Index bounds (i0, i1, j0, j1) of the cells a rectangle of `half_size` at (u, v) can touch."""
         reach = math.hypot(*half_size)
         res = self.resolution
         i0 = max(int((u - reach + self.size[0] / 2) / res), 0)
         i1 = min(int((u + reach + self.size[0] / 2) / res) + 1, self.nu)
         j0 = max(int((v - reach + self.size[1] / 2) / res), 0)
         j1 = min(int((v + reach + self.size[1] / 2) / res) + 1, self.nv)
+        return i0, i1, j0, j1
+
+    def _apply(self, u: float, v: float, yaw: float, half_size: tuple[float, float], depth: float, clear: bool) -> int:
+        i0, i1, j0, j1 = self._window(u, v, half_size)
         if i0 >= i1 or j0 >= j1:
-            return None
-        window = self.ink[j0:j1, i0:i1]
-        if not window.any():
-            return None
-        du = self.u[i0:i1][None, :] - u
-        dv = self.v[j0:j1][:, None] - v
-        c, s = math.cos(yaw), math.sin(yaw)
-        inside = (np.abs(c * du + s * dv) <= half_size[0]) & (np.abs(-s * du + c * dv) <= half_size[1])
-        return window, inside & (window > 0)
+            return 0
+        n = _footprint_kernel(
+            self.ink, self.u, self.v, i0, i1, j0, j1, u, v, math.cos(yaw), math.sin(yaw), half_size[0], half_size[1], depth, clear
+        )
+        if n:
+            self.dirty = True
+        return n
 
     def erase(self, u: float, v: float, yaw: float, half_size: tuple[float, float]) -> int:
         """Clear cells inside a rectangle centred at (u, v), rotated by `yaw`; returns cells cleared."""
-        found = self._footprint(u, v, yaw, half_size)
-        if found is None:
-            return 0
-        window, hit = found
-        n = int(hit.sum())
-        if n:
-            window[hit] = 0.0
-            self.dirty = True
-        return n
+        return self._apply(u, v, yaw, half_size, 1.0, True)
 
     def wear(self, u: float, v: float, yaw: float, half_size: tuple[float, float], depth: float) -> int:
         """Remove `depth` of thickness from the inked cells under the rectangle (Preston's k p ds,
         computed by the caller); returns the cells touched."""
         if depth <= 0.0:
             return 0
-        found = self._footprint(u, v, yaw, half_size)
-        if found is None:
-            return 0
-        window, hit = found
-        n = int(hit.sum())
-        if n:
-            window[hit] = np.maximum(window[hit] - depth, 0.0)
-            self.dirty = True
-        return n
+        return self._apply(u, v, yaw, half_size, depth, False)
 
     @property
     def erased_fraction(self) -> float:
@@ -144,3 +131,22 @@ def erased_fraction_from_images(before: np.ndarray, after: np.ndarray) -> float:
     if initial == 0:
         raise ValueError("no blue ink found in the 'before' image: the camera does not see the line")
     return float((m0 & ~m1).sum()) / initial
+
+
+@njit(cache=True)
+def _footprint_kernel(ink, u_cells, v_cells, i0, i1, j0, j1, u, v, c, s, hx, hy, depth, clear):  # pragma: no cover
+    """Cells of ink[j0:j1, i0:i1] inside the rectangle (centre u, v; axes rotated by c = cos yaw,
+    s = sin yaw; half sizes hx, hy) lose `depth` of thickness (or all of it: `clear`). Compiled:
+    it runs every 8 ms while the pad presses, where numpy's per-call overhead cost ~60 us."""
+    n = 0
+    for j in range(j0, j1):
+        dv = v_cells[j] - v
+        for i in range(i0, i1):
+            h = ink[j, i]
+            if h <= 0.0:
+                continue
+            du = u_cells[i] - u
+            if abs(c * du + s * dv) <= hx and abs(-s * du + c * dv) <= hy:
+                ink[j, i] = 0.0 if clear else max(h - depth, 0.0)
+                n += 1
+    return n
