@@ -20,7 +20,7 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.recording import read_recording
-from tools.chaos import ChaosRig, episode_report, final_counts, log_events, random_kills
+from tools.chaos import ChaosRig, episode_report, final_counts, log_events, playback_span_s, random_kills
 from tools.dataset import build_dataset
 from tools.fuzz import FAR_TICK, Fuzzer
 
@@ -57,7 +57,7 @@ def assert_whole(mcap: Path, killed: bool) -> dict:
 @pytest.mark.parametrize("seed", [11, 12])
 def test_refinement_killed_at_random_moments_gives_the_same_results(rig, baseline, seed):
     base = baseline["refine"]
-    kills = random_kills(seed, 0.8 * base["report"].wall_s)
+    kills = random_kills(seed, 0.8 * playback_span_s(base["log"]))
     killed = run(rig, rig.refine_config(f"kill{seed}"), f"kill{seed}", kills)
     assert len(killed["report"].kills) == 3, killed["report"].kills
     assert json.loads((killed["out"] / "results.json").read_text()) == json.loads((base["out"] / "results.json").read_text())
@@ -72,7 +72,7 @@ def test_refinement_killed_at_random_moments_gives_the_same_results(rig, baselin
 
 def test_rollouts_killed_at_random_moments_give_the_same_dataset(rig, baseline):
     base = baseline["rollouts"]
-    kills = random_kills(21, 0.8 * base["report"].wall_s)
+    kills = random_kills(21, 0.8 * playback_span_s(base["log"]))
     references = baseline["refine"]["out"] / "references.npz"
     killed = run(rig, rig.rollouts_config("rkill", references), "rkill", kills)
     assert len(killed["report"].kills) == 3

@@ -169,12 +169,19 @@ def test_rpc_requests_are_decoded_strictly():
             decode_empty_request("reset", junk)
     req = decode_reset_scene(msgpack.packb({"position": [-0.4, 0.0, 0.2], "rotvec": [3.1, 0, 0], "noise_run": 3, "tick": 40}))
     assert req.tick == 40 and req.noise_run == 3
+    assert req.session is None and req.session_time_s is None  # the current session, at its start
+    body = {"position": [-0.4, 0.0, 0.2], "rotvec": [3.1, 0, 0], "session": 104, "session_time_s": 12.5}
+    req = decode_reset_scene(msgpack.packb(body))
+    assert req.session == 104 and req.session_time_s == 12.5
     for body, field in (
         ({"rotvec": [0, 0, 0]}, "position"),
         ({"position": [0, 0, math.nan], "rotvec": [0, 0, 0]}, "position[2]"),
         ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "noise_run": 2**32}, "noise_run"),
         ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "tick": -1}, "tick"),
         ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "reset_stop": True}, "reset_stop"),
+        ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "session": -2}, "session"),
+        ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "session_time_s": math.inf}, "session_time_s"),
+        ({"position": [0, 0, 0], "rotvec": [0, 0, 0], "session_time_s": "soon"}, "session_time_s"),
     ):
         with pytest.raises(MessageError) as err:
             decode_reset_scene(msgpack.packb(body))

@@ -186,6 +186,19 @@ class ChaosRig:
         return {"report": report, "mcap": self.root / "runs" / name / "session.mcap", "out": self.root / name, "log": log}
 
 
+def playback_span_s(log: Path) -> float:
+    """How long a finished run's playbacks lasted: from the first scene reset (where kills are timed
+    from, `launch_with_kills`) to the scheduler's last log line. A run's wall time also holds its start-up,
+    which made kills drawn over it land after the end."""
+    events = log_events(log)
+    start = next((e["t"] for e in events if e.get("actor") == "follower" and e.get("event") == "scene_reset"), None)
+    ends = [e["t"] for e in events if e.get("actor") == "scheduler" and "t" in e]  # its last line: it finished
+    end = ends[-1] if ends else None
+    if start is None or end is None or end <= start:
+        raise ValueError(f"{log}: no scene reset and scheduler end to time the playbacks by")
+    return end - start
+
+
 def random_kills(
     seed: int, span_s: float, actors: tuple[str, ...] = ("scheduler", "follower", "recorder")
 ) -> list[tuple[str, float]]:

@@ -94,6 +94,7 @@ def evaluate(
     seed: int = 0,
     quiet: bool = False,
     extra_ticks: int = EXTRA_TICKS,
+    profile: str = "rig",
 ) -> dict:
     """`offsets`: (dx, dy) in metres, of the start pose (peg-in-hole) or of the board and its line
     (flat-erase); None: the paper's (peg: the trained start and 3 cm either side in y; erasing: the
@@ -122,9 +123,13 @@ def evaluate(
         for _ in range(rollouts):
             rollout_seed = seed * 100_000 + done
             if task == "peg-in-hole":
-                res = run_policy_rollout(runner, task, (0.0, 0.0), off, ticks, rollout_seed, episode_ticks=policy.episode_ticks)
+                res = run_policy_rollout(
+                    runner, task, (0.0, 0.0), off, ticks, rollout_seed, episode_ticks=policy.episode_ticks, profile=profile
+                )
             else:
-                res = run_policy_rollout(runner, task, off, (0.0, 0.0), ticks, rollout_seed, episode_ticks=policy.episode_ticks)
+                res = run_policy_rollout(
+                    runner, task, off, (0.0, 0.0), ticks, rollout_seed, episode_ticks=policy.episode_ticks, profile=profile
+                )
             results[key].append(res)
             done += 1
             if not quiet:
@@ -134,6 +139,7 @@ def evaluate(
     report = summarise(task, results, demo_s, demo_in)
     report["episode_ticks"] = policy.episode_ticks
     report["rollout_ticks"] = ticks
+    report["profile"] = profile
     return report
 
 
@@ -188,6 +194,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         args.seed,
         quiet=args.json,
         extra_ticks=args.extra_ticks,
+        profile=args.profile,
     )
     if args.json:
         print_json(report)
@@ -297,6 +304,7 @@ def add_parsers(sub, json_help: str) -> None:
         "--m", type=float, default=PolicyParams.ensemble_m, help="temporal ensembling coefficient (default %(default)s)"
     )
     ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--profile", choices=["rig", "ideal"], default="rig", help="the simulated plant (default %(default)s)")
     ev.add_argument(
         "--extra-ticks",
         type=int,

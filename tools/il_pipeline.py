@@ -73,7 +73,7 @@ def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
         ds.save(task_dir / f"dataset_{method}")
         print(f"[peg-in-hole {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
         _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
-        rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", "peg-in-hole", None, args.eval_rollouts)
+        rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", "peg-in-hole", None, args.eval_rollouts, profile=args.profile)
         (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
         reports[method] = rep
     return reports
@@ -110,7 +110,7 @@ def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
     ds.save(task_dir / "dataset_i2rlc")
     print(f"[flat-erase] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
     _train(task_dir / "dataset_i2rlc", task_dir / "policy_i2rlc", args.recipe)
-    rep = evaluate(task_dir / "policy_i2rlc" / "policy.pt", "flat-erase", None, args.eval_rollouts)
+    rep = evaluate(task_dir / "policy_i2rlc" / "policy.pt", "flat-erase", None, args.eval_rollouts, profile=args.profile)
     (task_dir / "eval_i2rlc.json").write_text(json.dumps(rep, indent=1))
     return {"i2rlc": rep}
 

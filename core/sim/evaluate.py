@@ -25,11 +25,14 @@ import pinocchio as pin
 from core.act.policy import Observation, PolicyRunner
 from core.follower import FollowerController, start_playback, wire_rotation
 from core.metrics import dtw, rms_force
+from core.refine import sensor_session
 from core.robot import HOME_Q, Kinematics
 from core.safety import SafetyLimits
 from core.sim.demos import demo_reference
 from core.sim.env import INSERTED_MIN_DEPTH_M, SimArm
 from core.sim.ink import erased_fraction_from_images
+from core.sim.plant import arm_for, filter_for, gains_for, zeroes_each_session
+from core.sim.profile import RigProfile, get_profile
 from core.sim.scenes import build_scene
 from core.timing import ticks_to_s
 
@@ -62,17 +65,29 @@ def run_policy_rollout(
     image_camera: str = "front",
     limits: SafetyLimits | None = None,
     episode_ticks: int = 0,
+    profile: RigProfile | str | None = "ideal",
 ) -> RolloutResult:
-    scene = build_scene(task, scene_offset)
-    arm = SimArm(scene)
+    """One closed-loop rollout of the policy on the plant of `profile` (its servos, solver, sensor
+    session and ink law); each rollout is zeroed in the evaluation's own sensor session."""
+    profile = get_profile(profile)
+    arm = arm_for(task, scene_offset, profile)
+    scene = arm.scene
     rng = np.random.default_rng([rollout_seed, 7])
     demo = demo_reference(scene)
     start = demo.pose(0)
     jitter = rng.uniform(-START_JITTER_M, START_JITTER_M, 2)
     start = pin.SE3(start.rotation, start.translation + np.array([start_offset[0] + jitter[0], start_offset[1] + jitter[1], 0.0]))
     q0 = Kinematics(scene.tcp_offset).ik(start, HOME_Q)
-    arm.reset(q0, noise_run=rollout_seed)
-    controller = FollowerController(arm, scene.tcp_offset, limits or SafetyLimits(), 0.0)
+    arm.reset(q0, noise_run=rollout_seed, session=sensor_session("policy", 0))
+    controller = FollowerController(
+        arm,
+        scene.tcp_offset,
+        limits or SafetyLimits(),
+        0.0,
+        gains=gains_for(profile),
+        wrench_filter=filter_for(profile),
+        zero_each_session=zeroes_each_session(profile),
+    )
     h, w = runner.policy.config.image_size
     erasing = scene.ink is not None
     before = arm.render("board_top", show_robot=False) if erasing else None

@@ -32,7 +32,16 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.messages import FollowerState
 from core.recording import decoded, read_recording
-from tools.chaos import ChaosRig, episode_report, final_counts, log_events, random_kills, start_launch, wait_for_event
+from tools.chaos import (
+    ChaosRig,
+    episode_report,
+    final_counts,
+    log_events,
+    playback_span_s,
+    random_kills,
+    start_launch,
+    wait_for_event,
+)
 from tools.dataset import build_dataset
 from tools.fuzz import Fuzzer
 
@@ -246,7 +255,7 @@ def bench_kills(seeds: int, rollout_seeds: int) -> dict:
         runs = []
         for seed in range(seeds):
             name = f"k{seed}"
-            kills = random_kills(1000 + seed, 0.8 * base["report"].wall_s)
+            kills = random_kills(1000 + seed, 0.8 * playback_span_s(base["log"]))
             r = rig.run(rig.refine_config(name), name, kills)
             same = r["report"].returncode == 0 and json.loads((r["out"] / "results.json").read_text()) == results
             lost = [e for e in log_events(r["log"]) if e.get("event") == "playback_lost"]
@@ -257,7 +266,7 @@ def bench_kills(seeds: int, rollout_seeds: int) -> dict:
         rollouts = []
         for seed in range(rollout_seeds):
             name = f"rk{seed}"
-            kills = random_kills(2000 + seed, 0.8 * rbase["report"].wall_s)
+            kills = random_kills(2000 + seed, 0.8 * playback_span_s(rbase["log"]))
             r = rig.run(rig.rollouts_config(name, references), name, kills)
             other = build_dataset([r["mcap"]])
             same = all(

@@ -78,6 +78,7 @@ def bench_step(profiles: list[str] | None = None) -> dict:
         "rig, solver.iterations=1": get_profile("rig", {"solver.iterations": 1}),
         "rig, solver.iterations=3": get_profile("rig", {"solver.iterations": 3}),
         "rig, no servo lag": get_profile("rig", {"servo.lag_s": 0.0}),
+        "rig, ft.filter=omron": get_profile("rig", {"ft.filter": "omron"}),
     }
     if profiles:
         variants = {k: v for k, v in variants.items() if k in profiles}
