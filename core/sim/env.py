@@ -10,7 +10,8 @@ the rig profile (core/sim/profile.py):
   weight tared out at each scene reset (the UR's payload compensation), white noise, and per
   session a bias and a drift rate (seeded by (seed, session)), bounded by the datasheet accuracy.
   A session is one sitting between zeroings: the demonstration, a playback sweep, one refinement
-  run; scene resets inside a session advance its clock (drift goes on);
+  run; a scene reset sets the session's clock where its producer says (core.refine.SessionClock:
+  the playbacks and resets before it), so the drift goes on across a session's runs;
 - ink: cleared under the pad at >= 1 N (ideal) or worn by Preston's law (rig).
 """
 
