@@ -328,7 +328,15 @@ class SchedulerActor(Actor):
         if open_ep is not None and open_ep.key in self.done_keys:
             self.journal.finish()
         elif open_ep is not None:
-            self._abort_open()
+            for attempt in range(1, MAX_ATTEMPTS + 1):
+                try:
+                    self._abort_open()
+                    return
+                except ActorLost as exc:  # the recorder went away too while this one restarted
+                    self.log("resume_lost", lost=str(exc), attempt=attempt)
+                    self.wait_alive(self.watched, self.params.start_timeout_s)
+                    time.sleep(0.3)
+            raise RuntimeError(f"could not abort the open episode: the recorder was lost {MAX_ATTEMPTS} times in a row")
 
     # --- one playback ---------------------------------------------------------------------------------
     def _execute(self, reference: PoseTrajectory, key: str) -> Execution:

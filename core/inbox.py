@@ -10,8 +10,10 @@ Every message that arrives ends as exactly one of:
 - accepted: valid and taken by the actor (`accept`), or valid and deliberately skipped by the
   key's `keep` filter (a consumer that needs one follower state per tick skips the other nine).
 
-So received = accepted + rejected + dropped + pending at every moment. `offer` runs on the receiving
-thread (a Zenoh callback), so decoding never happens on a control loop. Pure: no Zenoh here.
+So received = accepted + rejected + dropped + pending at every moment: a message is counted as
+received together with its first verdict, under one lock (one still being decoded is not counted
+yet, so a snapshot taken meanwhile still adds up). `offer` runs on the receiving thread (a Zenoh
+callback), so decoding never happens on a control loop. Pure: no Zenoh here.
 """
 
 from __future__ import annotations
@@ -68,29 +70,26 @@ class Inbox:
         """Refuse a payload by its size alone, before it is even copied; True if refused."""
         if size <= self.max_bytes:
             return False
-        with self._lock:
-            self.counts.received += 1
-        self._rejected(f"payload of {size} bytes exceeds the limit of {self.max_bytes} for {self.key}")
+        self._rejected(f"payload of {size} bytes exceeds the limit of {self.max_bytes} for {self.key}", arrived=True)
         return True
 
     def offer(self, payload: bytes) -> None:
         if self.oversized(len(payload)):
             return
-        with self._lock:
-            self.counts.received += 1
         try:
             msg = decode(payload)
             if not isinstance(msg, self.types):
                 wanted = " or ".join(t.TYPE for t in self.types)
                 raise MessageError(msg.TYPE, "type", f"{self.key} carries {wanted}, not {msg.TYPE}")
         except MessageError as exc:
-            self._rejected(str(exc))
+            self._rejected(str(exc), arrived=True)
             return
         reason = self.admit(msg) if self.admit is not None else None
         if reason is not None:
-            self._rejected(reason)
+            self._rejected(reason, arrived=True)
             return
         with self._lock:
+            self.counts.received += 1
             if self.closed:
                 self.counts.dropped += 1
                 return
@@ -103,8 +102,10 @@ class Inbox:
             self._queue.append(msg)
             self._ready.notify()
 
-    def _rejected(self, reason: str) -> None:
+    def _rejected(self, reason: str, arrived: bool = False) -> None:
+        """`arrived`: refused on arrival (counted as received now); else refused by the consumer."""
         with self._lock:
+            self.counts.received += arrived
             self.counts.rejected += 1
         if self.on_reject is not None:
             self.on_reject(self.key, reason)
