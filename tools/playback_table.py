@@ -10,7 +10,7 @@ from __future__ import annotations
 import statistics
 import sys
 
-from core.paper import PAPER_SPEEDS, PLAYBACK_RATIO_BOUNDS, paper_dtw
+from core.paper import PLAYBACK_RATIO_BOUNDS, paper_dtw
 from core.sim.profile import RigProfile, flatten
 from core.sim.runs import run_speeds
 
@@ -87,6 +87,3 @@ def table_md(result: dict) -> str:
         lines.append("| RMS force N | " + " | ".join(f"{r['rms_force_n_median']:.1f}" for r in rows) + " |")
         lines += ["", demo, ""]
     return "\n".join(lines)
-
-
-PAPER_RANGE = list(PAPER_SPEEDS)
