@@ -29,6 +29,7 @@ from core.config import LaunchConfig, ZenohConfig
 from core.inbox import Counts, Inbox
 from core.keys import RigKeys
 from core.messages import ENCODING, ActorStatus, Header, Message, MessageError, encode, error_reply, ok_reply
+from core.network import Identity, ca_path, session_zenoh_config
 
 STATUS_PERIOD_S = 1.0
 RPC_WAIT_S = 15.0
@@ -59,6 +60,37 @@ def zenoh_config(z: ZenohConfig) -> zenoh.Config:
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
     return cfg
+
+
+def open_session(config: LaunchConfig, ident: Identity, host: str | None = None) -> zenoh.Session:
+    """A Zenoh session for `ident` under the config's network profile: on a rig with [hosts], a
+    client of `host`'s router (mtls: with `ident`'s certificate); else the [zenoh] endpoints. A
+    failure says what could not be reached and what to check, naming files, never their content."""
+    if not config.hosts:
+        return zenoh.open(zenoh_config(config.zenoh))
+    if host is None:
+        raise ValueError(f"{config.path}: a rig with [hosts]: say which host this runs on (--host)")
+    if host not in config.hosts:
+        raise ValueError(f"{config.path}: no host named {host!r} (have: {', '.join(config.hosts)})")
+    if config.zenoh.security == "mtls":
+        for path in (ca_path(config.zenoh.keys), ident.cert_path(config.zenoh.keys), ident.key_path(config.zenoh.keys)):
+            if not path.exists():
+                raise ValueError(
+                    f"{config.path}: zenoh.keys: {path}: no such file ({ident.role} {ident.name!r} has no credentials;"
+                    f" `hasten keys add {ident.name} --role {ident.role} --config {config.path}`)"
+                )
+    cfg = session_zenoh_config(config, ident, host)
+    try:
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+    except zenoh.ZError as exc:
+        endpoint = cfg["connect"]["endpoints"][0]
+        hint = (
+            "is the host's router running (hasten launch ... --host)? is the certificate signed by the lab's CA"
+            f" in {ca_path(config.zenoh.keys)}?"
+            if config.zenoh.security == "mtls"
+            else "is the host's router running (hasten launch ... --host)?"
+        )
+        raise ConnectionError(f"{ident.role} {ident.name}: could not connect to {endpoint}: {hint} ({exc})") from None
 
 
 def router_config(endpoint: str) -> zenoh.Config:
@@ -179,7 +211,8 @@ class Actor:
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         zenoh.init_log_from_env_or("error")
-        self.session = zenoh.open(zenoh_config(self.config.zenoh))
+        host = self.config.actors[self.name].common.host if self.name in self.config.actors else None
+        self.session = open_session(self.config, Identity("actor", self.name), host)
         self._status_pub = self.publisher(self.keys.status(self.name), realtime=False)
         threading.Thread(target=self._serve_rpcs, name="rpc", daemon=True).start()
         threading.Thread(target=self._publish_status_periodically, name="status", daemon=True).start()

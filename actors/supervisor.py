@@ -1,5 +1,8 @@
 """The supervisor: starts the actors a config assigns to this host as processes, restarts them by
-policy, stops them all on Ctrl-C (SIGTERM, then SIGKILL), and can run the rig's Zenoh router.
+policy, stops them all on Ctrl-C (SIGTERM, then SIGKILL), and runs the host's Zenoh router: in this
+process for a single-host config (`[zenoh] embedded_router`), or, on a rig with [hosts], as a child
+process (actors/router.py, its audit log in the same log) started before the actors and restarted
+whenever it exits.
 """
 
 from __future__ import annotations
@@ -7,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -42,12 +46,21 @@ class Supervisor:
         self, config: LaunchConfig, host: str | None, session_id: str, extra_args: list[str], log_path: Path | None = None
     ) -> None:
         self.config = config
+        if config.hosts and host is None:
+            if len(config.hosts) != 1:
+                raise ValueError(f"{config.path}: a rig of several hosts: say which this is (--host {'|'.join(config.hosts)})")
+            host = next(iter(config.hosts))
+        if config.hosts and host not in config.hosts:
+            raise ValueError(f"{config.path}: no host named {host!r} (have: {', '.join(config.hosts)})")
+        self.config = config
         self.host = host
+        self.router_proc: subprocess.Popen | None = None
+        self.router_restarts = 0
         self.session_id = session_id
         self.extra_args = extra_args
         # Data sinks first, producers last (the order is the registry's: core/config.py ACTOR_KINDS).
         actors = sorted(config.actors_on(host), key=lambda a: ACTOR_KINDS[a.kind].start_order)
-        if not actors:
+        if not actors and not config.hosts:  # with [hosts], a host may run just its router
             raise ValueError(f"{config.path}: no actors are assigned to host {host!r}")
         self.children = [Child(a) for a in actors]
         # One id for this supervisor run: a restarted actor gets the same, a new launch another
@@ -92,21 +105,62 @@ class Supervisor:
             self.log("router", endpoint=self.config.zenoh.embedded_router)
         exit_code = 0
         try:
+            if self.config.hosts:
+                self._spawn_router()
             for child in self.children:
                 self._spawn(child)
                 time.sleep(0.2)  # sinks subscribe before producers start
             exit_code = self._watch()
         finally:
             self._stop_all()
+            self._stop_router()
             if router is not None:
                 router.close()
             if self._log_file is not None:
                 self._log_file.close()
         return exit_code
 
+    # --- the host's router (rigs with [hosts]) ---------------------------------------------------
+    def _spawn_router(self, wait_s: float = 15.0) -> None:
+        cmd = [sys.executable, "-m", "tools.cli", "router", "--config", str(self.config.path), "--host", self.host]
+        self.router_proc = subprocess.Popen(cmd, env=dict(os.environ), stderr=self._log_file)
+        port = self.config.hosts[self.host].router_port
+        self.log("spawned", name="router", pid=self.router_proc.pid, host=self.host, port=port)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:  # actors are clients of it: it must listen first
+            if self.router_proc.poll() is not None:
+                code = self.router_proc.returncode
+                raise SystemExit(f"{self.config.path}: the router of host {self.host} exited (code {code})")
+            with socket.socket() as s:
+                s.settimeout(0.2)
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    return
+            time.sleep(0.05)
+        raise SystemExit(f"{self.config.path}: the router of host {self.host} does not listen on port {port} after {wait_s} s")
+
+    def _check_router(self) -> None:
+        """A router that died is started again at once: the actors' sessions wait for it."""
+        if self.router_proc is None or self.router_proc.poll() is None:
+            return
+        self.log("exited", name="router", code=self.router_proc.returncode)
+        self.router_restarts += 1
+        self._spawn_router()
+
+    def _stop_router(self) -> None:
+        if self.router_proc is None or self.router_proc.poll() is not None:
+            return
+        self.router_proc.send_signal(signal.SIGTERM)
+        try:
+            self.router_proc.wait(timeout=self.config.supervisor.stop_timeout_s)
+        except subprocess.TimeoutExpired:
+            self.router_proc.kill()
+            self.router_proc.wait()
+        self.log("stopped", name="router", code=self.router_proc.returncode)
+
     def _watch(self) -> int:
         sup = self.config.supervisor
         while not self._stop:
+            self._check_router()
             now = time.monotonic()
             for child in self.children:
                 if child.done:
@@ -143,7 +197,7 @@ class Supervisor:
                     child.done = True
                     if name == sup.exit_with:
                         return rc
-            if all(c.done for c in self.children):
+            if self.children and all(c.done for c in self.children):  # a router-only host runs until stopped
                 return 0
             time.sleep(sup.poll_s)
         return 0

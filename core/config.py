@@ -16,6 +16,7 @@ limits' module is imported when a config is built.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 import types
 import typing
@@ -33,6 +34,7 @@ if TYPE_CHECKING:
     from core.safety import FeedbackLimits, SafetyLimits
 
 LEADER_JOINTS = 6  # the leader arm's servos, one per UR5e joint
+_CHUNK_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")  # host, operator and viewer names: one key chunk
 
 
 def _safety_limits() -> SafetyLimits:
@@ -93,6 +95,22 @@ class ZenohConfig:
     # Endpoint of a router the supervisor runs itself ("" = none); actors connect to it.
     embedded_router: str = ""
     router_host: str = ""  # on a multi-host rig, the host whose supervisor runs it ("" = any)
+    # The network profile (core/network.py): open (plain TCP, no credentials: loopback sims) or
+    # mtls (a router per [hosts.<name>], mutual TLS everywhere, an access-control list from this config).
+    security: str = "open"
+    keys: str = ""  # mtls: the directory `hasten keys init` wrote (ca.pem, <role>/<name>.pem|.key)
+    operators: tuple[str, ...] = ()  # people who may reset a protective stop (`hasten reset --as NAME`)
+    viewers: tuple[str, ...] = ()  # read-only identities (a viewer, a dashboard)
+    lease_ms: int = 10_000  # a link silent this long is dead (Zenoh's lease); the follower's watchdog is far shorter
+
+
+@dataclass(frozen=True)
+class HostConfig:
+    """One machine of a multi-host rig ([hosts.<name>]): its router and the routers it dials."""
+
+    address: str  # where the other hosts reach this host's router (IP or DNS name)
+    router_port: int = 7447
+    links: tuple[str, ...] = ()  # hosts whose routers this host's router connects to
 
 
 @dataclass(frozen=True)
@@ -211,6 +229,7 @@ class LaunchConfig:
     zenoh: ZenohConfig
     supervisor: SupervisorConfig
     actors: dict[str, ActorConfig]
+    hosts: dict[str, HostConfig] = field(default_factory=dict)  # empty: one host, [zenoh] endpoints
 
     def actors_on(self, host: str | None) -> list[ActorConfig]:
         return [a for a in self.actors.values() if host is None or a.common.host == host]
@@ -428,7 +447,7 @@ ACTOR_KINDS: dict[str, ActorKind] = {
 
 def parse_config(data: dict, path: Path) -> LaunchConfig:
     p = str(path)
-    known = {"rig", "zenoh", "supervisor", "actors"}
+    known = {"rig", "zenoh", "supervisor", "actors", "hosts"}
     for key in data:
         if key not in known:
             raise ConfigError(f"{p}: {key}: unknown section (known: {', '.join(sorted(known))})")
@@ -448,6 +467,7 @@ def parse_config(data: dict, path: Path) -> LaunchConfig:
         raise ConfigError(f"{p}: rig.profile / rig.plant: {exc}") from None
     zen = _build(ZenohConfig, data.get("zenoh", {}), f"{p}: zenoh")
     _choice(zen.mode, ("peer", "client"), f"{p}: zenoh.mode")
+    hosts = _hosts(data.get("hosts", {}), zen, p)
     sup = _build(SupervisorConfig, data.get("supervisor", {}), f"{p}: supervisor")
     _positive(sup.stop_timeout_s, f"{p}: supervisor.stop_timeout_s")
     _positive(sup.poll_s, f"{p}: supervisor.poll_s")
@@ -478,7 +498,52 @@ def parse_config(data: dict, path: Path) -> LaunchConfig:
         for dep in getattr(a.params, "wait_for", ()):
             if dep not in actors:
                 raise ConfigError(f"{p}: actors.{a.name}.wait_for: no actor named {dep!r}")
-    return LaunchConfig(path=path, rig=rig, zenoh=zen, supervisor=sup, actors=actors)
+    if hosts:
+        for a in actors.values():
+            if a.common.host not in hosts:
+                raise ConfigError(f"{p}: actors.{a.name}.host: {a.common.host!r} is not one of the [hosts] ({', '.join(hosts)})")
+    return LaunchConfig(path=path, rig=rig, zenoh=zen, supervisor=sup, actors=actors, hosts=hosts)
+
+
+def _hosts(table: Any, zen: ZenohConfig, p: str) -> dict[str, HostConfig]:
+    """[hosts.<name>] tables, and the [zenoh] keys that go with them."""
+    from core.network import SECURITY_PROFILES
+
+    _choice(zen.security, SECURITY_PROFILES, f"{p}: zenoh.security")
+    if not isinstance(table, dict):
+        raise ConfigError(f"{p}: hosts: expected tables [hosts.<name>]")
+    hosts = {name: _build(HostConfig, t, f"{p}: hosts.{name}") for name, t in table.items()}
+    for name, h in hosts.items():
+        where = f"{p}: hosts.{name}"
+        if not _CHUNK_NAME.match(name):
+            raise ConfigError(f"{where}: a host name is letters, digits, '_', '-', '.'")
+        if not h.address:
+            raise ConfigError(f"{where}.address: missing (where the other hosts reach this host's router)")
+        if not 1 <= h.router_port <= 65535:
+            raise ConfigError(f"{where}.router_port: must be in 1..65535, got {h.router_port}")
+        for other in h.links:
+            if other not in hosts or other == name:
+                raise ConfigError(f"{where}.links: {other!r} is not another host (have: {', '.join(hosts)})")
+    for key in ("operators", "viewers"):
+        for name in getattr(zen, key):
+            if not _CHUNK_NAME.match(name):
+                raise ConfigError(f"{p}: zenoh.{key}: {name!r}: a name is letters, digits, '_', '-', '.'")
+    if zen.lease_ms < 100:
+        raise ConfigError(f"{p}: zenoh.lease_ms: must be >= 100, got {zen.lease_ms}")
+    if hosts:
+        if zen.embedded_router or zen.connect or zen.listen:
+            raise ConfigError(
+                f"{p}: zenoh: with [hosts], each host runs its own router at its address; "
+                "leave zenoh.embedded_router, connect and listen out"
+            )
+        if len(hosts) > 1 and not any(h.links for h in hosts.values()):
+            raise ConfigError(f'{p}: hosts: no host links to another (give e.g. hosts.<name>.links = ["robot-pc"])')
+    if zen.security == "mtls":
+        if not hosts:
+            raise ConfigError(f'{p}: zenoh.security = "mtls" needs [hosts.<name>] tables (one router per host)')
+        if not zen.keys:
+            raise ConfigError(f"{p}: zenoh.keys: missing (the directory of `hasten keys init DIR --config CONFIG`)")
+    return hosts
 
 
 def check_paths(config: LaunchConfig, names: list[str] | None = None) -> None:
@@ -490,6 +555,19 @@ def check_paths(config: LaunchConfig, names: list[str] | None = None) -> None:
         for key, value in ACTOR_KINDS[actor.kind].paths(actor.params):
             if not Path(value).exists():
                 raise ConfigError(f"{config.path}: actors.{name}.{key}: {value}: no such file")
+
+
+def check_key_files(config: LaunchConfig, host: str | None) -> None:
+    """mtls: the certificates and keys the processes on `host` read must exist (named by path, never
+    by content)."""
+    from core.network import files_needed
+
+    for what, path in files_needed(config, host):
+        if not path.exists():
+            raise ConfigError(
+                f"{config.path}: zenoh.keys: {path}: no such file ({what}); "
+                f"create the lab's keys with `hasten keys init {config.zenoh.keys} --config {config.path}`"
+            )
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:
@@ -527,4 +605,5 @@ def load_config(
     config = parse_config(data, path)
     if paths:
         check_paths(config, [a.name for a in config.actors_on(host)])
+        check_key_files(config, host)
     return config

@@ -285,6 +285,46 @@ def cmd_actor(args: argparse.Namespace) -> int:
     return actor.main()
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    from actors.router import run_router
+    from core.config import load_config
+
+    config = load_config(args.config, host=args.host, paths=False)
+    if args.host not in config.hosts:
+        raise ValueError(f"{args.config}: no host named {args.host!r} in [hosts] (have: {', '.join(config.hosts) or 'none'})")
+    from core.config import check_key_files
+
+    check_key_files(config, args.host)
+    return run_router(config, args.host)
+
+
+def cmd_reset(args: argparse.Namespace) -> int:
+    """An operator clears the follower's protective stop, with the operator's own credentials."""
+    import msgpack
+
+    from actors.runtime import open_session
+    from core.config import load_config
+    from core.keys import RigKeys
+    from core.network import Identity
+
+    config = load_config(args.config, paths=False)
+    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
+    session = open_session(config, Identity("operator", args.operator), host)
+    try:
+        replies = list(session.get(RigKeys(config.rig.namespace).rpc("follower", "reset"), timeout=args.timeout))
+    finally:
+        session.close()
+    if not replies:
+        print("no reply: the follower is not running, or this identity may not reset (see the router's log)")
+        return 1
+    if replies[0].ok is None:
+        print(f"refused: {msgpack.unpackb(replies[0].err.payload.to_bytes())}")
+        return 1
+    reply = msgpack.unpackb(replies[0].ok.payload.to_bytes())
+    print("protective stop cleared" if reply.get("cleared") else "no protective stop was active: nothing changed")
+    return 0
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     from tools.inspect_mcap import inspect_report
 
@@ -401,6 +441,22 @@ def build_parser() -> argparse.ArgumentParser:
     actor.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value (TOML)")
     actor.set_defaults(func=cmd_actor)
 
+    router = sub.add_parser("router", help="run one host's Zenoh router of a config with [hosts] (the supervisor does)")
+    router.add_argument("--config", required=True)
+    router.add_argument("--host", required=True)
+    router.set_defaults(func=cmd_router)
+
+    reset = sub.add_parser("reset", help="clear the follower's protective stop, as a named operator")
+    reset.add_argument("--config", required=True)
+    reset.add_argument("--as", dest="operator", required=True, metavar="OPERATOR", help="one of [zenoh] operators")
+    reset.add_argument("--host", help="the host this runs on (its router is used; default: the only host)")
+    reset.add_argument("--timeout", type=float, default=5.0)
+    reset.set_defaults(func=cmd_reset)
+
+    from tools.keys import add_parser as add_keys_parser
+
+    add_keys_parser(sub)
+
     insp = sub.add_parser("inspect", help="channels, episodes and truncation of a session MCAP")
     insp.add_argument("file")
     insp.add_argument("--json", action="store_true", help=JSON_HELP)
@@ -457,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     args = resolve_lazy(build_parser().parse_args(argv))
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, ConnectionError) as exc:
         print(f"hasten: error: {exc}", file=sys.stderr)
         return 2
 
