@@ -14,19 +14,42 @@ Nothing a process sends can erase or corrupt the recording:
 - the file is flushed every `flush_s` (a killed recorder loses at most that), and on `@rpc/sync`:
   a producer asks, after an episode, what was recorded of it (flushed to disk before the reply), and
   runs the episode again if anything is missing.
+
+A full disk (ENOSPC, EDQUOT, EFBIG from a write, flush or fsync; any other OSError alike, as
+`storage_failed`) stops the writing, not the recorder: one `disk_full` event and one line on stderr
+name the file; the writer is never used again (no finish: it could not be written), the file is
+closed and stays a valid truncated MCAP (core/recording.py reads it, `hasten recover` finishes it);
+the messages of the chunk that never reached the disk move from accepted to dropped (the file is
+read back from the last flush to count them), every later message is counted as dropped, and
+`@rpc/sync` answers an error naming the full disk, so no producer takes an episode for recorded.
+- It keeps running rather than exiting with REFUSED_EXIT: it must keep draining its subscriber (the
+  recorded streams BLOCK: a recorder that stopped reading would stall the follower), keep counting
+  what it loses, and tell each producer why its episode is not recorded; a full disk does not free
+  itself, so exiting would either stop the rig mid-motion (REFUSED_EXIT) or crash-loop the
+  supervisor (a restart's new part fails again). The producers decide (the scheduler takes the
+  sync error for a lost recorder: it aborts the playback, and fails after MAX_ATTEMPTS tries). At
+  startup a disk too full for the header is a StartupRefused (REFUSED_EXIT): restarting would not
+  help. When it is stopped after a full disk it exits 1 (an incomplete recording).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import struct
+import sys
 import threading
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from pathlib import Path
 
 import msgpack
 import zenoh
+from mcap.exceptions import McapError
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, IndexType, Writer
 
 from actors.runtime import Actor, StartupRefused
@@ -58,10 +81,27 @@ REJECTED_HEAD_BYTES = 1024
 SYNC_WAIT_S = 10.0
 TICKS_KEPT = 50_000  # per key: minutes of 50 Hz ticks, ~5 MB
 EPISODES_KEPT = 4096  # episode events remembered for @rpc/sync
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
 
 
 class RecordingExists(StartupRefused):
     pass
+
+
+class RecordingStopped(ValueError):
+    """`@rpc/sync` once the recording has stopped (disk full): the actor runtime turns a ValueError
+    into an error reply with its message."""
+
+
+def _close_quietly(stream) -> None:
+    """Close a file whose last writes failed: flushing its buffer may fail again (what it holds
+    comes after everything on disk, so the file stays a prefix of the stream either way); the
+    file descriptor is closed all the same."""
+    with contextlib.suppress(OSError):
+        stream.close()
+    if not stream.closed:
+        with contextlib.suppress(OSError, AttributeError):
+            stream.raw.close()
 
 
 def session_path(out_dir: str, session_id: str) -> Path:
@@ -114,29 +154,44 @@ class RecorderActor(Actor):
         base = Path(params.path) if params.path else session_path(rig.out_dir, session_id)
         base.parent.mkdir(parents=True, exist_ok=True)
         path, part = open_part(base, self.launch_id)
+        self.path = path
+        self.stopped_writing: str | None = None  # why the recording stopped (a full disk), once it has
         stream = open(path, "xb")  # noqa: SIM115 - exclusive: never truncates; closed in finally
-        self.writer = Writer(
-            stream,
-            chunk_size=256 * 1024,
-            compression=CompressionType.ZSTD,
-            # No ATTACHMENT index: mcap 1.6 writes an empty group for it, which doctors flag.
-            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
-        )
         self.stream = stream
-        self.writer.start(profile="", library=LIBRARY)
-        self.writer.add_metadata(
-            "session",
-            {
-                "id": session_id,
-                "launch": self.launch_id,
-                "part": str(part),
-                "namespace": rig.namespace,
-                "task": rig.task,
-                "clock": rig.clock,
-                "config": str(self.config.path),
-            },
-        )
-        stream.flush()  # the session metadata is on disk before anything else: a restart can check it
+        try:
+            self.writer = Writer(
+                stream,
+                chunk_size=256 * 1024,
+                compression=CompressionType.ZSTD,
+                # No ATTACHMENT index: mcap 1.6 writes an empty group for it, which doctors flag.
+                index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+            )
+            self.writer.start(profile="", library=LIBRARY)
+            self.writer.add_metadata(
+                "session",
+                {
+                    "id": session_id,
+                    "launch": self.launch_id,
+                    "part": str(part),
+                    "namespace": rig.namespace,
+                    "task": rig.task,
+                    "clock": rig.clock,
+                    "config": str(self.config.path),
+                },
+            )
+            stream.flush()  # the session metadata is on disk before anything else: a restart can check it
+        except OSError as exc:
+            _close_quietly(stream)
+            # Ours (created exclusively) and without its session metadata: a restart must not find it.
+            path.unlink(missing_ok=True)
+            name = errno.errorcode.get(exc.errno, str(exc.errno))
+            raise StartupRefused(
+                f"{path}: {exc.strerror or exc} ({name}): the recording cannot start; free space on that disk"
+                " or record elsewhere (actors.<recorder>.path)"
+            ) from None
+        # What is surely in the file: everything before byte `_mark` (the last flush), holding
+        # `_written_at_mark` messages; accepted since then, per key: `_since_mark`.
+        self._mark, self._written_at_mark, self._since_mark = stream.tell(), 0, Counter()
         self.channels: dict[str, int] = {}
         self.rig_keys = self._rig_keys()
         self.counts: dict[str, Counts] = {}
@@ -160,18 +215,25 @@ class RecorderActor(Actor):
                 else:
                     self._take(sample)
                 if time.monotonic() - last_flush >= params.flush_s:
-                    self.writer.flush()
+                    self._flush()
                     last_flush = time.monotonic()
             while (sample := sub.try_recv()) is not None:  # drain what already arrived
                 self._take(sample)
             self._answer_syncs()
         finally:
-            # The recording's own account of its input, per key: [received, accepted, rejected, dropped].
-            self.writer.add_metadata("recorder-inputs", {k: json.dumps(v) for k, v in self.input_counts().items()})
-            self.writer.finish()
-            stream.close()
-            self.log("finished", path=str(path), messages=self.written, channels=len(self.channels))
-        return 0
+            if self.stopped_writing is None:
+                try:
+                    # The recording's own account of its input, per key: [received, accepted, rejected, dropped].
+                    self.writer.add_metadata("recorder-inputs", {k: json.dumps(v) for k, v in self.input_counts().items()})
+                    self.writer.finish()
+                    stream.flush()
+                    os.fsync(stream.fileno())
+                except OSError as exc:
+                    self._stop_writing(exc, "finish")
+            _close_quietly(stream)
+            stopped = {} if self.stopped_writing is None else {"stopped": self.stopped_writing}
+            self.log("finished", path=str(path), messages=self.written, channels=len(self.channels), **stopped)
+        return 0 if self.stopped_writing is None else 1
 
     # --- accounting ------------------------------------------------------------------------------
     def input_counts(self) -> dict[str, list[int]]:
@@ -192,6 +254,9 @@ class RecorderActor(Actor):
         key = str(sample.key_expr)
         counts = self._counts_for(key)
         counts.received += 1
+        if self.stopped_writing is not None:  # the disk is full: counted, never silently lost
+            counts.dropped += 1
+            return
         size = len(sample.payload)
         try:
             mtype = self.keys.message_type(key) if len(key) <= MAX_KEY_LENGTH else None
@@ -212,14 +277,23 @@ class RecorderActor(Actor):
         except MessageError as exc:
             counts.rejected += 1
             self.log_rejected(key, exc)
-            self._quarantine(key, str(exc), sample, size)
+            try:
+                self._quarantine(key, str(exc), sample, size)
+            except OSError as werr:
+                self._stop_writing(werr, "write")
             return
         try:
             self._write(key, data, msg, sample)
+        except OSError as exc:  # the file, not the message: it may or may not be on disk ...
             counts.accepted += 1
+            self._since_mark[key] += 1
+            self._stop_writing(exc, "write")  # ... which moves it to dropped if it is not
         except Exception as exc:  # nothing in a validated message should get here; if it does, it is refused
             counts.rejected += 1
             self.log("write_failed", key=key, error=f"{exc.__class__.__name__}: {exc}")
+        else:
+            counts.accepted += 1
+            self._since_mark[key] += 1
 
     def _rig_keys(self) -> set[str]:
         """The keys this rig's configured actors publish (never capped)."""
@@ -288,15 +362,96 @@ class RecorderActor(Actor):
                 },
             )
 
+    # --- a full disk -----------------------------------------------------------------------------
+    def _flush(self, fsync: bool = False) -> bool:
+        """Flush the writer (and fsync); False if the recording has stopped, or stops now."""
+        if self.stopped_writing is not None:
+            return False
+        try:
+            self.writer.flush()
+            if fsync:
+                os.fsync(self.stream.fileno())
+        except OSError as exc:
+            self._stop_writing(exc, "flush")
+            return False
+        self._mark, self._written_at_mark, self._since_mark = self.stream.tell(), self.written, Counter()
+        return True
+
+    def _stop_writing(self, exc: OSError, during: str) -> None:
+        """The file cannot be written (a full disk): stop writing it for good, once."""
+        if self.stopped_writing is not None:
+            return
+        reason = exc.strerror or str(exc)
+        full = exc.errno in DISK_FULL_ERRNOS
+        self.stopped_writing = f"{'disk full' if full else 'storage failed'}: {self.path}: {reason}"
+        _close_quietly(self.stream)  # the writer is never used again: its state is that of a failed write
+        lost, size = self._settle_accounts()
+        self.log(
+            "disk_full" if full else "storage_failed",
+            path=str(self.path),
+            error=reason,
+            errno=errno.errorcode.get(exc.errno, exc.errno),
+            during=during,
+            written=self.written,
+            lost=lost,
+            file_bytes=size,
+        )
+        print(
+            f"hasten: {self.name}: {self.path}: {reason}: recording stopped after {self.written} messages;"
+            f" {lost} accepted ones did not reach the disk and every message from now on is dropped."
+            f" The file is a valid truncated MCAP (hasten recover {self.path} finishes it)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def _settle_accounts(self) -> tuple[int, int]:
+        """Read the file back from the last flush: the messages accepted since then that are not
+        in it move from accepted to dropped, and `written` becomes what the file holds. Returns
+        (messages moved, the file's size)."""
+        topics = {cid: topic for topic, cid in self.channels.items() if topic != REJECTED_TOPIC}
+        found: Counter = Counter()
+        size = 0
+        try:
+            with open(self.path, "rb") as f:
+                size = os.fstat(f.fileno()).st_size
+                f.seek(self._mark)
+                for record in StreamReader(f, skip_magic=True, record_size_limit=size).records:
+                    if isinstance(record, Message) and record.channel_id in topics:
+                        found[topics[record.channel_id]] += 1
+        except (McapError, EOFError, ValueError, struct.error, OSError):
+            pass  # the cut (or an unreadable file: then nothing since the flush counts as written)
+        moved = 0
+        for key, accepted in self._since_mark.items():
+            lost = max(0, accepted - found.get(key, 0))
+            if lost:
+                counts = self._counts_for(key)
+                counts.accepted -= lost
+                counts.dropped += lost
+                moved += lost
+        self.written = self._written_at_mark + sum(found.values())
+        self._since_mark = Counter()
+        return moved, size
+
+    def _not_recorded(self, episode: int) -> RecordingStopped:
+        return RecordingStopped(
+            f"the recording has stopped ({self.stopped_writing}): episode {episode} is not recorded;"
+            " free space on that disk (a restarted recorder writes the next part)"
+        )
+
     # --- @rpc/sync -------------------------------------------------------------------------------
     def _rpc_sync(self, payload: bytes | None) -> dict:
-        """What this recorder process recorded of an episode, once it is on disk."""
+        """What this recorder process recorded of an episode, once it is on disk; an error once
+        the recording has stopped (a full disk)."""
         req = decode_sync(payload)
+        if self.stopped_writing is not None:
+            raise self._not_recorded(req.episode)
         done, answer = threading.Event(), []
         with self._syncs_lock:
             self._syncs.append((req, done, answer))
         if not done.wait(SYNC_WAIT_S):
             raise TimeoutError("the recorder did not get to the sync request")
+        if isinstance(answer[0], Exception):
+            raise answer[0]
         return answer[0]
 
     def _answer_syncs(self) -> None:
@@ -304,9 +459,12 @@ class RecorderActor(Actor):
             syncs, self._syncs = self._syncs, []
         if not syncs:
             return
-        self.writer.flush()
-        os.fsync(self.stream.fileno())
+        self._flush(fsync=True)
         for req, done, answer in syncs:
+            if self.stopped_writing is not None:
+                answer.append(self._not_recorded(req.episode))
+                done.set()
+                continue
             events = self.episode_events.get(req.episode, set())
             answer.append(
                 {

@@ -208,7 +208,8 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
       call the follower's scene and outcome RPCs (sim), the scheduler the recorder's sync;
       a protective-stop reset only with a simulated follower (a real arm: operators only);
     - recorder: reads every data key, answers its sync RPC;
-    - operator: resets a protective stop, reads everything; viewer: reads everything, nothing else;
+    - operator: resets a protective stop, reads everything (sim: the outcome too); viewer: reads
+      everything, nothing else;
     - router: everything (each router enforces the ACL on its own sessions).
     Every actor publishes its status and its liveliness token, and watches the others'."""
     k = RigKeys(config.rig.namespace)
@@ -220,7 +221,8 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
     if ident.role == "viewer":
         return [(SUBSCRIBE, k.all_data), (WATCH, k.alive_all)]
     if ident.role == "operator":
-        return [(SUBSCRIBE, k.all_data), (WATCH, k.alive_all), (CALL, k.rpc("follower", "reset"))]
+        out = [(SUBSCRIBE, k.all_data), (WATCH, k.alive_all), (CALL, k.rpc("follower", "reset"))]
+        return out + ([(CALL, k.rpc("follower", "outcome"))] if sim_follower else [])
     actor = config.actors.get(ident.name)
     if actor is None:
         return []

@@ -134,3 +134,230 @@ def test_teleop_and_refinement_across_three_hosts_equal_one_host(tmp_path, net):
     lab_res = json.loads((lab / "refine" / "results.json").read_text())["methods"]
     one_res = json.loads((one / "refine" / "results.json").read_text())["methods"]
     assert lab_res == one_res
+
+
+def status_runs(states: list) -> list[tuple[str, int, int]]:
+    """(status, first index, last index) of each run of equal status."""
+    runs: list[tuple[str, int, int]] = []
+    for i, s in enumerate(states):
+        if runs and runs[-1][0] == s.status:
+            runs[-1] = (s.status, runs[-1][1], i)
+        else:
+            runs.append((s.status, i, i))
+    return runs
+
+
+def hold_after_cut(states: list, joints_log_ns: np.ndarray, cut_ns: int, restore_ns: int) -> dict:
+    """What the follower did about a cut: detection time (last reference received -> first holding
+    state), the tool's travel while holding, and whether it tracked again after the link returned."""
+    t = np.array([s.header.t_ns for s in states])
+    holding = [i for i, s in enumerate(states) if s.status == "holding" and cut_ns <= t[i] <= restore_ns + 1e9]
+    assert holding, "the follower never held after the cut"
+    first = holding[0]
+    last_ref = joints_log_ns[joints_log_ns <= t[first]].max()
+    end = first
+    while end + 1 < len(states) and states[end + 1].status == "holding":
+        end += 1
+    pos = np.array([s.position for s in states[first : end + 1]])
+    after = [s.status for s in states[end + 1 :]]
+    return {
+        "detect_ms": (t[first] - last_ref) / 1e6,
+        "travel_mm": float(np.max(np.linalg.norm(pos - pos[0], axis=1)) * 1000),
+        "held_s": (t[end] - t[first]) / 1e9,
+        "ok_after": after.count("ok") / max(len(after), 1),
+    }
+
+
+def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
+    from core.messages import FollowerState
+
+    actors = TELEOP.replace('[actors.leader]', '[actors.follower.safety]\nwatchdog_s = 0.08\n[actors.leader]')
+    cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", task="flat-erase")
+    keys_init(load_config(cfg, paths=False), tmp_path / "keys")
+    procs = {h: net.run(h, "launch", str(cfg), "--host", h, "--session", "c1", "--quiet", log=tmp_path / f"{h}.log")
+             for h in HOSTS}  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while '"waiting_for"' not in (tmp_path / "leader.log").read_text():
+            assert time.monotonic() < deadline, (tmp_path / "leader.log").read_text()[-2000:]
+            time.sleep(0.2)
+        time.sleep(6.0)  # the demonstration is under way
+        cut_ns = time.time_ns()
+        net.cut("leader")
+        time.sleep(1.5)
+        net.restore("leader")
+        restore_ns = time.time_ns()
+        procs["leader"].wait(timeout=120)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in procs.values():
+            proc.wait(timeout=30)
+    logs = {h: (tmp_path / f"{h}.log").read_text() for h in HOSTS}
+    assert procs["leader"].returncode == 0, logs["leader"][-3000:]
+    assert not [e for e in events(logs["robot"], "restarting") if e.get("name") == "follower"], "the follower restarted"
+    rec = read_recording(tmp_path / "runs" / "c1" / "session.mcap", keep_messages=True)
+    states = decoded(rec.topic("lab/rig1/follower/state"), FollowerState)
+    joints_ns = np.array([m.log_time for m in rec.topic("lab/rig1/leader/joints")])
+    r = hold_after_cut(states, joints_ns, cut_ns, restore_ns)
+    print("leader link cut:", r)
+    assert r["detect_ms"] < 100
+    assert r["travel_mm"] < 1.0
+    assert r["held_s"] > 1.0  # it held for the cut, not a blip
+    assert r["ok_after"] > 0.9  # and followed the leader again
+
+
+def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path, net):
+    from test_policy_actor import OFFSET, constant_policy
+
+    from core.messages import FollowerState
+    from core.sim.demos import demo_reference
+    from core.sim.scenes import build_scene
+
+    start = demo_reference(build_scene("peg-in-hole")).pose(0)
+    ckpt = tmp_path / "policy.pt"
+    constant_policy(ckpt, start.translation + OFFSET, start.rotation)
+    actors = (
+        '[actors.recorder]\nkind = "recorder"\nhost = "robot"\n'
+        '[actors.follower]\nkind = "follower"\nhost = "robot"\nsource = "pose"\n'
+        "camera_rate_hz = 10.0\ncamera_width = 32\ncamera_height = 32\n"
+        "[actors.follower.safety]\nwatchdog_s = 0.08\n"
+        f'[actors.policy]\nkind = "policy"\nhost = "gpu"\ncheckpoint = "{ckpt}"\nduration_s = 10.0\n'
+        'max_obs_age_s = 0.5\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+    )
+    cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", exit_with="policy")
+    keys_init(load_config(cfg, paths=False), tmp_path / "keys")
+    procs = {h: net.run(h, "launch", str(cfg), "--host", h, "--session", "p1", "--quiet", log=tmp_path / f"{h}.log")
+             for h in HOSTS}  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90
+        while '"event": "ready"' not in (tmp_path / "gpu.log").read_text():
+            assert time.monotonic() < deadline, (tmp_path / "gpu.log").read_text()[-2000:]
+            time.sleep(0.2)
+        time.sleep(4.0)  # the policy is driving
+        cut_ns = time.time_ns()
+        net.cut("gpu")
+        time.sleep(1.5)
+        net.restore("gpu")
+        restore_ns = time.time_ns()
+        procs["gpu"].wait(timeout=120)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in procs.values():
+            proc.wait(timeout=30)
+    logs = {h: (tmp_path / f"{h}.log").read_text() for h in HOSTS}
+    assert procs["gpu"].returncode == 0, logs["gpu"][-3000:]
+    assert not [e for e in events(logs["robot"], "restarting") if e.get("name") == "follower"], "the follower restarted"
+    rec = read_recording(tmp_path / "runs" / "p1" / "session.mcap", keep_messages=True)
+    states = decoded(rec.topic("lab/rig1/follower/state"), FollowerState)
+    cmd_ns = np.array([m.log_time for m in rec.topic("lab/rig1/follower/cmd/pose")])
+    r = hold_after_cut(states, cmd_ns, cut_ns, restore_ns)
+    print("gpu link cut:", r)
+    assert r["detect_ms"] < 100
+    assert r["travel_mm"] < 1.0
+    assert r["held_s"] > 1.0
+    after = cmd_ns[cmd_ns > restore_ns]
+    assert len(after) > 50  # the policy drove again after the link returned
+
+
+def attacker_configs(net: LabNet, cfg: Path, tmp_path: Path) -> dict[str, dict]:
+    """Zenoh configs of the attackers, as each would dial the robot host's router from the GPU box:
+    no certificate, a certificate from another CA claiming to be the follower, plain TCP, and two
+    real credentials of the wrong role (a viewer, the leader)."""
+    from core.network import Identity, ca_path, session_zenoh_config
+    from tools.keys import make_ca, make_identity
+
+    config = load_config(cfg, paths=False)
+    robot = f"tls/{net.ip['robot']}:7447"
+    ca = str(ca_path(tmp_path / "keys"))
+
+    def dial(c: dict) -> dict:
+        c["connect"]["endpoints"] = [robot]
+        return c
+
+    make_ca(tmp_path / "other", "another lab's CA")
+    make_identity(config, tmp_path / "other", Identity("actor", "follower"))
+    foreign = dial(session_zenoh_config(config, Identity("actor", "follower"), "gpu"))
+    foreign["transport"]["link"]["tls"].update(
+        connect_certificate=str(tmp_path / "other/actor/follower.pem"),
+        connect_private_key=str(tmp_path / "other/actor/follower.key"),
+    )
+    bare = {"mode": "client", "connect": {"endpoints": [robot]}, "scouting": {"multicast": {"enabled": False}},
+            "transport": {"link": {"tls": {"root_ca_certificate": ca}}}}  # fmt: skip
+    tcp = {"mode": "client", "connect": {"endpoints": [f"tcp/{net.ip['robot']}:7447"]},
+           "scouting": {"multicast": {"enabled": False}}}  # fmt: skip
+    return {
+        "no certificate": bare,
+        "another CA": foreign,
+        "plain TCP": tcp,
+        "viewer": dial(session_zenoh_config(config, Identity("viewer", "viewer"), "gpu")),
+        "leader (wrong role)": dial(session_zenoh_config(config, Identity("actor", "leader"), "gpu")),
+        "observer": dial(session_zenoh_config(config, Identity("operator", "alice"), "gpu")),
+    }
+
+
+def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
+    actors = (
+        '[actors.recorder]\nkind = "recorder"\nhost = "robot"\n'
+        '[actors.follower]\nkind = "follower"\nhost = "robot"\nsource = "pose"\n'
+        "camera_rate_hz = 10.0\ncamera_width = 32\ncamera_height = 32\n"
+        '[actors.leader]\nkind = "leader"\nhost = "leader"\n'  # has credentials, never started: an insider's
+    )
+    cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", exit_with="")
+    keys_init(load_config(cfg, paths=False), tmp_path / "keys")
+    configs = attacker_configs(net, cfg, tmp_path)
+    for name, c in configs.items():
+        (tmp_path / f"{name.split()[0]}.json").write_text(json.dumps(c))
+    robot = net.run("robot", "launch", str(cfg), "--host", "robot", "--session", "a1", "--quiet",
+                    log=tmp_path / "robot.log")  # fmt: skip
+    results = {}
+    try:
+        deadline = time.monotonic() + 60
+        while '"event": "ready", "source"' not in (tmp_path / "robot.log").read_text():
+            assert time.monotonic() < deadline, (tmp_path / "robot.log").read_text()[-2000:]
+            time.sleep(0.2)
+        time.sleep(2.0)  # the arm settles
+        for name in ("no certificate", "another CA", "plain TCP", "viewer", "leader (wrong role)"):
+            run = net.python("gpu", "-m", "tools.attacks", "--namespace", "lab/rig1", "--json", "--n", "50",
+                             "--attacker-config", str(tmp_path / f"{name.split()[0]}.json"),
+                             "--observer-config", str(tmp_path / "observer.json"))  # fmt: skip
+            assert run.returncode == 0, run.stderr[-3000:]
+            results[name] = {r["name"]: r for r in json.loads(run.stdout)}
+        # A named operator may clear a stop; the leader's credentials may not (the reset attack above).
+        reset = net.run("robot", "reset", "--config", str(cfg), "--as", "alice", "--host", "robot")
+        reset_out, reset_err = reset.communicate(timeout=60)
+        assert reset.returncode == 0, reset_err
+        # Someone the config does not name has no credentials, and is told so.
+        nobody = net.run("robot", "reset", "--config", str(cfg), "--as", "mallory", "--host", "robot")
+        _, nobody_err = nobody.communicate(timeout=60)
+        assert nobody.returncode == 2 and "operator 'mallory' has no credentials" in nobody_err
+    finally:
+        robot.send_signal(signal.SIGINT)
+        robot.wait(timeout=30)
+    print(json.dumps({n: {a: r["achieved"] for a, r in res.items()} for n, res in results.items()}, indent=1))
+    for name, res in results.items():
+        achieved = [a for a, r in res.items() if r["achieved"]]
+        allowed = ["read_camera"] if name == "viewer" else []  # a viewer is there to watch, camera included
+        assert achieved == allowed, f"{name}: {achieved}: {[res[a] for a in achieved]}"
+    assert results["leader (wrong role)"]["read_camera"]["measured"]["frames"] == 0
+    for name in ("no certificate", "another CA", "plain TCP"):
+        assert all("could not connect" in r["detail"] for r in results[name].values()), name
+    for name in ("viewer", "leader (wrong role)"):
+        move = results[name]["move_arm"]["measured"]
+        assert move["pose_command"]["counts_delta"][0] == 0  # not one command reached the follower
+        outcome = results[name]["answer_outcome"]["measured"]
+        assert outcome["forged_first"] == 0 and outcome["genuine_first"] == outcome["queries"] > 0
+        assert results[name]["forge_state"]["measured"]["forged_delivered"] == 0
+    log = (tmp_path / "robot.log").read_text()
+    refused = events(log, "tls_refused")
+    assert len(refused) >= 2  # no certificate, another CA
+    denied = events(log, "denied")
+    who = {e["identity"] for e in denied}
+    assert {"viewer:viewer@lab/rig1", "actor:leader@lab/rig1"} <= who
+    leader_tried = {(e["what"], e["key"]) for e in denied if e["identity"] == "actor:leader@lab/rig1"}
+    assert ("Put", "lab/rig1/follower/cmd/pose") in leader_tried
+    assert ("Put", "lab/rig1/follower/state") in leader_tried
+    assert "cleared" in reset_out or "nothing changed" in reset_out

@@ -462,6 +462,10 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("--json", action="store_true", help=JSON_HELP)
     insp.set_defaults(func=cmd_inspect)
 
+    from tools.recover import add_parser as add_recover_parser
+
+    add_recover_parser(sub, JSON_HELP)
+
     add_parsers(sub, JSON_HELP)
 
     bench = sub.add_parser("bench", help="benchmarks")
