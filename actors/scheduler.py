@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 import zenoh
 
-from actors.runtime import Actor, RpcError
+from actors.runtime import Actor, RpcError, StartupRefused
 from core.config import SchedulerParams
 from core.follower import Execution
 from core.journal import RunJournal
@@ -218,6 +218,8 @@ class SchedulerActor(Actor):
                 request = {"episode": episode, "first_tick": first_tick, "end_tick": end_tick}
                 reply = self.call(self.recorder, "sync", request, timeout_s=10.0)
             except RpcError as exc:
+                if "recording has stopped" in str(exc):  # disk full: running the episode again cannot help
+                    raise StartupRefused(f"{self.recorder}: {exc}; free space, then run again") from None
                 raise ActorLost(f"{self.recorder} ({exc})") from None
             if complete(reply):
                 return reply

@@ -171,7 +171,7 @@ def hold_after_cut(states: list, joints_log_ns: np.ndarray, cut_ns: int, restore
 def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     from core.messages import FollowerState
 
-    actors = TELEOP.replace('[actors.leader]', '[actors.follower.safety]\nwatchdog_s = 0.08\n[actors.leader]')
+    actors = TELEOP.replace("[actors.leader]", "[actors.follower.safety]\nwatchdog_s = 0.08\n[actors.leader]")
     cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", task="flat-erase")
     keys_init(load_config(cfg, paths=False), tmp_path / "keys")
     procs = {h: net.run(h, "launch", str(cfg), "--host", h, "--session", "c1", "--quiet", log=tmp_path / f"{h}.log")

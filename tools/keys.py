@@ -138,21 +138,30 @@ def _manifest(config: LaunchConfig, keys_dir: Path) -> None:
     (keys_dir / "identities.json").write_text(json.dumps({"namespace": ns, "identities": have}, indent=1) + "\n")
 
 
-def init(config: LaunchConfig, keys_dir: Path, force: bool = False) -> list[Path]:
-    """A new CA and a certificate for every identity of `config`."""
+def init(config: LaunchConfig | list[LaunchConfig], keys_dir: Path, force: bool = False) -> list[Path]:
+    """A new CA and a certificate for every identity of the config(s) (one lab: one namespace)."""
+    configs = config if isinstance(config, list) else [config]
+    namespaces = {c.rig.namespace for c in configs}
+    if len(namespaces) != 1:
+        raise ValueError(f"one CA per rig: the configs have several namespaces ({', '.join(sorted(namespaces))})")
     if ca_path(keys_dir).exists() and not force:
         raise ValueError(
             f"{keys_dir}: holds a CA already; `hasten keys add NAME` adds an identity to it "
             "(--force makes a new CA, and every certificate of the old one stops working)"
         )
-    make_ca(keys_dir, f"hasten lab CA {config.rig.namespace}")
-    made = [make_identity(config, keys_dir, ident) for ident in identities(config)]
-    _manifest(config, keys_dir)
-    return made
+    make_ca(keys_dir, f"hasten lab CA {configs[0].rig.namespace}")
+    made: dict[Identity, Path] = {}
+    for c in configs:
+        for ident in identities(c):
+            if ident not in made:
+                made[ident] = make_identity(c, keys_dir, ident)
+    _manifest(configs[0], keys_dir)
+    return list(made.values())
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    config = load_config(args.config, paths=False)
+    configs = [load_config(c, paths=False) for c in (args.config if isinstance(args.config, list) else [args.config])]
+    config = configs[0]
     if args.keys_command == "acl":
         print(role_table_md(config))
         return 0
@@ -160,7 +169,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
     if not str(keys_dir) or str(keys_dir) == ".":
         raise ValueError(f"{config.path}: zenoh.keys is not set; give the directory (hasten keys {args.keys_command} DIR)")
     if args.keys_command == "init":
-        made = init(config, keys_dir, force=args.force)
+        made = init(configs, keys_dir, force=args.force)
         print(f"{keys_dir}: CA {ca_path(keys_dir)} and {len(made)} certificates ({', '.join(p.stem for p in made)})")
         print(f"copy to each host: {ca_path(keys_dir)}, router/<host>.*, and <role>/<name>.* of the actors it runs")
         print(f"keep {keys_dir / 'ca.key'} off the rig (it signs new identities)")
@@ -184,7 +193,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ksub = keys.add_subparsers(dest="keys_command", required=True)
     init_p = ksub.add_parser("init", help="a new CA and a certificate for every router, actor, operator, viewer")
     init_p.add_argument("dir", nargs="?", help="keys directory (default: the config's zenoh.keys)")
-    init_p.add_argument("--config", required=True)
+    init_p.add_argument("--config", required=True, action="append", help="a config of the lab (repeat for several)")
     init_p.add_argument("--force", action="store_true", help="replace an existing CA")
     add_p = ksub.add_parser("add", help="a certificate for one more identity, signed by the lab's CA")
     add_p.add_argument("name")
