@@ -109,7 +109,7 @@ def test_sessions_dial_their_own_router_and_routers_their_links(tmp_path):
         (lambda t: t.replace('links = ["robot"]', 'links = ["tape"]'), "hosts.gpu.links: 'tape'"),
         (lambda t: t.replace('address = "10.0.0.4"\n', ""), "hosts.gpu.address: missing"),
         (lambda t: t.replace('keys = "{keys}"\n', ""), "zenoh.keys: missing"),
-        (lambda t: t.split("[hosts.robot]")[0] + "[actors.x]\nkind = \"recorder\"\n", "needs [hosts.<name>]"),
+        (lambda t: t.split("[hosts.robot]")[0] + '[actors.x]\nkind = "recorder"\n', "needs [hosts.<name>]"),
         (lambda t: t.replace("[zenoh]\n", '[zenoh]\nembedded_router = "tcp/127.0.0.1:7"\n'), "leave zenoh.embedded_router"),
         (lambda t: t.replace('security = "mtls"', 'security = "tls"'), "zenoh.security: 'tls' is not one of"),
     ],
