@@ -8,7 +8,9 @@ handshake in its Rust log; the log goes into a pipe here, and the lines that mat
 events on stderr like every actor's:
 - `link` (opened / closed: the remote's address and certificate name),
 - `denied` (an identity tried something the ACL does not allow: identity, what, key, flow; the first
-  of each kind at once, repeats counted and logged once a second, so a flood cannot flood the log),
+  of each kind at once, repeats counted and logged once a second, so a flood cannot flood the log;
+  with `[zenoh] audit = "messages"`, the default: it needs Zenoh's per-message trace, which costs
+  the router a few % of a core; `audit = "connections"` keeps only the events below),
 - `unknown_identity` (a certificate of the CA whose name is no subject of the ACL: it may do nothing),
 - `tls_refused` (a handshake without a certificate, or with one from another CA).
 At exit, a `stopped` line with every count.
@@ -28,13 +30,18 @@ from typing import Any
 
 import zenoh
 
+from actors.runtime import write_log_line
 from core.config import LaunchConfig
 from core.network import router_zenoh_config
 
 # Zenoh's ACL logs every decision at TRACE ("<zid> on <subject> is unauthorized to <what> (<flow>) on
 # <key>"), also the permissions it computes for each new key (which are no attempt); a message or
 # declaration it actually drops is followed, on the same thread, by the interceptor's "Msg intercepted!".
-LOG_FILTER = "warn,zenoh::net::routing::interceptor=trace,zenoh_link_tls=debug"
+LOG_FILTER = {
+    "messages": "warn,zenoh::net::routing::interceptor=trace,zenoh_link_tls=debug",
+    # Without the per-message trace: unknown identities (INFO), refused and accepted handshakes.
+    "connections": "warn,zenoh::net::routing::interceptor::access_control=info,zenoh_link_tls=debug",
+}
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 _DENIED = re.compile(
@@ -63,7 +70,7 @@ class AuditLog:
 
     def log(self, event: str, **fields: object) -> None:
         line = {"t": round(time.time(), 6), "actor": f"router:{self.host}", "event": event, **fields}
-        print(json.dumps(line, default=str), file=self.out, flush=True)
+        write_log_line(self.out, line)
 
     def feed(self, raw: str) -> None:
         line = _ANSI.sub("", raw).rstrip()
@@ -159,7 +166,7 @@ def run_router(config: LaunchConfig, host: str) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     secure = config.zenoh.security == "mtls"
     if secure:
-        os.environ["RUST_LOG"] = LOG_FILTER
+        os.environ["RUST_LOG"] = LOG_FILTER[config.zenoh.audit]
         _capture_rust_log(audit)
     zenoh.init_log_from_env_or("error")
     cfg = router_zenoh_config(config, host)
@@ -183,6 +190,7 @@ def run_router(config: LaunchConfig, host: str) -> int:
         listen=cfg["listen"]["endpoints"],
         connect=cfg.get("connect", {}).get("endpoints", []),
         acl_rules=len(cfg["access_control"]["rules"]) if secure else 0,
+        audit=config.zenoh.audit if secure else None,
     )
     try:
         while not stop.wait(1.0):

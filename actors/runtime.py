@@ -40,6 +40,13 @@ REALTIME_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_
 RECORDED_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
+def write_log_line(stream: Any, line: dict) -> None:
+    """One JSON log line in one write: threads of a process (and processes sharing a log file,
+    opened for appending) never interleave inside a line, as print()'s text-then-newline can."""
+    stream.write(json.dumps(line, default=str) + "\n")
+    stream.flush()
+
+
 def free_local_port() -> int:
     """A TCP port free on 127.0.0.1 right now (for test and benchmark rigs)."""
     with socket.socket() as s:
@@ -275,7 +282,7 @@ class Actor:
     def log(self, event: str, **fields: Any) -> None:
         """One JSON line on stderr: time, actor, event, fields."""
         line = {"t": round(time.time(), 6), "actor": self.name, "event": event, **fields}
-        print(json.dumps(line, default=str), file=sys.stderr, flush=True)
+        write_log_line(sys.stderr, line)
 
     def log_rejected(self, key: str, error: Exception | str) -> None:
         """Log a rejection, at most 5 lines a second (the counting is the inbox's)."""

@@ -7,7 +7,6 @@ whenever it exits.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -20,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from actors.runtime import REFUSED_EXIT, router_config
+from actors.runtime import REFUSED_EXIT, router_config, write_log_line
 from core.config import ACTOR_KINDS, ActorConfig, LaunchConfig
 
 
@@ -75,8 +74,8 @@ class Supervisor:
             self._log_file = open(log_path, "a")  # noqa: SIM115 - closed at the end of run()
 
     def log(self, event: str, **fields: object) -> None:
-        line = json.dumps({"t": round(time.time(), 6), "actor": "supervisor", "event": event, **fields})
-        print(line, file=self._log_file or sys.stderr, flush=True)
+        line = {"t": round(time.time(), 6), "actor": "supervisor", "event": event, **fields}
+        write_log_line(self._log_file or sys.stderr, line)
 
     def _spawn(self, child: Child) -> None:
         cmd = [sys.executable, "-m", "tools.cli", "actor", child.actor.name, "--config", str(self.config.path)]

@@ -102,6 +102,10 @@ class ZenohConfig:
     operators: tuple[str, ...] = ()  # people who may reset a protective stop (`hasten reset --as NAME`)
     viewers: tuple[str, ...] = ()  # read-only identities (a viewer, a dashboard)
     lease_ms: int = 10_000  # a link silent this long is dead (Zenoh's lease); the follower's watchdog is far shorter
+    # mtls: what each router's audit log records (actors/router.py): "messages" = every refused message
+    # and declaration too (Zenoh's per-message ACL trace, parsed: a few % of a core per router),
+    # "connections" = refused handshakes, unknown identities and links only (no cost).
+    audit: str = "messages"
 
 
 @dataclass(frozen=True)
@@ -528,6 +532,7 @@ def _hosts(table: Any, zen: ZenohConfig, p: str) -> dict[str, HostConfig]:
         for name in getattr(zen, key):
             if not _CHUNK_NAME.match(name):
                 raise ConfigError(f"{p}: zenoh.{key}: {name!r}: a name is letters, digits, '_', '-', '.'")
+    _choice(zen.audit, ("messages", "connections"), f"{p}: zenoh.audit")
     if zen.lease_ms < 100:
         raise ConfigError(f"{p}: zenoh.lease_ms: must be >= 100, got {zen.lease_ms}")
     if hosts:

@@ -7,6 +7,7 @@ import contextlib
 import json
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -289,8 +290,10 @@ def attacker_configs(net: LabNet, cfg: Path, tmp_path: Path) -> dict[str, dict]:
             "transport": {"link": {"tls": {"root_ca_certificate": ca}}}}  # fmt: skip
     tcp = {"mode": "client", "connect": {"endpoints": [f"tcp/{net.ip['robot']}:7447"]},
            "scouting": {"multicast": {"enabled": False}}}  # fmt: skip
+    make_identity(config, tmp_path / "keys", Identity("operator", "bob"))  # the lab's CA, but not in the config
     return {
         "no certificate": bare,
+        "unlisted operator": dial(session_zenoh_config(config, Identity("operator", "bob"), "gpu")),
         "another CA": foreign,
         "plain TCP": tcp,
         "viewer": dial(session_zenoh_config(config, Identity("viewer", "viewer"), "gpu")),
@@ -320,7 +323,7 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
             assert time.monotonic() < deadline, (tmp_path / "robot.log").read_text()[-2000:]
             time.sleep(0.2)
         time.sleep(2.0)  # the arm settles
-        for name in ("no certificate", "another CA", "plain TCP", "viewer", "leader (wrong role)"):
+        for name in ("no certificate", "another CA", "plain TCP", "unlisted operator", "viewer", "leader (wrong role)"):
             run = net.python("gpu", "-m", "tools.attacks", "--namespace", "lab/rig1", "--json", "--n", "50",
                              "--attacker-config", str(tmp_path / f"{name.split()[0]}.json"),
                              "--observer-config", str(tmp_path / "observer.json"))  # fmt: skip
@@ -345,7 +348,7 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
     assert results["leader (wrong role)"]["read_camera"]["measured"]["frames"] == 0
     for name in ("no certificate", "another CA", "plain TCP"):
         assert all("could not connect" in r["detail"] for r in results[name].values()), name
-    for name in ("viewer", "leader (wrong role)"):
+    for name in ("unlisted operator", "viewer", "leader (wrong role)"):
         move = results[name]["move_arm"]["measured"]
         assert move["pose_command"]["counts_delta"][0] == 0  # not one command reached the follower
         outcome = results[name]["answer_outcome"]["measured"]
@@ -354,6 +357,7 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
     log = (tmp_path / "robot.log").read_text()
     refused = events(log, "tls_refused")
     assert len(refused) >= 2  # no certificate, another CA
+    assert events(log, "unknown_identity")  # bob: a certificate of the CA, but no role in the config
     denied = events(log, "denied")
     who = {e["identity"] for e in denied}
     assert {"viewer:viewer@lab/rig1", "actor:leader@lab/rig1"} <= who
@@ -361,3 +365,55 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
     assert ("Put", "lab/rig1/follower/cmd/pose") in leader_tried
     assert ("Put", "lab/rig1/follower/state") in leader_tried
     assert "cleared" in reset_out or "nothing changed" in reset_out
+    # No secret in a log or the recording: not one line of any private key.
+    recording = (tmp_path / "runs" / "a1" / "session.mcap").read_bytes()
+    for key in (tmp_path / "keys").rglob("*.key"):
+        body = [line for line in key.read_text().splitlines() if line and not line.startswith("-----")]
+        for line in body:
+            assert line not in log and line not in reset_out + reset_err and line.encode() not in recording
+
+
+def test_a_killed_router_is_restarted_and_the_rig_rides_through(tmp_path):
+    """kill -9 of the host's router mid-demonstration (one host, loopback, secure profile): the
+    supervisor starts it again, the actors' sessions reconnect, the follower holds meanwhile and
+    is not restarted, the demonstration finishes."""
+    import os
+
+    from actors.runtime import free_local_port
+
+    cfg = tmp_path / "lab.toml"
+    actors = TELEOP.replace('host = "leader"', 'host = "robot"')
+    cfg.write_text(
+        f'[rig]\nnamespace = "lab/rig1"\nclock = "realtime"\ntask = "flat-erase"\nout_dir = "{tmp_path / "runs"}"\n'
+        f'profile = "ideal"\n[zenoh]\nsecurity = "mtls"\nkeys = "{tmp_path / "keys"}"\n'
+        f'[hosts.robot]\naddress = "127.0.0.1"\nrouter_port = {free_local_port()}\n'
+        f'[supervisor]\nexit_with = "leader"\n{actors}'
+    )
+    keys_init(load_config(cfg, paths=False), tmp_path / "keys")
+    log = tmp_path / "robot.log"
+    from lab_net import ROOT
+
+    env = dict(os.environ, MUJOCO_GL="egl")
+    with open(log, "w") as err:
+        sup = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "k1", "--quiet"],
+            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=err,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 60
+            while '"waiting_for"' not in log.read_text():
+                assert time.monotonic() < deadline, log.read_text()[-2000:]
+                time.sleep(0.2)
+            time.sleep(5.0)
+            router_pid = next(e["pid"] for e in events(log.read_text(), "spawned") if e["name"] == "router")
+            os.kill(router_pid, signal.SIGKILL)
+            sup.wait(timeout=120)
+        finally:
+            if sup.poll() is None:
+                sup.kill()
+    text = log.read_text()
+    assert sup.returncode == 0, text[-3000:]
+    routers = [e for e in events(text, "spawned") if e["name"] == "router"]
+    assert len(routers) == 2  # the first, and the one after the kill
+    assert not [e for e in events(text, "restarting") if e.get("name") == "follower"]
+    assert '"demo_done"' in text

@@ -10,7 +10,7 @@ from cryptography import x509
 from cryptography.x509.oid import NameOID
 
 from core.config import ConfigError, load_config
-from core.network import Identity, acl, permissions, router_zenoh_config, session_zenoh_config
+from core.network import Identity, acl, identities, permissions, router_zenoh_config, session_zenoh_config
 from tools.keys import init
 
 BASE = """
@@ -136,3 +136,18 @@ def test_keys_init_signs_every_identity_with_its_name_and_hides_the_keys(tmp_pat
     with pytest.raises(ConfigError, match="zenoh.keys: .*actor/follower.pem: no such file"):
         (tmp_path / "keys/actor/follower.pem").unlink()
         load_config(tmp_path / "lab.toml", host="robot")
+
+
+@pytest.mark.parametrize("name", ["lab.toml", "lab-policy.toml"])
+def test_the_shipped_lab_configs_are_secure_and_a_real_arm_is_reset_by_operators_only(name):
+    from pathlib import Path
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "deploy" / name, paths=False)
+    assert cfg.zenoh.security == "mtls" and len(cfg.hosts) == 3
+    assert all(router_zenoh_config(cfg, h)["access_control"]["default_permission"] == "deny" for h in cfg.hosts)
+    reset = "lab/rig1/follower/@rpc/reset"
+    allowed = [i for i in identities(cfg) if may(cfg, i, "query", reset)]
+    assert [i.role for i in allowed] == ["operator"]
+    producer = {"lab.toml": "leader", "lab-policy.toml": "policy"}[name]
+    obeyed = "lab/rig1/leader/joints" if producer == "leader" else "lab/rig1/follower/cmd/pose"
+    assert [i.name for i in identities(cfg) if i.role == "actor" and may(cfg, i, "put", obeyed)] == [producer]

@@ -154,9 +154,14 @@ def cmd_bench_refine(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_zenoh(args: argparse.Namespace) -> int:
-    from tools.bench.zenoh_bench import bench_zenoh
+    from tools.bench.zenoh_bench import SECURITY_DURATION_S, bench_security, bench_zenoh, security_table
 
-    result = bench_zenoh(duration_s=args.duration, repeats=args.repeats)
+    if args.security:  # only the open / mtls comparison
+        result = bench_security(duration_s=SECURITY_DURATION_S if args.duration is None else args.duration, repeats=args.repeats)
+        print(json.dumps(result) if args.json else security_table(result))
+        return 0
+    duration = 60.0 if args.duration is None else args.duration
+    result = bench_zenoh(duration_s=duration, repeats=args.repeats)
     if args.json:
         print(json.dumps(result))
     else:
@@ -164,7 +169,7 @@ def cmd_bench_zenoh(args: argparse.Namespace) -> int:
         print(f"leader -> follower latency   p50 {lat['p50']:.0f} us   p99 {lat['p99']:.0f} us  (median of {args.repeats} runs)")
         print(
             f"follower 500 Hz loop period  p50 {loop['p50']:.0f} us   p99 {loop['p99']:.0f} us   p99.9 {loop['p999']:.0f} us"
-            f"   missed deadlines {result['missed_deadlines']} of {result['loop_ticks']} over {args.duration:.0f} s"
+            f"   missed deadlines {result['missed_deadlines']} of {result['loop_ticks']} over {duration:.0f} s"
         )
         st = result["stalled_recorder"]
         print(
@@ -180,6 +185,9 @@ def cmd_bench_zenoh(args: argparse.Namespace) -> int:
             f"recorder                     {result['recorder_msgs_per_s']:.0f} msgs/s, lost {result['recorder_lost']},"
             f" CPU {100 * result['recorder_cpu_share']:.0f} % of a core"
         )
+        sec = result["security"]
+        print(f"cost of security (open vs mtls through the host router, {sec['duration_s']:.0f} s loops, interleaved):")
+        print(security_table(sec))
     return 0
 
 
@@ -482,10 +490,17 @@ def build_parser() -> argparse.ArgumentParser:
     bench_refine_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_refine_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
     bench_refine_p.set_defaults(func=cmd_bench_refine)
-    bench_zenoh_p = bench_sub.add_parser("zenoh", help="latency, loop jitter, lockstep speed, recorder throughput")
+    bench_zenoh_p = bench_sub.add_parser(
+        "zenoh", help="latency, loop jitter, lockstep speed, recorder throughput, cost of security (open vs mtls)"
+    )
     bench_zenoh_p.add_argument("--json", action="store_true", help=JSON_HELP)
-    bench_zenoh_p.add_argument("--duration", type=float, default=60.0, help="seconds of follower loop to measure")
+    bench_zenoh_p.add_argument(
+        "--duration", type=float, help="seconds of follower loop to measure (default 60; per run with --security: 10)"
+    )
     bench_zenoh_p.add_argument("--repeats", type=positive_int, default=3)
+    bench_zenoh_p.add_argument(
+        "--security", action="store_true", help="only the cost of security: open vs mtls through the host router, interleaved"
+    )
     bench_zenoh_p.set_defaults(func=cmd_bench_zenoh)
     rob = bench_sub.add_parser("robustness", help="fuzz every key (100k messages), kill -9 at random moments, data lost per kill")
     rob.add_argument("--messages", type=positive_int, help="fuzzed messages in the realtime runs (default 100000)")

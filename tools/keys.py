@@ -3,6 +3,7 @@
     hasten keys init DIR --config deploy/lab.toml     # CA + every router, actor, operator, viewer
     hasten keys add NAME --config deploy/lab.toml [--role actor|operator|viewer|router]
     hasten keys acl --config deploy/lab.toml          # what each identity may do (the generated ACL)
+    hasten keys bundle DIR --config deploy/lab.toml --host robot-pc --out OUT   # what one host needs
 
 Certificates are X.509 (ECDSA P-256, SHA-256) made with `cryptography`; the common name is the
 identity (`core.network.Identity.common_name`), which the routers' access-control list matches.
@@ -159,6 +160,31 @@ def init(config: LaunchConfig | list[LaunchConfig], keys_dir: Path, force: bool 
     return list(made.values())
 
 
+def bundle(configs: list[LaunchConfig], keys_dir: Path, host: str, out: Path) -> list[Path]:
+    """Copy what `host` needs into `out`, laid out as a keys directory: the CA certificate (never its
+    key), the host's router, the actors every config runs there, and the lab's operators and viewers
+    (their tools may run on any host)."""
+    wanted = [ca_path(keys_dir)]
+    for c in configs:
+        if host not in c.hosts:
+            raise ValueError(f"{c.path}: no host named {host!r} (have: {', '.join(c.hosts)})")
+        idents = [Identity("router", host)] + [Identity("actor", a.name) for a in c.actors_on(host)]
+        idents += [Identity("operator", n) for n in c.zenoh.operators] + [Identity("viewer", n) for n in c.zenoh.viewers]
+        for ident in idents:
+            wanted += [ident.cert_path(keys_dir), ident.key_path(keys_dir)]
+    copied = []
+    for src in dict.fromkeys(wanted):
+        if not src.exists():
+            raise ValueError(f"{src}: no such file (hasten keys init / add first)")
+        dst = out / src.relative_to(keys_dir)
+        dst.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if src.suffix == ".key" else 0o644)
+        with os.fdopen(fd, "wb") as f:
+            f.write(src.read_bytes())
+        copied.append(dst)
+    return copied
+
+
 def cmd_keys(args: argparse.Namespace) -> int:
     configs = [load_config(c, paths=False) for c in (args.config if isinstance(args.config, list) else [args.config])]
     config = configs[0]
@@ -166,6 +192,10 @@ def cmd_keys(args: argparse.Namespace) -> int:
         print(role_table_md(config))
         return 0
     keys_dir = Path(args.dir or config.zenoh.keys or "")
+    if args.keys_command == "bundle":
+        files = bundle(configs, keys_dir, args.host, Path(args.out))
+        print(f"{args.out}: {len(files)} files for host {args.host} (copy it to that host as {config.zenoh.keys})")
+        return 0
     if not str(keys_dir) or str(keys_dir) == ".":
         raise ValueError(f"{config.path}: zenoh.keys is not set; give the directory (hasten keys {args.keys_command} DIR)")
     if args.keys_command == "init":
@@ -202,6 +232,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_p.add_argument("--dir", help="keys directory (default: the config's zenoh.keys)")
     acl_p = ksub.add_parser("acl", help="print what each identity may do under the config's access-control list")
     acl_p.add_argument("--config", required=True)
-    for p in (init_p, add_p, acl_p):
+    bundle_p = ksub.add_parser("bundle", help="copy the files one host needs (CA certificate, its router, its actors)")
+    bundle_p.add_argument("dir", nargs="?", help="keys directory (default: the config's zenoh.keys)")
+    bundle_p.add_argument("--config", required=True, action="append", help="a config of the lab (repeat for several)")
+    bundle_p.add_argument("--host", required=True)
+    bundle_p.add_argument("--out", required=True)
+    for p in (init_p, add_p, acl_p, bundle_p):
         p.set_defaults(func=cmd_keys)
     add_p.set_defaults(dir=None)
