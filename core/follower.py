@@ -33,6 +33,7 @@ from core.timing import CONTROL_RATE_HZ, first_step, steps_per_tick
 
 IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 ZEROING_SAMPLES = 25  # 50 ms of the arm at rest after a scene reset, before zeroing (fills both filters)
+FORCE_NOISE_N = 1.0  # the watchdog hold: a filtered force below this is noise
 
 
 class ArmBackend(Protocol):
@@ -195,6 +196,7 @@ class FollowerController:
         arm = self.arm
         q = arm.q()
         w = self.filter(arm.wrench()) - self.ft_offset
+        self._last_w = w
         self.q = q
         self.just_stopped = False
         if not self.gate.stopped and w[:3] @ w[:3] > self.limits.force_limit_n**2:
@@ -209,7 +211,15 @@ class FollowerController:
             was_stale = self.gate.stale
             p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             if self.gate.stale and not was_stale:
-                self.fdcc.reset(q)  # watchdog hold: the kept virtual velocity must not carry on
+                # Watchdog hold: keep the tool where it *is*. The gated target leads a moving arm by its
+                # tracking lag (cm at speed), so holding it would finish the motion with nobody
+                # commanding it; holding the measured pose would let a pressed tool spring off the
+                # surface (FDCC presses by F/K). So: the compliance equilibrium at the tool's pose
+                # (`equilibrium`). The kept virtual velocity must not carry on.
+                self.fdcc.reset(q)
+                if self.limits.watchdog_hold == "in_place":
+                    self.gate.hold(*self.equilibrium(q))
+                    p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
             self._pose_h = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
             self._pose = None
@@ -218,6 +228,31 @@ class FollowerController:
         self._wrench_base = None
         arm.step()
         self.step_index += 1
+
+    def equilibrium(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where to hold so that the tool stays at FK(q): FDCC rests where K (x_ref - x) + F = 0,
+        so x_ref = x - R K^-1 R^T F (F, tau in base axes; K diagonal in the compliance frame = TCP
+        axes, as FDCC's spring), likewise for the rotation. Of F, a force within the filtered noise
+        is none (its K^-1 F alone would move the tool by a millimetre); in contact (a force along
+        the tool axis) only the part along the axis is kept: the tangential force of a sliding
+        tool is friction, gone once it stops (holding it pushed the tool on by millimetres in the
+        wiping tasks). In free space all of it is the sensor's offset, kept. A contact whose normal
+        is far from the tool axis (the curved board's slopes) loses its tangential part too, and
+        the tool settles by up to ~N sin(slope) / K (measured: `hasten bench hold`)."""
+        here = self.kin.fk(q)
+        rot = here.rotation
+        w = self.to_tcp.base(self._last_w, rot)
+        f = w[:3]
+        if f @ f < FORCE_NOISE_N**2:  # nothing to hold against but the sensor's noise
+            return here.translation, rot
+        k = np.maximum(np.asarray(self.fdcc.gains.stiffness, float), 1e-9)
+        offset = rot @ ((rot.T @ f) / k[:3])
+        axis = rot[:, 2]
+        if abs(f @ axis) > FORCE_NOISE_N:
+            offset = axis * (axis @ offset)
+        p = here.translation - offset
+        r = pin.exp3(-(rot @ ((rot.T @ w[3:]) / k[3:]))) @ rot
+        return p, r
 
     def run_tick(
         self, tick: int, position: np.ndarray, rotation: np.ndarray, on_step: Callable[[], None] | None = None

@@ -27,6 +27,9 @@ class SafetyLimits:
     approach_speed_m_s: float = 0.1  # first reference of a stream: glide there slowly
     approach_speed_rad_s: float = 0.5
     watchdog_s: float = 0.1
+    # What a stale stream holds: "in_place" = the tool where it is (core/follower.py equilibrium);
+    # "target" = the last gated target, which a moving arm lags (it finishes that motion).
+    watchdog_hold: str = "in_place"
     force_limit_n: float = 50.0
 
     def __post_init__(self) -> None:
@@ -45,6 +48,8 @@ class SafetyLimits:
         ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name} must be > 0, got {getattr(self, name)}")
+        if self.watchdog_hold not in ("in_place", "target"):
+            raise ValueError(f"safety.watchdog_hold must be 'in_place' or 'target', got {self.watchdog_hold!r}")
 
 
 class ReferenceGate:

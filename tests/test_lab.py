@@ -148,9 +148,10 @@ def status_runs(states: list) -> list[tuple[str, int, int]]:
     return runs
 
 
-def hold_after_cut(states: list, joints_log_ns: np.ndarray, cut_ns: int, restore_ns: int) -> dict:
+def hold_after_cut(states: list, joints_log_ns: np.ndarray, cut_ns: int, restore_ns: int, until_ns: int | None = None) -> dict:
     """What the follower did about a cut: detection time (last reference received -> first holding
-    state), the tool's travel while holding, and whether it tracked again after the link returned."""
+    state), the tool's travel while holding, and whether it tracked again after the link returned
+    (the share of `ok` states from the end of the hold to `until_ns`)."""
     t = np.array([s.header.t_ns for s in states])
     holding = [i for i, s in enumerate(states) if s.status == "holding" and cut_ns <= t[i] <= restore_ns + 1e9]
     assert holding, "the follower never held after the cut"
@@ -160,34 +161,43 @@ def hold_after_cut(states: list, joints_log_ns: np.ndarray, cut_ns: int, restore
     while end + 1 < len(states) and states[end + 1].status == "holding":
         end += 1
     pos = np.array([s.position for s in states[first : end + 1]])
-    after = [s.status for s in states[end + 1 :]]
+    # The tool's motion, not the FDCC's jitter under F/T noise (±0.5 mm in contact at 1 N noise):
+    # positions averaged over 50 ms (25 states), from the first such average.
+    smooth = np.array([pos[max(0, i - 12) : i + 13].mean(axis=0) for i in range(0, len(pos), 5)])
+    after = [s.status for s, ts in zip(states[end + 1 :], t[end + 1 :], strict=True) if until_ns is None or ts < until_ns]
     return {
         "detect_ms": (t[first] - last_ref) / 1e6,
-        "travel_mm": float(np.max(np.linalg.norm(pos - pos[0], axis=1)) * 1000),
+        "travel_mm": float(np.max(np.linalg.norm(smooth - smooth[0], axis=1)) * 1000),
+        "travel_raw_mm": float(np.max(np.linalg.norm(pos - pos[0], axis=1)) * 1000),
         "held_s": (t[end] - t[first]) / 1e9,
         "ok_after": after.count("ok") / max(len(after), 1),
     }
 
 
 def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
+    """Two cuts mid-demonstration: 1.5 s (within the 4 s lease the routers' link survives) and 6 s
+    (the lease expires, the routers' link closes, the leader host's router dials again)."""
     from core.messages import FollowerState
 
     actors = TELEOP.replace("[actors.leader]", "[actors.follower.safety]\nwatchdog_s = 0.08\n[actors.leader]")
-    cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", task="flat-erase")
+    cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", task="flat-erase", extra_zenoh="lease_ms = 4000")
     keys_init(load_config(cfg, paths=False), tmp_path / "keys")
     procs = {h: net.run(h, "launch", str(cfg), "--host", h, "--session", "c1", "--quiet", log=tmp_path / f"{h}.log")
              for h in HOSTS}  # fmt: skip
+    cuts = []
     try:
         deadline = time.monotonic() + 60
         while '"waiting_for"' not in (tmp_path / "leader.log").read_text():
             assert time.monotonic() < deadline, (tmp_path / "leader.log").read_text()[-2000:]
             time.sleep(0.2)
         time.sleep(6.0)  # the demonstration is under way
-        cut_ns = time.time_ns()
-        net.cut("leader")
-        time.sleep(1.5)
-        net.restore("leader")
-        restore_ns = time.time_ns()
+        for length_s in (1.5, 6.0):
+            cut_ns = time.time_ns()
+            net.cut("leader")
+            time.sleep(length_s)
+            net.restore("leader")
+            cuts.append((cut_ns, time.time_ns()))
+            time.sleep(4.0)
         procs["leader"].wait(timeout=120)
     finally:
         for proc in procs.values():
@@ -201,12 +211,17 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     rec = read_recording(tmp_path / "runs" / "c1" / "session.mcap", keep_messages=True)
     states = decoded(rec.topic("lab/rig1/follower/state"), FollowerState)
     joints_ns = np.array([m.log_time for m in rec.topic("lab/rig1/leader/joints")])
-    r = hold_after_cut(states, joints_ns, cut_ns, restore_ns)
-    print("leader link cut:", r)
-    assert r["detect_ms"] < 100
-    assert r["travel_mm"] < 1.0
-    assert r["held_s"] > 1.0  # it held for the cut, not a blip
-    assert r["ok_after"] > 0.9  # and followed the leader again
+    for n, (cut_ns, restore_ns) in enumerate(cuts):
+        until = cuts[n + 1][0] if n + 1 < len(cuts) else None
+        r = hold_after_cut(states, joints_ns, cut_ns, restore_ns, until)
+        print(f"leader link cut {n + 1}:", r)
+        assert r["detect_ms"] < 100
+        assert r["travel_mm"] < 1.0
+        assert r["held_s"] > (restore_ns - cut_ns) / 1e9 - 0.5  # it held for the cut, not a blip
+        assert r["ok_after"] > 0.9  # and followed the leader again
+    # The long cut outlived the lease: the link closed and was dialled again.
+    links = [e for e in events(logs["robot"], "link") if e.get("identity") == "router:leader@lab/rig1"]
+    assert [e["state"] for e in links if e["t"] * 1e9 > cuts[1][0]][:2] == ["closed", "opened"], links
 
 
 def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path, net):

@@ -236,3 +236,39 @@ def test_the_ideal_profile_is_the_arm_as_it_was():
             arm.step()
     np.testing.assert_array_equal(a.q(), b.q())
     np.testing.assert_array_equal(a.wrench(), b.wrench())
+
+
+@pytest.mark.parametrize(("profile", "most_mm"), [("rig", 3.0), ("ideal", 1.0)])
+def test_a_stale_stream_stops_the_tool_where_it_is_not_where_it_was_headed(profile, most_mm):
+    """Wiping in contact at 4x, the reference stream stops mid-wipe: the follower holds (watchdog)
+    and the tool stops, although its target led it by over a centimetre (holding that target, as
+    the follower once did, carried the tool on by 16 mm). On the rig the tool still settles by up to
+    its sensor's tangential offset over the stiffness (~1 N / 300 N/m: the hold cannot know it)."""
+    from core.sim.demos import demo_reference
+
+    follower = SimFollower(arm_for("flat-erase", (0.0, 0.0), get_profile(profile)))
+    ref = demo_reference(follower.arm.scene).downsample(4)
+    c = follower.controller
+    follower.start_at(ref)
+    t0 = c.step_index * c.dt
+    stop_at = len(ref) // 2  # mid-wipe
+    lag_at_stop, held_from, positions, force = None, None, [], None
+    for k in range(stop_at + 75):
+        if k < stop_at:
+            pose = ref.pose(k)
+            c.offer(pose.translation, pose.rotation, t0 + k * 0.02)
+        for _ in range(c.steps_per_tick):
+            c.step(c.step_index * c.dt, watchdog=True)
+            if c.gate.stale and held_from is None:
+                held_from = len(positions)
+            positions.append(c.kin.fk(c.q).translation.copy())
+            if held_from is not None and len(positions) == held_from + 500:
+                force = float(np.linalg.norm(c.wrench_base[:3]))
+        if k == stop_at - 1:
+            lag_at_stop = float(np.linalg.norm(c.gate.target_p - positions[-1]))
+    assert held_from is not None and c.gate.stale
+    held = np.array(positions[held_from:])
+    travel_mm = float(np.max(np.linalg.norm(held - held[0], axis=1)) * 1000)
+    assert lag_at_stop * 1000 > 10.0  # the target led the tool by over a centimetre
+    assert travel_mm < most_mm
+    assert force > 2.0  # and it still presses on the board: the hold did not lift it off

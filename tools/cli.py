@@ -135,6 +135,14 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_hold(args: argparse.Namespace) -> int:
+    from tools.bench.hold import bench_hold, hold_table
+
+    result = bench_hold()
+    print_json(result) if args.json else print(hold_table(result))
+    return 0
+
+
 def cmd_bench_refine(args: argparse.Namespace) -> int:
     import inspect
 
@@ -486,6 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench_step_p = bench_sub.add_parser("step", help="free-space step response of the whole rig, per profile")
     bench_step_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_step_p.set_defaults(func=cmd_bench_step)
+    bench_hold_p = bench_sub.add_parser("hold", help="tool travel after the stream stops: hold in place vs the last target")
+    bench_hold_p.add_argument("--json", action="store_true", help=JSON_HELP)
+    bench_hold_p.set_defaults(func=cmd_bench_hold)
     bench_refine_p = bench_sub.add_parser("refine", help="I2RLC schedule wall vs simulated time, DTW cost")
     bench_refine_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_refine_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
