@@ -17,6 +17,7 @@ feedback J^T F use the same point.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -34,6 +35,8 @@ from core.timing import CONTROL_RATE_HZ, first_step, steps_per_tick
 IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 ZEROING_SAMPLES = 25  # 50 ms of the arm at rest after a scene reset, before zeroing (fills both filters)
 FORCE_NOISE_N = 1.0  # the watchdog hold: a filtered force below this is noise
+CONTACT_FORCE_N = 2.0  # the watchdog hold: a force along the tool axis above this is a contact (below: a sensor offset)
+HOLD_FORCE_MAX_N = 10.0  # the watchdog hold keeps at most this force (K^-1 F: 33 mm at 300 N/m)
 
 
 class ArmBackend(Protocol):
@@ -218,7 +221,7 @@ class FollowerController:
                 # (`equilibrium`). The kept virtual velocity must not carry on.
                 self.fdcc.reset(q)
                 if self.limits.watchdog_hold == "in_place":
-                    self.gate.hold(*self.equilibrium(q))
+                    self.gate.retarget(*self.equilibrium(q))  # the tracked target glides there, speed-limited
                     p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
             self._pose_h = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
@@ -246,9 +249,12 @@ class FollowerController:
         if f @ f < FORCE_NOISE_N**2:  # nothing to hold against but the sensor's noise
             return here.translation, rot
         k = np.maximum(np.asarray(self.fdcc.gains.stiffness, float), 1e-9)
+        magnitude = math.sqrt(f @ f)
+        if magnitude > HOLD_FORCE_MAX_N:  # a push harder than a tool's pressing is yielded to, not held against
+            f = f * (HOLD_FORCE_MAX_N / magnitude)
         offset = rot @ ((rot.T @ f) / k[:3])
         axis = rot[:, 2]
-        if abs(f @ axis) > FORCE_NOISE_N:
+        if abs(f @ axis) > CONTACT_FORCE_N:
             offset = axis * (axis @ offset)
         p = here.translation - offset
         r = pin.exp3(-(rot @ ((rot.T @ w[3:]) / k[3:]))) @ rot

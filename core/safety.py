@@ -70,6 +70,10 @@ class ReferenceGate:
         self.cmd_p, self.cmd_r = np.array(position, float), np.array(rotation, float)
         self.target_p, self.target_r = self.cmd_p.copy(), self.cmd_r.copy()
 
+    def retarget(self, position: np.ndarray, rotation: np.ndarray) -> None:
+        """Command this pose without a stream; the tracked target moves there within the speed limits."""
+        self.cmd_p, self.cmd_r = np.array(position, float), np.array(rotation, float)
+
     def offer(self, position: np.ndarray, rotation: np.ndarray, now_s: float) -> str | None:
         """Accept a new reference, or return why it is rejected."""
         if self.stopped:

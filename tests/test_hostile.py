@@ -201,7 +201,8 @@ def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_p
     assert accepted == ticks and dropped == 0  # every legitimate command was taken: none starved
     assert rejected == flooded[0]  # and every hostile one refused (none is a command of the stream)
     assert last.rejected == flooded[0] and last.status in ("ok", "holding")
-    np.testing.assert_allclose(last.ref_position, target, atol=1e-9)  # it followed the stream to its end
+    # It followed the stream to its end (then, stale, it holds the tool where it is).
+    assert any(np.allclose(s.ref_position, target, atol=1e-9) for s in states)
 
 
 def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_process):
@@ -223,7 +224,9 @@ def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_proc
         pub.put(pose_cmd(p0 + np.array([0.001, 0, 0]), first.rotvec, 3))  # the next good one passes
         time.sleep(0.3)
         assert c.latest().rejected == 4
-        np.testing.assert_allclose(c.latest().ref_position, p0 + np.array([0.001, 0, 0]), atol=1e-9)
+        with c._lock:  # it tracked the good one (and then, the stream stale, held the tool in place)
+            refs = [np.array(st.ref_position) for st in c.states]
+        assert any(np.allclose(r, p0 + np.array([0.001, 0, 0]), atol=1e-9) for r in refs)
         # RPCs: msgpack replies, junk refused with the reason, nothing counted as a rejected command.
         ok, reply = c.rpc("follower", "reset", b"please")
         assert not ok and "payload" in reply["error"]

@@ -216,7 +216,9 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
         r = hold_after_cut(states, joints_ns, cut_ns, restore_ns, until)
         print(f"leader link cut {n + 1}:", r)
         assert r["detect_ms"] < 100
-        assert r["travel_mm"] < 1.0
+        # Held still; over the 7 s hold of the long cut FDCC's wander under the 1 N F/T noise alone
+        # reaches about a millimetre in contact (measured 0.6-1.0 mm), so that one gets a margin.
+        assert r["travel_mm"] < (1.0 if n == 0 else 1.5)
         assert r["held_s"] > (restore_ns - cut_ns) / 1e9 - 0.5  # it held for the cut, not a blip
         assert r["ok_after"] > 0.9  # and followed the leader again
     # The long cut outlived the lease: the link closed and was dialled again.
