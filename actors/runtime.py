@@ -14,6 +14,7 @@ import json
 import queue
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -45,6 +46,21 @@ def write_log_line(stream: Any, line: dict) -> None:
     opened for appending) never interleave inside a line, as print()'s text-then-newline can."""
     stream.write(json.dumps(line, default=str) + "\n")
     stream.flush()
+
+
+def wait_listening(port: int, proc: subprocess.Popen | None, what: str, timeout_s: float = 15.0) -> None:
+    """Until something accepts TCP connections on 127.0.0.1:`port` (a router the actors will be
+    clients of); raises if `proc` (what should open it) exits first or nothing listens in time."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"{what} exited (code {proc.returncode}) before anything listened on port {port}")
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError(f"{what}: nothing listens on port {port} after {timeout_s:g} s")
 
 
 def free_local_port() -> int:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 
 import zenoh
 
-from actors.runtime import REFUSED_EXIT, router_config, write_log_line
+from actors.runtime import REFUSED_EXIT, router_config, wait_listening, write_log_line
 from core.config import ACTOR_KINDS, ActorConfig, LaunchConfig
 
 
@@ -125,17 +124,10 @@ class Supervisor:
         self.router_proc = subprocess.Popen(cmd, env=dict(os.environ), stderr=self._log_file)
         port = self.config.hosts[self.host].router_port
         self.log("spawned", name="router", pid=self.router_proc.pid, host=self.host, port=port)
-        deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline:  # actors are clients of it: it must listen first
-            if self.router_proc.poll() is not None:
-                code = self.router_proc.returncode
-                raise SystemExit(f"{self.config.path}: the router of host {self.host} exited (code {code})")
-            with socket.socket() as s:
-                s.settimeout(0.2)
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    return
-            time.sleep(0.05)
-        raise SystemExit(f"{self.config.path}: the router of host {self.host} does not listen on port {port} after {wait_s} s")
+        try:  # actors are clients of it: it must listen first
+            wait_listening(port, self.router_proc, f"the router of host {self.host}", wait_s)
+        except RuntimeError as exc:
+            raise SystemExit(f"{self.config.path}: {exc}") from None
 
     def _check_router(self) -> None:
         """A router that died is started again at once: the actors' sessions wait for it."""

@@ -51,17 +51,18 @@ def net():
         lab.destroy()
 
 
-def run_lab(net: LabNet, cfg: Path, ends_on: str, session: str, logs: Path, timeout: float = 240) -> dict[str, str]:
-    """Start every host's supervisor (the hub first), wait for `ends_on`'s to exit 0, stop the rest;
-    the hosts' logs."""
+@contextlib.contextmanager
+def lab_running(net: LabNet, cfg: Path, session: str, logs: Path, hosts: list[str] = HOSTS):
+    """Every host's supervisor of `cfg` (the hub first: the others dial its router), stopped with
+    SIGINT (then killed) when the block ends; yields the processes by host."""
     procs = {}
-    for host in HOSTS:
-        procs[host] = net.run(host, "launch", str(cfg), "--host", host, "--session", session, "--quiet",
-                              log=logs / f"{host}.log")  # fmt: skip
-        if host == HOSTS[0]:
-            time.sleep(1.0)  # its router first: the others dial it
     try:
-        procs[ends_on].wait(timeout=timeout)
+        for host in hosts:
+            procs[host] = net.run(host, "launch", str(cfg), "--host", host, "--session", session, "--quiet",
+                                  log=logs / f"{host}.log")  # fmt: skip
+            if host == hosts[0]:
+                time.sleep(1.0)
+        yield procs
     finally:
         for proc in procs.values():
             if proc.poll() is None:
@@ -71,6 +72,20 @@ def run_lab(net: LabNet, cfg: Path, ends_on: str, session: str, logs: Path, time
                 proc.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 proc.kill()
+
+
+def wait_for_line(log: Path, marker: str, timeout_s: float = 60.0) -> None:
+    """Until `marker` appears in the log file (an actor's event)."""
+    deadline = time.monotonic() + timeout_s
+    while marker not in log.read_text():
+        assert time.monotonic() < deadline, f"no {marker} in {log}: " + log.read_text()[-2000:]
+        time.sleep(0.2)
+
+
+def run_lab(net: LabNet, cfg: Path, ends_on: str, session: str, logs: Path, timeout: float = 240) -> dict[str, str]:
+    """The lab until `ends_on`'s supervisor exits (it must exit 0); the hosts' logs."""
+    with lab_running(net, cfg, session, logs) as procs:
+        procs[ends_on].wait(timeout=timeout)
     out = {h: (logs / f"{h}.log").read_text() for h in HOSTS}
     assert procs[ends_on].returncode == 0, out[ends_on][-3000:]
     return out
@@ -182,14 +197,9 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     actors = TELEOP.replace("[actors.leader]", "[actors.follower.safety]\nwatchdog_s = 0.08\n[actors.leader]")
     cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", task="flat-erase", extra_zenoh="lease_ms = 4000")
     keys_init(load_config(cfg, paths=False), tmp_path / "keys")
-    procs = {h: net.run(h, "launch", str(cfg), "--host", h, "--session", "c1", "--quiet", log=tmp_path / f"{h}.log")
-             for h in HOSTS}  # fmt: skip
     cuts = []
-    try:
-        deadline = time.monotonic() + 60
-        while '"waiting_for"' not in (tmp_path / "leader.log").read_text():
-            assert time.monotonic() < deadline, (tmp_path / "leader.log").read_text()[-2000:]
-            time.sleep(0.2)
+    with lab_running(net, cfg, "c1", tmp_path) as procs:
+        wait_for_line(tmp_path / "leader.log", '"waiting_for"')
         time.sleep(6.0)  # the demonstration is under way
         for length_s in (1.5, 6.0):
             cut_ns = time.time_ns()
@@ -199,12 +209,6 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
             cuts.append((cut_ns, time.time_ns()))
             time.sleep(4.0)
         procs["leader"].wait(timeout=120)
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in procs.values():
-            proc.wait(timeout=30)
     logs = {h: (tmp_path / f"{h}.log").read_text() for h in HOSTS}
     assert procs["leader"].returncode == 0, logs["leader"][-3000:]
     assert not [e for e in events(logs["robot"], "restarting") if e.get("name") == "follower"], "the follower restarted"
@@ -246,13 +250,8 @@ def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path
     )
     cfg = lab_config(tmp_path / "lab.toml", net, actors, clock="realtime", exit_with="policy")
     keys_init(load_config(cfg, paths=False), tmp_path / "keys")
-    procs = {h: net.run(h, "launch", str(cfg), "--host", h, "--session", "p1", "--quiet", log=tmp_path / f"{h}.log")
-             for h in HOSTS}  # fmt: skip
-    try:
-        deadline = time.monotonic() + 90
-        while '"event": "ready"' not in (tmp_path / "gpu.log").read_text():
-            assert time.monotonic() < deadline, (tmp_path / "gpu.log").read_text()[-2000:]
-            time.sleep(0.2)
+    with lab_running(net, cfg, "p1", tmp_path) as procs:
+        wait_for_line(tmp_path / "gpu.log", '"event": "ready"', timeout_s=90)
         time.sleep(4.0)  # the policy is driving
         cut_ns = time.time_ns()
         net.cut("gpu")
@@ -260,12 +259,6 @@ def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path
         net.restore("gpu")
         restore_ns = time.time_ns()
         procs["gpu"].wait(timeout=120)
-    finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in procs.values():
-            proc.wait(timeout=30)
     logs = {h: (tmp_path / f"{h}.log").read_text() for h in HOSTS}
     assert procs["gpu"].returncode == 0, logs["gpu"][-3000:]
     assert not [e for e in events(logs["robot"], "restarting") if e.get("name") == "follower"], "the follower restarted"
@@ -331,14 +324,9 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
     configs = attacker_configs(net, cfg, tmp_path)
     for name, c in configs.items():
         (tmp_path / f"{name.split()[0]}.json").write_text(json.dumps(c))
-    robot = net.run("robot", "launch", str(cfg), "--host", "robot", "--session", "a1", "--quiet",
-                    log=tmp_path / "robot.log")  # fmt: skip
     results = {}
-    try:
-        deadline = time.monotonic() + 60
-        while '"event": "ready", "source"' not in (tmp_path / "robot.log").read_text():
-            assert time.monotonic() < deadline, (tmp_path / "robot.log").read_text()[-2000:]
-            time.sleep(0.2)
+    with lab_running(net, cfg, "a1", tmp_path, hosts=["robot"]):
+        wait_for_line(tmp_path / "robot.log", '"event": "ready", "source"')
         time.sleep(2.0)  # the arm settles
         for name in ("no certificate", "another CA", "plain TCP", "unlisted operator", "viewer", "leader (wrong role)"):
             run = net.python("gpu", "-m", "tools.attacks", "--namespace", "lab/rig1", "--json", "--n", "50",
@@ -354,9 +342,6 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
         nobody = net.run("robot", "reset", "--config", str(cfg), "--as", "mallory", "--host", "robot")
         _, nobody_err = nobody.communicate(timeout=60)
         assert nobody.returncode == 2 and "operator 'mallory' has no credentials" in nobody_err
-    finally:
-        robot.send_signal(signal.SIGINT)
-        robot.wait(timeout=30)
     print(json.dumps({n: {a: r["achieved"] for a, r in res.items()} for n, res in results.items()}, indent=1))
     for name, res in results.items():
         achieved = [a for a, r in res.items() if r["achieved"]]
@@ -417,10 +402,7 @@ def test_a_killed_router_is_restarted_and_the_rig_rides_through(tmp_path):
             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=err,
         )  # fmt: skip
         try:
-            deadline = time.monotonic() + 60
-            while '"waiting_for"' not in log.read_text():
-                assert time.monotonic() < deadline, log.read_text()[-2000:]
-                time.sleep(0.2)
+            wait_for_line(log, '"waiting_for"')
             time.sleep(5.0)
             router_pid = next(e["pid"] for e in events(log.read_text(), "spawned") if e["name"] == "router")
             os.kill(router_pid, signal.SIGKILL)

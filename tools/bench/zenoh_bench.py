@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actors.runtime import free_local_port
+from actors.runtime import free_local_port, wait_listening
 from core.timing import ticks_to_s
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -404,21 +404,6 @@ def _security_config(path: Path, profile: str, keys: Path, actors: str) -> Path:
     return path
 
 
-def _wait_listening(proc: subprocess.Popen, port: int, what: str, timeout_s: float = 30.0) -> None:
-    import socket
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"{what} exited (code {proc.returncode}) before its router listened on {port}")
-        with socket.socket() as sock:
-            sock.settimeout(0.2)
-            if sock.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"{what}: no router listening on {port} after {timeout_s:g} s")
-
-
 def _log_events(path: Path, event: str, actor: str | None = None) -> list[dict]:
     """The JSON log events `event` (of `actor`) in a log file. Two writers can put two objects on
     one line (a process's threads, or processes sharing the file), so every object on a line counts."""
@@ -475,7 +460,7 @@ def _security_latency(cfg: Path, n: int) -> dict:
         router = _run(["tools.cli", "router", "--config", str(cfg), "--host", SECURITY_HOST], stderr=err)
         sub = pub = None
         try:
-            _wait_listening(router, port, "hasten router")
+            wait_listening(port, router, "hasten router", timeout_s=30.0)
             sub = _run(["tools.bench.zenoh_bench", "ssub", str(cfg), str(n), str(out)], stdout=subprocess.PIPE, text=True)
             if sub.stdout.readline().strip() != "ready":
                 raise RuntimeError(f"the latency subscriber did not start (see {log})")
@@ -516,7 +501,7 @@ def _security_loop(cfg: Path, duration_s: float) -> dict:
         sup = _run(launch, stdout=subprocess.DEVNULL, stderr=err)
         session = None
         try:
-            _wait_listening(sup, port, "the supervisor")
+            wait_listening(port, sup, "the supervisor", timeout_s=30.0)
             spawned = [e for e in _log_events(log, "spawned", "supervisor") if e.get("name") == "router"]
             if not spawned:
                 raise RuntimeError(f"the supervisor's log names no router process ({log})")
