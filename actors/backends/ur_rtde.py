@@ -1,8 +1,9 @@
 """The real UR5e follower through RTDE (SDU's `ur_rtde`): servoJ at 500 Hz. UNTESTED ON HARDWARE.
 
-No robot is reachable from where this project is developed: the frame conversion below is tested,
-the RTDE calls are written against ur_rtde 1.5/1.6's documented API and have never run against a
-controller. Try it first with the robot in reduced mode and a hand on the e-stop.
+No robot is reachable from where this project is developed: the backend runs against
+`tools/ur_emulator.py`, a UR e-Series controller whose robot is the simulated UR5e, through the
+real ur_rtde 1.6.5 client (tests/test_ur_emulator.py); a real controller has never driven it. Try it
+first with the robot in reduced mode and a hand on the e-stop.
 
 Set-up expected on the robot: the TCP configured as the flange (all zero) so that
 `getActualTCPForce()` is the wrench at the flange, in base axes; the payload set to the tool's mass,
@@ -20,6 +21,8 @@ from core.timing import CONTROL_RATE_HZ
 
 SERVOJ_LOOKAHEAD_S = 0.1  # ur_rtde defaults: lookahead 0.03-0.2 s, gain 100-2000
 SERVOJ_GAIN = 300
+# The RTDE outputs the backend reads (names as ur_rtde's receive interface knows them).
+RECEIVED = ["actual_q", "actual_TCP_force", "robot_status_bits", "safety_status_bits", "runtime_state"]
 
 
 def ur_tool_offset(tcp_z_m: float = 0.08) -> pin.SE3:
@@ -46,9 +49,14 @@ class UrRtdeArm:
             raise RuntimeError("the ur_rtde backend needs the ur-rtde package: pip install 'hasten[ur]'") from exc
         self.dt = 1.0 / rate_hz
         self.control = rtde_control.RTDEControlInterface(robot_ip, rate_hz)
-        self.receive = rtde_receive.RTDEReceiveInterface(robot_ip, rate_hz)
+        # Only what this backend reads (the default asks for every output the client knows).
+        self.receive = rtde_receive.RTDEReceiveInterface(robot_ip, rate_hz, RECEIVED)
         self.kin = Kinematics()
-        self.control.zeroFtSensor()
+        if not self.control.zeroFtSensor():
+            self.close()
+            raise RuntimeError(
+                f"{robot_ip}: zeroFtSensor failed (is the controller's program running, the arm out of a protective stop?)"
+            )
 
     def q(self) -> np.ndarray:
         return np.array(self.receive.getActualQ())
@@ -65,7 +73,10 @@ class UrRtdeArm:
         """Nothing to advance: the follower actor's loop keeps the 500 Hz period."""
 
     def close(self) -> None:
+        """Stop servoing and the control script, then disconnect both interfaces (whatever failed)."""
         try:
             self.control.servoStop()
-        finally:
             self.control.stopScript()
+        finally:
+            self.control.disconnect()
+            self.receive.disconnect()
