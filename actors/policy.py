@@ -74,6 +74,8 @@ class PolicyActor(Actor):
         published = self._run_lockstep(start, ticks) if self.lockstep else self._run_realtime(ticks)
         self.episode_pub.put(marker("end"))
         outcome = self.sim_outcome()
+        for box in self.inboxes.values():  # the run is over: what is still queued is dropped, so the report adds up
+            box.close()
         report = {"ticks": published, "outcome": outcome, "inputs": self.input_counts()}
         self.log("done", **report)
         if params.out:
