@@ -222,7 +222,8 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     states, joints_ns = after_cut_run(tmp_path, "c1", "leader", "lab/rig1/leader/joints", procs)
     logs = {h: (tmp_path / f"{h}.log").read_text() for h in HOSTS}
     for n, (cut_ns, restore_ns) in enumerate(cuts):
-        until = cuts[n + 1][0] if n + 1 < len(cuts) else None
+        # Tracking again: judged until the next cut, or the leader's last reference (the stream's end holds).
+        until = cuts[n + 1][0] if n + 1 < len(cuts) else int(joints_ns.max())
         r = hold_after_cut(states, joints_ns, cut_ns, restore_ns, until)
         print(f"leader link cut {n + 1}:", r)
         assert r["detect_ms"] < 100
@@ -266,7 +267,7 @@ def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path
         restore_ns = time.time_ns()
         procs["gpu"].wait(timeout=120)
     states, cmd_ns = after_cut_run(tmp_path, "p1", "gpu", "lab/rig1/follower/cmd/pose", procs)
-    r = hold_after_cut(states, cmd_ns, cut_ns, restore_ns)
+    r = hold_after_cut(states, cmd_ns, cut_ns, restore_ns, int(cmd_ns.max()))
     print("gpu link cut:", r)
     assert r["detect_ms"] < 100
     assert r["travel_mm"] < HELD_MM
