@@ -199,7 +199,6 @@ class FollowerController:
         arm = self.arm
         q = arm.q()
         w = self.filter(arm.wrench()) - self.ft_offset
-        self._last_w = w
         self.q = q
         self.just_stopped = False
         if not self.gate.stopped and w[:3] @ w[:3] > self.limits.force_limit_n**2:
@@ -221,7 +220,7 @@ class FollowerController:
                 # (`equilibrium`). The kept virtual velocity must not carry on.
                 self.fdcc.reset(q)
                 if self.limits.watchdog_hold == "in_place":
-                    self.gate.retarget(*self.equilibrium(q))  # the tracked target glides there, speed-limited
+                    self.gate.retarget(*self.equilibrium(q, w))  # the tracked target glides there, speed-limited
                     p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
             self._pose_h = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
@@ -232,19 +231,20 @@ class FollowerController:
         arm.step()
         self.step_index += 1
 
-    def equilibrium(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Where to hold so that the tool stays at FK(q): FDCC rests where K (x_ref - x) + F = 0,
-        so x_ref = x - R K^-1 R^T F (F, tau in base axes; K diagonal in the compliance frame = TCP
-        axes, as FDCC's spring), likewise for the rotation. Of F, a force within the filtered noise
-        is none (its K^-1 F alone would move the tool by a millimetre); in contact (a force along
-        the tool axis) only the part along the axis is kept: the tangential force of a sliding
-        tool is friction, gone once it stops (holding it pushed the tool on by millimetres in the
-        wiping tasks). In free space all of it is the sensor's offset, kept. A contact whose normal
-        is far from the tool axis (the curved board's slopes) loses its tangential part too, and
-        the tool settles by up to ~N sin(slope) / K (measured: `hasten bench hold`)."""
+    def equilibrium(self, q: np.ndarray, w_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where to hold so that the tool stays at FK(q) under `w_sensor`, this step's filtered
+        reading. FDCC rests where K (x_ref - x) + F = 0, so x_ref = x - R K^-1 R^T F (F, tau in base
+        axes; K diagonal in the compliance frame = TCP axes, as FDCC's spring), likewise for the
+        rotation. Of F, a force within the filtered noise is none (its K^-1 F alone would move the
+        tool by a millimetre); in contact (a force along the tool axis) only the part along the
+        axis is kept: the tangential force of a sliding tool is friction, gone once it stops
+        (holding it pushed the tool on by millimetres in the wiping tasks). In free space all of it
+        is the sensor's offset, kept. A contact whose normal is far from the tool axis (the curved
+        board's slopes) loses its tangential part too, and the tool settles by up to
+        ~N sin(slope) / K (measured: `hasten bench hold`)."""
         here = self.kin.fk(q)
         rot = here.rotation
-        w = self.to_tcp.base(self._last_w, rot)
+        w = self.to_tcp.base(w_sensor, rot)
         f = w[:3]
         if f @ f < FORCE_NOISE_N**2:  # nothing to hold against but the sensor's noise
             return here.translation, rot
