@@ -56,6 +56,7 @@ def test_bad_arguments_are_named(args, message):
         (["eval", "policy.pt", "--offset", "0.03"], "--offset"),
         (["eval", "policy.pt", "--offsets", "0.03"], "unrecognized arguments: --offsets"),  # one format: --offset DX,DY
         (["demo", "--recipe", "huge"], "invalid choice"),
+        (["demo", "--task", "flat-erase", "--speeds", "2,3", "--with-policy"], "--speeds 2,3 must include 6"),
     ],
 )
 def test_bad_arguments_of_other_commands_are_named(args, message):

@@ -4,7 +4,6 @@ timestamps refused when not k/fps; and, where a lerobot venv exists, LeRobot's o
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 from pathlib import Path
 
@@ -120,27 +119,47 @@ def test_bad_timestamp_is_refused(tmp_path):
         write_lerobot(ds, tmp_path / "bad2", fps=30)
 
 
-def _lerobot_python() -> Path | None:
-    env = os.environ.get("HASTEN_LEROBOT_PYTHON")
-    if env:
-        return Path(env)
-    p = Path("/tmp/lerobot-venv/bin/python")
-    return p if p.exists() else None
+@pytest.fixture(scope="module")
+def lerobot_python() -> Path:
+    """LeRobot's own code runs in a venv of its own (its pins clash with hasten's torch): made here on the
+    first run (about a minute from the package index), kept in .venv-lerobot/ (tools/lerobot_env.py)."""
+    from tools.lerobot_env import ensure
+
+    return ensure()
 
 
-def test_lerobot_own_loader(written):
-    py = _lerobot_python()
-    if py is None:
-        pytest.skip("no lerobot venv: set HASTEN_LEROBOT_PYTHON or make /tmp/lerobot-venv (see tools/check_lerobot.py)")
-    if subprocess.run([str(py), "-c", "import lerobot"], capture_output=True).returncode != 0:
-        pytest.skip(f"{py} cannot import lerobot (see tools/check_lerobot.py for how to make that venv)")
+def _check(py: Path, *args: str) -> dict:
+    r = subprocess.run([str(py), str(ROOT / "tools/check_lerobot.py"), *args], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr[-4000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_lerobot_own_loader(written, lerobot_python):
     _, root = written
-    r = subprocess.run(
-        [str(py), str(ROOT / "tools/check_lerobot.py"), str(root), "--episodes", "3", "--frames", "36"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    report = json.loads(r.stdout.strip().splitlines()[-1])
+    report = _check(lerobot_python, str(root), "--episodes", "3", "--frames", "36")
     assert report["len"] == 36 and report["num_episodes"] == 3 and report["task"] == "insert the peg"
+    assert report["image_shape"] == [3, 48, 64] and report["pad_at_first_end"] == 9
+
+
+def test_lerobot_own_act_trains_on_the_export(tmp_path, lerobot_python):
+    """LeRobot's ACTPolicy, configured from the export's features as LeRobot's training example does, trains
+    on it: its L1 loss falls, and it scores a held-out episode. The episodes are learnable: the tool moves
+    along a line at a constant speed and the command leads it by 5 mm. (How well it does on a real export,
+    beside hasten's ACT: `hasten bench act-lerobot`, in the README.)"""
+    eps = []
+    for i in range(4):
+        n = 40
+        t = np.arange(n)[:, None]
+        pose = np.zeros((n, 6))
+        pose[:, :3] = 0.01 * i + 0.002 * t * np.array([1.0, 0.5, 0.0])
+        action = pose.copy()
+        action[:, :3] += 0.005 * np.array([1.0, 0.5, 0.0]) / np.linalg.norm([1.0, 0.5, 0.0])
+        img = np.zeros((n, 48, 64, 3), np.uint8)
+        img[:, :, :, 0] = (5 * t).astype(np.uint8)[:, :, None]
+        eps.append(Episode(image=img, pose=pose, wrench=np.zeros((n, 6)), action=action, meta={"task": "wipe"}))
+    ds = Dataset(eps, Stats.compute(eps, np.eye(3)), {"rate_hz": 50.0, "camera": "front", "tasks": ["wipe"]})
+    root = write_lerobot(ds, tmp_path / "ds", fps=50)
+    report = _check(lerobot_python, str(root), "--train-act", "--steps", "40", "--held-out", "1", "--eval-every", "3")
+    assert report["train_episodes"] == 3 and report["inputs"] == [CAM, "observation.state", "observation.wrench"]
+    assert report["l1_last10"] < 0.7 * report["l1_first10"], report
+    assert report["held_out_frames"] == 13 and np.isfinite(report["held_out_translation_l1_mm"])

@@ -152,6 +152,15 @@ def cmd_bench_servoj(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_act_lerobot(args: argparse.Namespace) -> int:
+    from tools.bench.act_lerobot import act_lerobot_table, bench_act_lerobot
+
+    with stdout_to_stderr(args.json):
+        result = bench_act_lerobot(args.dataset, **given(args, "steps", "batch", "held_out"))
+    print_json(result) if args.json else print(act_lerobot_table(result))
+    return 0
+
+
 def cmd_bench_refine(args: argparse.Namespace) -> int:
     import inspect
 
@@ -263,6 +272,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out_dir = RigConfig.out_dir
     out = Path(args.out) if args.out else Path(out_dir) / new_session_id(out_dir)
     tasks = list(TASKS) if args.task == "all" else [args.task]
+    if args.with_policy and "flat-erase" in tasks:
+        from tools.il_pipeline import ERASE_SPEED
+
+        if ERASE_SPEED not in args.speeds:
+            raise ValueError(
+                f"--with-policy rolls flat-erase's refined reference out at {ERASE_SPEED}x (the paper's IL speed): "
+                f"--speeds {','.join(map(str, args.speeds))} must include {ERASE_SPEED}"
+            )
     recorded = [p for p in [out / "session.mcap", *(out / t / "session.mcap" for t in tasks)] if p.exists()]
     if recorded:
         raise ValueError(f"{recorded[0]} exists: recordings are never overwritten; give hasten demo a new --out")
@@ -593,6 +610,15 @@ def build_parser() -> argparse.ArgumentParser:
     bench_servoj_p.add_argument("--duration", dest="duration_s", type=float, help="seconds per loop run (default 5)")
     bench_servoj_p.add_argument("--repeats", type=positive_int, help="runs of each loop, interleaved (default 5)")
     bench_servoj_p.set_defaults(func=cmd_bench_servoj)
+    bench_actlr_p = bench_sub.add_parser(
+        "act-lerobot", help="LeRobot's own ACT vs hasten's ACT on one LeRobot dataset hasten wrote (held-out error)"
+    )
+    bench_actlr_p.add_argument("dataset", help="a LeRobot v3 dataset folder (hasten dataset --format lerobot)")
+    bench_actlr_p.add_argument("--steps", type=positive_int, help="training steps of each (default 2000)")
+    bench_actlr_p.add_argument("--batch", type=positive_int, help="(default 8)")
+    bench_actlr_p.add_argument("--held-out", type=positive_int, help="last K episodes scored, not trained on (default 6)")
+    bench_actlr_p.add_argument("--json", action="store_true", help=JSON_HELP)
+    bench_actlr_p.set_defaults(func=cmd_bench_act_lerobot)
     bench_refine_p = bench_sub.add_parser("refine", help="I2RLC schedule wall vs simulated time, DTW cost")
     bench_refine_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_refine_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
