@@ -82,6 +82,147 @@ def subsample_to(traj: PoseTrajectory, length: int) -> PoseTrajectory:
     return PoseTrajectory(traj.positions[idx], traj.rotations[idx], traj.rate_hz)
 
 
+def measure_lag(reference: PoseTrajectory, measured: PoseTrajectory, max_lag: int = 25) -> int:
+    """The samples by which `measured` trails `reference`: the shift L that best aligns the measured
+    velocity at t + L with the reference's at t (normalised correlation of the 3-D velocities over
+    the whole playback). The servo, the controller and FDCC's compliance delay the arm by a roughly
+    fixed time, so in samples of the 50 Hz playback the lag is the same at every speed."""
+    vr = np.diff(reference.positions, axis=0)
+    vm = np.diff(measured.positions, axis=0)
+    n = min(len(vr), len(vm))
+    best, best_score = 0, -np.inf
+    for lag in range(0, min(max_lag, n - 2) + 1):
+        a, b = vr[: n - lag], vm[lag:n]
+        denom = float(np.linalg.norm(a) * np.linalg.norm(b))
+        score = float(np.sum(a * b)) / denom if denom > 0 else -np.inf
+        if score > best_score:
+            best, best_score = lag, score
+    return best
+
+
+def lead_update(
+    reference: PoseTrajectory, measured: PoseTrajectory, desired: PoseTrajectory, gain: float, lag: int
+) -> PoseTrajectory:
+    """The IRLC update with the error taken `lag` samples ahead: U_t = Tref_t exp(l log(T_{t+L}^-1
+    That_{t+L})) (the last sample's error past the end). The arm's error at t + L is what the
+    reference at t caused; the paper's update (lag 0) corrects the sample that could not have caused it."""
+    if not (len(reference) == len(measured) == len(desired)):
+        raise ValueError(
+            f"update needs equal lengths, got reference {len(reference)}, measured {len(measured)}, desired {len(desired)}"
+        )
+    if gain <= 0.0:
+        raise ValueError(f"learning gain must be > 0, got {gain}")
+    if lag < 0:
+        raise ValueError(f"lag must be >= 0 samples, got {lag}")
+    n = len(reference)
+    ahead = np.minimum(np.arange(n) + lag, n - 1)
+    pos = np.empty_like(reference.positions)
+    rot = np.empty_like(reference.rotations)
+    for t in range(n):
+        k = int(ahead[t])
+        err = pin.log6(measured.pose(k).actInv(desired.pose(k)))
+        u = reference.pose(t) * pin.exp6(gain * err.vector)
+        pos[t], rot[t] = u.translation, u.rotation
+    return PoseTrajectory(pos, rot, reference.rate_hz)
+
+
+def correction_of(reference: PoseTrajectory, anchor: PoseTrajectory) -> np.ndarray:
+    """(T, 6): log6(anchor_t^-1 reference_t), what refinement added to the demonstration's reference."""
+    return np.array([pin.log6(anchor.pose(t).actInv(reference.pose(t))).vector for t in range(len(anchor))])
+
+
+def with_correction(anchor: PoseTrajectory, correction: np.ndarray) -> PoseTrajectory:
+    """anchor_t exp6(correction_t): the inverse of `correction_of`."""
+    poses = [anchor.pose(t) * pin.exp6(correction[t]) for t in range(len(anchor))]
+    return PoseTrajectory(np.array([q.translation for q in poses]), np.array([q.rotation for q in poses]), anchor.rate_hz)
+
+
+def resample_correction(correction: np.ndarray, length: int) -> np.ndarray:
+    """A correction over a playback's normalised time [0, 1], linearly interpolated to `length` samples."""
+    src = np.linspace(0.0, 1.0, len(correction))
+    dst = np.linspace(0.0, 1.0, length)
+    return np.stack([np.interp(dst, src, correction[:, j]) for j in range(correction.shape[1])], axis=1)
+
+
+@dataclass(frozen=True)
+class TaskBound:
+    """How far a refined reference may move from the demonstration's, shaped by the task's contact.
+
+    Where the demonstration touched (its measured force above `contact_n`), the deviation along the
+    contact normal (the force's direction) is held within `normal_m` either way: that is what presses
+    the board, the peg and the arm, and a winding-up update there trips the protective stop. Along
+    the surface (the path) it may go `tangent_m`: a reference leading the arm along the path is what
+    speed needs. In free space it may go `free_m` in any direction, except in the last `near_s` of
+    demonstration time before a touch-down and after a lift-off, where it may not go deeper than
+    `normal_m` past the demonstration's reference along the coming (or last) contact's normal, so a
+    leading reference cannot ram the surface. Rotations: `max_rad` (as the sphere)."""
+
+    normal_m: float = 0.005
+    tangent_m: float = 0.06
+    free_m: float = 0.06
+    max_rad: float = 0.3
+    near_s: float = 0.5
+    contact_n: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("normal_m", "tangent_m", "free_m", "max_rad", "contact_n"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"task bound: {name} must be > 0, got {getattr(self, name)}")
+        if self.near_s < 0:
+            raise ValueError(f"task bound: near_s must be >= 0, got {self.near_s}")
+
+
+def contact_normals(forces: np.ndarray, contact_n: float, near: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(normals (T, 3), in_contact (T,), near_contact (T,)) from a playback's measured forces: the unit
+    force direction where |F| > contact_n; for free samples within `near` samples of a contact one,
+    that nearest sample's normal; zero elsewhere."""
+    f = np.asarray(forces, float).reshape(-1, 3)
+    mag = np.linalg.norm(f, axis=1)
+    contact = mag > contact_n
+    normals = np.zeros_like(f)
+    normals[contact] = f[contact] / mag[contact][:, None]
+    near_mask = np.zeros(len(f), bool)
+    idx = np.flatnonzero(contact)
+    if len(idx) and near > 0:
+        for t in np.flatnonzero(~contact):
+            j = idx[np.argmin(np.abs(idx - t))]
+            if abs(j - t) <= near:
+                near_mask[t] = True
+                normals[t] = normals[j]
+    return normals, contact, near_mask
+
+
+def limit_shaped(
+    reference: PoseTrajectory, anchor: PoseTrajectory, anchor_forces: np.ndarray, bound: TaskBound
+) -> PoseTrajectory:
+    """`reference` kept within `bound` of `anchor` (the demonstration's reference at this speed), its
+    contact read from `anchor_forces` (the demonstration's measured forces at this speed)."""
+    near = int(round(bound.near_s * anchor.rate_hz))
+    normals, contact, near_mask = contact_normals(anchor_forces, bound.contact_n, near)
+    if len(normals) != len(anchor):
+        raise ValueError(f"task bound: {len(normals)} force samples for a {len(anchor)}-sample reference")
+    pos = reference.positions.copy()
+    d = pos - anchor.positions
+    dn = np.sum(d * normals, axis=1)
+    tangent = d - dn[:, None] * normals
+    # contact: the normal part within +-normal_m, the tangential part within tangent_m
+    c = contact
+    dn_c = np.clip(dn[c], -bound.normal_m, bound.normal_m)
+    t_norm = np.linalg.norm(tangent[c], axis=1)
+    scale = np.minimum(1.0, bound.tangent_m / np.maximum(t_norm, 1e-12))
+    d[c] = dn_c[:, None] * normals[c] + tangent[c] * scale[:, None]
+    # near a contact: not deeper than normal_m into the surface
+    m = near_mask
+    d[m] = np.maximum(dn[m], -bound.normal_m)[:, None] * normals[m] + tangent[m]
+    # free space (and near): a sphere of free_m
+    f = ~c
+    dist = np.linalg.norm(d[f], axis=1)
+    d[f] *= np.minimum(1.0, bound.free_m / np.maximum(dist, 1e-12))[:, None]
+    pos = anchor.positions + d
+    rot = limit_deviation(reference, anchor, np.inf, bound.max_rad).rotations
+    return PoseTrajectory(pos, rot, reference.rate_hz)
+
+
 # Sensor sessions (core/sim/env.py): one sitting between F/T zeroings each. The demonstration is
 # recorded in one, the playback sweep runs in one, each IRLC run (one speed, from scratch) in one,
 # the I2RLC run (all its stages, back to back) in one, rollouts in one. The simulated sensor draws
@@ -151,10 +292,17 @@ class Demonstration:
 
     reference: PoseTrajectory
     measured: PoseTrajectory
+    forces: np.ndarray | None = None  # (T, 3) measured contact force, N: where it touched (TaskBound)
 
     def at_speed(self, n: int) -> tuple[PoseTrajectory, PoseTrajectory]:
         """(tau_hat_n, tau_hat_n^ref)."""
         return self.measured.downsample(n), self.reference.downsample(n)
+
+    def forces_at_speed(self, n: int) -> np.ndarray | None:
+        """The measured forces at the samples `at_speed(n)` keeps."""
+        if self.forces is None:
+            return None
+        return np.asarray(self.forces, float)[n - 1 :: n][: len(self.measured) // n]
 
 
 def _play(
@@ -230,6 +378,85 @@ def i2rlc(
                 if bound is not None:
                     ref = limit_deviation(ref, first, *bound)
         # Stage n+1 starts from the reference stage n played last (^I tau_bar^ref_n), subsampled.
+
+
+@dataclass(frozen=True)
+class LeadConfig:
+    """The lead-compensated incremental refinement ("lirlc"; README: *Beyond the paper*). Each part
+    can be switched off alone (the ablations): `lead` (the update on the error `lag` samples ahead,
+    the lag measured on the first playback; off: the paper's same-sample update), `extrapolate` (a
+    stage starts from the last two stages' corrections extrapolated in speed; off: the last stage's
+    correction as it is), `carry_update` (the next stage starts from the reference updated after the
+    stage's last playback; off: the one played last, as I2RLC does), `gain`, and the coarse `speeds`
+    with `iterations` playbacks at each."""
+
+    speeds: tuple[int, ...] = (2, 4, 7, 10)
+    iterations: int = 3
+    gain: float = 0.6
+    lead: bool = True
+    extrapolate: bool = True
+    carry_update: bool = True
+    max_lag: int = 25
+
+    def __post_init__(self) -> None:
+        if not self.speeds or min(self.speeds) < 2 or sorted(set(self.speeds)) != list(self.speeds):
+            raise ValueError(f"lirlc speeds must be increasing integers >= 2, got {list(self.speeds)}")
+        if self.iterations < 1:
+            raise ValueError(f"lirlc iterations must be >= 1, got {self.iterations}")
+        if not self.gain > 0:
+            raise ValueError(f"lirlc gain must be > 0, got {self.gain}")
+
+    @property
+    def playbacks(self) -> int:
+        return len(self.speeds) * self.iterations
+
+
+Bound = tuple[float, float] | TaskBound | None
+
+
+def bounded(reference: PoseTrajectory, anchor: PoseTrajectory, forces: np.ndarray | None, bound: Bound) -> PoseTrajectory:
+    """`reference` within `bound` of `anchor`: None (unbounded), a sphere (m, rad) or a TaskBound
+    (which needs the demonstration's forces at this speed; without them, its free-space sphere)."""
+    if bound is None:
+        return reference
+    if isinstance(bound, TaskBound):
+        if forces is None:
+            return limit_deviation(reference, anchor, bound.free_m, bound.max_rad)
+        return limit_shaped(reference, anchor, forces, bound)
+    return limit_deviation(reference, anchor, *bound)
+
+
+def lirlc(execute: Execute, demo: Demonstration, config: LeadConfig, bound: Bound = None) -> Iterator[Iteration]:
+    """Lead-compensated incremental refinement over `config.speeds` (see LeadConfig)."""
+    corrections: list[tuple[int, np.ndarray]] = []  # (speed, correction the stage ended with)
+    lag = 0
+    update = 0
+    for n in config.speeds:
+        desired, first = demo.at_speed(n)
+        forces = demo.forces_at_speed(n)
+        if not corrections:
+            ref = first
+        else:
+            (s1, c1) = corrections[-1]
+            c = resample_correction(c1, len(first))
+            if config.extrapolate and len(corrections) >= 2:
+                s0, c0 = corrections[-2]
+                c = c + (n - s1) / (s1 - s0) * (c - resample_correction(c0, len(first)))
+            ref = bounded(with_correction(first, c), first, forces, bound)
+        for i in range(1, config.iterations + 1):
+            update += 1
+            it = _play(execute, "lirlc", n, i, update, ref, desired)
+            yield it
+            if it.protective_stop:
+                return
+            if update == 1 and config.lead:
+                lag = measure_lag(ref, it.measured, config.max_lag)
+            new = lead_update(ref, it.measured, desired, config.gain, lag)
+            new = bounded(new, first, forces, bound)
+            if i < config.iterations:
+                ref = new
+            else:
+                corrections.append((n, correction_of(new if config.carry_update else ref, first)))
 
 
 @dataclass

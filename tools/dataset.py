@@ -20,6 +20,7 @@ import numpy as np
 from core.act.data import Dataset, Stats
 from core.dataset_writer import EpisodeAssembler, EpisodeError, episode_features, replay
 from core.recording import part_paths, read_recording
+from core.timing import REFERENCE_RATE_HZ
 
 
 def recorded_messages(path: Path, camera: str):
@@ -94,7 +95,7 @@ def build_dataset(
         "source": [str(p) for p in paths],
         "tasks": tasks,
         "camera": camera,
-        "rate_hz": 50.0,
+        "rate_hz": float(REFERENCE_RATE_HZ),
         "skipped_protective_stop": skipped,
     }
     return Dataset(episodes, Stats.compute(episodes, origin), info)
@@ -114,7 +115,7 @@ def save_dataset(ds: Dataset, out: Path, fmt: str = "npz", ticks: list[np.ndarra
 
     if is_lerobot(out):
         raise ValueError(f"{out}: already a LeRobot dataset (remove it, or let a dataset writer actor append to it)")
-    rate = float(ds.info.get("rate_hz", 50.0))
+    rate = float(ds.info.get("rate_hz", REFERENCE_RATE_HZ))
     app = LeRobotAppender(out, fps=round(rate), camera=ds.info.get("camera", "front"))
     if round(rate) != rate:
         raise ValueError(f"the dataset's episodes are at {rate} Hz: LeRobot needs an integer fps")
