@@ -51,8 +51,10 @@ from core.refine import (
     Demonstration,
     RefinementConfig,
     SessionClock,
+    TaskBound,
     compare_methods,
     load_reference,
+    replay_of,
     sensor_session,
 )
 from core.robot import Kinematics
@@ -74,6 +76,24 @@ def newest_session(out_dir: str, task: str, exclude: str = "") -> Path:
             return path
     raise FileNotFoundError(
         f"no session with a {task} demonstration under {out_dir}/: record one first (hasten launch deploy/sim-teleop.toml)"
+    )
+
+
+def refinement_config(params: SchedulerParams) -> RefinementConfig:
+    """The scheduler's refinement settings as core.refine takes them."""
+    if params.max_deviation_m <= 0:
+        bound = None
+    elif params.bound_shape == "task":
+        bound = TaskBound(normal_m=params.max_normal_deviation_m, max_rad=params.max_deviation_rad)
+    else:
+        bound = (params.max_deviation_m, params.max_deviation_rad)
+    return RefinementConfig(
+        speeds=list(params.speeds),
+        iterations=params.iterations,
+        gain=params.gain,
+        bound=bound,
+        methods=params.methods,
+        heldout=params.heldout,
     )
 
 
@@ -101,7 +121,8 @@ def load_demonstration(path: Path, episode: int, kin: Kinematics) -> tuple[Demon
     meas = PoseTrajectory(
         np.array([ends[t].position for t in ticks]), np.array([pin.exp3(np.array(ends[t].rotvec)) for t in ticks])
     )
-    return Demonstration(reference=ref, measured=meas), ep
+    forces = np.array([ends[t].wrench[:3] for t in ticks], float)  # where it touched: the task bound's contact
+    return Demonstration(reference=ref, measured=meas, forces=forces), ep
 
 
 class SchedulerActor(Actor):
@@ -283,13 +304,10 @@ class SchedulerActor(Actor):
 
     def _refine(self, params: SchedulerParams, demo: Demonstration, out: Path) -> int:
         rig = self.config.rig
-        bound = (params.max_deviation_m, params.max_deviation_rad) if params.max_deviation_m > 0 else None
-        config = RefinementConfig(
-            speeds=list(params.speeds), iterations=params.iterations, gain=params.gain, bound=bound, methods=params.methods
-        )
+        config = refinement_config(params)
         # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
         execute = CheckpointedExecute(
-            lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref, execute.session)),
+            lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref, execute.session, execute.replay)),
             out / "checkpoint.npz",
             on_label=lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration),
             reset_duration_s=rig.rig_profile().ft.reset_duration_s,
@@ -303,8 +321,10 @@ class SchedulerActor(Actor):
             "playback": len(speeds),
             "i2rlc": params.iterations * len(stages),
             "irlc": sum(params.iterations * (n - 1) for n in speeds),
+            "lirlc": config.lead.playbacks,
         }
-        total = sum(per_method[m] for m in params.methods)
+        finals = {"playback": len(speeds), "i2rlc": len(speeds), "irlc": len(speeds), "lirlc": len(config.lead.speeds)}
+        total = sum(per_method[m] + config.heldout * (finals[m] + 1) for m in params.methods)  # + held-out replays
         done = [0]
 
         def progress(it) -> None:
@@ -361,11 +381,14 @@ class SchedulerActor(Actor):
                 self._recover()
         raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
 
+    def _label_args(self) -> dict:
+        return {"method": self.label.get("method", ""), "iteration": self.label.get("iteration", 0)}
+
     def _sensor_session(self) -> int:
         """The F/T session of this playback: rollouts are a sitting of their own."""
         if self.episode_kind == "rollout":
             return sensor_session("rollout", self.label["speed"])
-        return sensor_session(self.label["method"], self.label["speed"])
+        return sensor_session(self.label["method"], self.label["speed"], self.label["iteration"])
 
     def _play(self, reference: PoseTrajectory, key: str) -> Execution:
         if self.stopping.is_set():
@@ -379,7 +402,7 @@ class SchedulerActor(Actor):
             self.reset_sim_scene(
                 first.translation,
                 first.rotation,
-                noise_run=reference.noise_run(),
+                noise_run=reference.noise_run(0 if self.episode_kind == "rollout" else replay_of(**self._label_args())),
                 tick=ep.first_tick,
                 session=self._sensor_session(),
                 session_time_s=self.session_time_s(),

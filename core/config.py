@@ -187,10 +187,13 @@ class SchedulerParams:
     gain: float = 0.4  # l
     max_deviation_m: float = 0.03  # bound on a refined reference's distance from the demo's (0: none)
     max_deviation_rad: float = 0.3
+    bound_shape: str = "sphere"  # sphere (max_deviation_m any way) | task (core.refine.TaskBound: tight along the contact normal)
+    max_normal_deviation_m: float = 0.02  # bound_shape "task": along the contact normal where the demonstration touched
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
     methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")
+    heldout: int = 3  # fresh-noise replays of each method's final reference at each speed (0: none)
     # mode "rollouts": noisy executions of a refined reference, the IL dataset (core/rollouts.py)
     mode: str = "refine"  # refine | rollouts
     references: str = ""  # references.npz of a refinement ("" = <session dir>/<task>/references.npz)
@@ -423,7 +426,9 @@ def _check_dataset_writer(p: DatasetWriterParams, rig: RigConfig, where: str) ->
 
 def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
     _choice(p.mode, ("refine", "rollouts"), f"{where}.mode")
-    _choice(p.method, ("playback", "irlc", "i2rlc"), f"{where}.method")
+    _choice(p.method, ("playback", "irlc", "i2rlc", "lirlc"), f"{where}.method")
+    _choice(p.bound_shape, ("sphere", "task"), f"{where}.bound_shape")
+    _positive(p.max_normal_deviation_m, f"{where}.max_normal_deviation_m")
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")
     for key in ("max_deviation_m", "max_deviation_rad"):
         _non_negative(getattr(p, key), f"{where}.{key}")
@@ -431,7 +436,7 @@ def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
         from core.refine import RefinementConfig
         from core.rollouts import RolloutNoise
 
-        RefinementConfig(speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods)
+        RefinementConfig(speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods, heldout=p.heldout)
         RolloutNoise(p.noise_m, p.noise_rad, p.noise_cutoff_hz, p.start_noise_m, p.fade_fraction)
         if p.rollouts < 1:
             raise ValueError(f"rollouts must be >= 1, got {p.rollouts}")

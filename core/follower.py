@@ -364,16 +364,17 @@ def start_playback(
     first_tick: int = 0,
     session: int | None = None,
     session_time_s: float | None = None,
+    replay: int = 0,
 ) -> None:
     """The scene reset a playback starts with (the scheduler's `reset_scene` RPC): the arm at the
-    reference's first pose, its noise realisation, sensor session `session` (None: the current);
-    a protective stop left by a last run cleared."""
+    reference's first pose, its noise realisation (`replay` > 0: a fresh one, `PoseTrajectory.noise_run`),
+    sensor session `session` (None: the current); a protective stop left by a last run cleared."""
     first = reference.pose(0)
     now = first_step(first_tick) * controller.dt
     if controller.gate.stopped:
         controller.reset_stop(now)
     pose = pin.SE3(wire_rotation(first.rotation), first.translation)
-    controller.reset_scene(pose, reference.noise_run(), now, session=session, session_time_s=session_time_s)
+    controller.reset_scene(pose, reference.noise_run(replay), now, session=session, session_time_s=session_time_s)
     controller.step_index = first_step(first_tick)
 
 

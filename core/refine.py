@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -150,18 +150,20 @@ class TaskBound:
 
     Where the demonstration touched (its measured force above `contact_n`), the deviation along the
     contact normal (the force's direction) is held within `normal_m` either way: that is what presses
-    the board, the peg and the arm, and a winding-up update there trips the protective stop. Along
-    the surface (the path) it may go `tangent_m`: a reference leading the arm along the path is what
-    speed needs. In free space it may go `free_m` in any direction, except in the last `near_s` of
-    demonstration time before a touch-down and after a lift-off, where it may not go deeper than
-    `normal_m` past the demonstration's reference along the coming (or last) contact's normal, so a
-    leading reference cannot ram the surface. Rotations: `max_rad` (as the sphere)."""
+    the board, the peg and the arm. FDCC turns reference depth into force at about 0.3 N/mm on this
+    rig (measured on the demonstrations: median force / reference depth in contact, flat-erase 0.29,
+    peg 0.31), so the default 20 mm adds at most ~6 N to the contact force, an eighth of the 50 N
+    protective stop. Along the surface (the path) it may go `tangent_m`: a reference leading the arm
+    along the path is what speed needs. In free space it may go `free_m` in any direction, except in
+    the `near_s` of playback time before a touch-down and after a lift-off, where it may not go
+    deeper than `normal_m` past the demonstration's reference along that contact's normal, so that a
+    leading reference cannot ram the surface. Rotations: `max_rad`, as the sphere."""
 
-    normal_m: float = 0.005
+    normal_m: float = 0.02
     tangent_m: float = 0.06
     free_m: float = 0.06
     max_rad: float = 0.3
-    near_s: float = 0.5
+    near_s: float = 0.2
     contact_n: float = 3.0
 
     def __post_init__(self) -> None:
@@ -240,17 +242,39 @@ class SessionClock:
     def __init__(self, reset_duration_s: float) -> None:
         self.reset_duration_s = reset_duration_s
         self._elapsed: dict[int, float] = {}
+        self._played: dict[tuple[int, str], float] = {}
 
-    def start(self, session: int, duration_s: float) -> float:
-        """A playback of `duration_s` begins in `session`: the session's time at its start."""
+    def start(self, session: int, duration_s: float, reference: str = "", replay: int = 0) -> float:
+        """A playback of `duration_s` (of the reference with digest `reference`) begins in `session`:
+        the session's time at its start. A held-out replay (`replay` > 0) of a reference already
+        played in the session is put at that playback's time and does not advance the clock: it
+        differs from it in the noise alone, not in how far the sensor has drifted since."""
+        if replay and (session, reference) in self._played:
+            return self._played[(session, reference)]
         t = self._elapsed.get(session, 0.0)
         self._elapsed[session] = t + duration_s + self.reset_duration_s
+        if reference and not replay:
+            self._played[(session, reference)] = t
         return t
 
 
-def sensor_session(method: str, speed: int) -> int:
-    """The sensor session of a run of `method` at `speed` (see above)."""
-    fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2}
+HELDOUT = ":heldout"  # a label's method suffix: a held-out replay of that method's final reference, same sitting
+NEW_SITTING = ":new-sitting"  # the same, in a sitting of its own (the sensor zeroed again: a fresh bias)
+
+
+def replay_of(method: str, iteration: int) -> int:
+    """The noise realisation index of a labelled playback (`PoseTrajectory.noise_run`): held-out
+    replays are numbered by their iteration, everything else is replay 0."""
+    return int(iteration) if method.endswith((HELDOUT, NEW_SITTING)) else 0
+
+
+def sensor_session(method: str, speed: int, iteration: int = 0) -> int:
+    """The sensor session of a run of `method` at `speed` (see above). A held-out replay continues
+    its method's session; a new-sitting replay k has a session of its own."""
+    if method.endswith(NEW_SITTING):
+        return 9000 + 10 * int(iteration)
+    method = method.removesuffix(HELDOUT)
+    fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2, "lirlc": 4}
     if method in fixed:
         return fixed[method]
     if method == "irlc":
@@ -342,10 +366,10 @@ def matched_irlc_iterations(speed: int, iterations_per_stage: int) -> int:
 
 
 def irlc(
-    execute: Execute, demo: Demonstration, speed: int, iterations: int, gain: float, bound: tuple[float, float] | None = None
+    execute: Execute, demo: Demonstration, speed: int, iterations: int, gain: float, bound: Bound = None
 ) -> Iterator[Iteration]:
-    """IRLC at a fixed speed from scratch; stops early at a protective stop. `bound` = (m, rad) of
-    `limit_deviation` from the demonstration's reference, or None for the paper's unbounded update."""
+    """IRLC at a fixed speed from scratch; stops early at a protective stop. `bound`: a sphere (m, rad)
+    around the demonstration's reference, a TaskBound, or None for the paper's unbounded update."""
     desired, first = demo.at_speed(speed)
     ref = first
     for i in range(1, iterations + 1):
@@ -353,13 +377,11 @@ def irlc(
         yield it
         if it.protective_stop:
             return
-        ref = irlc_update(ref, it.measured, desired, gain)
-        if bound is not None:
-            ref = limit_deviation(ref, first, *bound)
+        ref = bounded(irlc_update(ref, it.measured, desired, gain), first, demo.forces_at_speed(speed), bound)
 
 
 def i2rlc(
-    execute: Execute, demo: Demonstration, max_speed: int, iterations: int, gain: float, bound: tuple[float, float] | None = None
+    execute: Execute, demo: Demonstration, max_speed: int, iterations: int, gain: float, bound: Bound = None
 ) -> Iterator[Iteration]:
     """I2RLC: speeds 2..max_speed, `iterations` each, warm-started stage to stage (Algorithm 1)."""
     ref: PoseTrajectory | None = None
@@ -374,9 +396,7 @@ def i2rlc(
             if it.protective_stop:
                 return
             if i < iterations:
-                ref = irlc_update(ref, it.measured, desired, gain)
-                if bound is not None:
-                    ref = limit_deviation(ref, first, *bound)
+                ref = bounded(irlc_update(ref, it.measured, desired, gain), first, demo.forces_at_speed(n), bound)
         # Stage n+1 starts from the reference stage n played last (^I tau_bar^ref_n), subsampled.
 
 
@@ -459,6 +479,9 @@ def lirlc(execute: Execute, demo: Demonstration, config: LeadConfig, bound: Boun
                 corrections.append((n, correction_of(new if config.carry_update else ref, first)))
 
 
+METHODS = ("playback", "irlc", "i2rlc", "lirlc")
+
+
 @dataclass
 class RefinementConfig:
     speeds: list[int] = field(default_factory=lambda: list(range(2, 11)))
@@ -466,13 +489,17 @@ class RefinementConfig:
     gain: float = 0.4  # l
     # Largest deviation of a refined reference from the demonstration's (m, rad); None: unbounded,
     # as in the paper.
-    bound: tuple[float, float] | None = (0.03, 0.3)
+    bound: Bound = (0.03, 0.3)
     methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")  # which to run (an IL dataset needs only one)
+    lead: LeadConfig = field(default_factory=LeadConfig)  # the lirlc method's schedule and parts
+    heldout: int = 3  # K: fresh noise realisations each final reference is replayed under (0: none)
 
     def __post_init__(self) -> None:
-        unknown = [m for m in self.methods if m not in ("playback", "irlc", "i2rlc")]
+        unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
-            raise ValueError(f"methods must be some of playback, irlc, i2rlc, got {list(self.methods)}")
+            raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {list(self.methods)}")
+        if self.heldout < 0:
+            raise ValueError(f"heldout must be >= 0 replays, got {self.heldout}")
         if not self.speeds or min(self.speeds) < 2 or sorted(self.speeds) != self.speeds:
             raise ValueError(f"speeds must be increasing integers >= 2, got {self.speeds}")
         if self.iterations < 1:
@@ -512,20 +539,24 @@ def compare_methods(
     task: str,
     progress: Callable[[Iteration], None] | None = None,
 ) -> RefinementResult:
-    """Playback, IRLC (matched budget, from scratch at each speed) and I2RLC over `config.speeds`."""
+    """Playback, IRLC (matched budget, from scratch at each speed), I2RLC and lirlc over
+    `config.speeds` (lirlc over its own `config.lead.speeds`); then every method's final reference
+    at every speed replayed under `config.heldout` fresh noise realisations in its own sitting, and
+    at the top speed as often in new sittings (the sensor zeroed again)."""
     speeds = config.speeds
     finals: dict[tuple[str, int], Iteration] = {}
 
     def report(it: Iteration) -> None:
-        finals[(it.method, it.speed)] = it  # the last one seen per method and speed is the final
+        if not it.method.endswith((HELDOUT, NEW_SITTING)):
+            finals[(it.method, it.speed)] = it  # the last one seen per method and speed is the final
         if progress is not None:
             progress(it)
 
-    methods: dict[str, dict] = {
-        "playback": {"dtw_mm": {}, "rms_force_n": {}},
-        "irlc": {"dtw_mm": {}, "rms_force_n": {}, "curve_dtw_mm": {}, "protective_stops": []},
-        "i2rlc": {"dtw_mm": {}, "rms_force_n": {}, "curve_dtw_mm": {}, "protective_stops": []},
-    }
+    def new_entry() -> dict:
+        return {"dtw_mm": {}, "rms_force_n": {}, "curve_dtw_mm": {}, "protective_stops": [], "playbacks": 0}
+
+    methods: dict[str, dict] = {"playback": {"dtw_mm": {}, "rms_force_n": {}, "playbacks": 0}}
+    methods |= {m: new_entry() for m in ("irlc", "i2rlc", "lirlc")}
 
     def outcome(method: str, it: Iteration) -> None:
         for key, value in (it.outcome or {}).items():
@@ -533,28 +564,39 @@ def compare_methods(
 
     for it in playback(execute, demo, speeds) if "playback" in config.methods else ():
         report(it)
+        methods["playback"]["playbacks"] += 1
         methods["playback"]["dtw_mm"][str(it.speed)] = it.dtw_mm
         methods["playback"]["rms_force_n"][str(it.speed)] = it.rms_force_n
         outcome("playback", it)
-    curve: list[float] = []
-    for it in (
-        i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound) if "i2rlc" in config.methods else ()
-    ):
-        report(it)
-        curve.append(it.dtw_mm)
-        m = methods["i2rlc"]
-        if it.speed in speeds and it.iteration == config.iterations:
-            m["dtw_mm"][str(it.speed)] = it.dtw_mm
-            m["rms_force_n"][str(it.speed)] = it.rms_force_n
-            m["curve_dtw_mm"][str(it.speed)] = list(curve)
-            outcome("i2rlc", it)
-        if it.protective_stop:
-            m["protective_stops"].append({"speed": it.speed, "iteration": it.iteration, "update": it.update})
+    incremental = {
+        "i2rlc": (lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound), config.iterations),
+        "lirlc": (lambda: lirlc(execute, demo, config.lead, config.bound), config.lead.iterations),
+    }
+    for name, (run, last_iteration) in incremental.items():
+        if name not in config.methods:
+            continue
+        curve: list[float] = []
+        m = methods[name]
+        for it in run():
+            report(it)
+            m["playbacks"] += 1
+            curve.append(it.dtw_mm)
+            if it.iteration == last_iteration and (name == "lirlc" or it.speed in speeds):
+                m["dtw_mm"][str(it.speed)] = it.dtw_mm
+                m["rms_force_n"][str(it.speed)] = it.rms_force_n
+                m["curve_dtw_mm"][str(it.speed)] = list(curve)
+                outcome(name, it)
+            if it.protective_stop:
+                m["protective_stops"].append({"speed": it.speed, "iteration": it.iteration, "update": it.update})
+        if m["dtw_mm"]:
+            top = max(int(n) for n in m["dtw_mm"])
+            m["playbacks_to_top_speed"] = finals[(name, top)].update  # executions of the method up to its final at the top
     for n in speeds if "irlc" in config.methods else ():
         last = None
         irlc_curve = []
         for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations), config.gain, config.bound):
             report(it)
+            methods["irlc"]["playbacks"] += 1
             irlc_curve.append(it.dtw_mm)
             last = it
         m = methods["irlc"]
@@ -569,59 +611,122 @@ def compare_methods(
             m["rms_force_n"][str(n)] = last.rms_force_n
             outcome("irlc", last)
         m["curve_dtw_mm"][str(n)] = irlc_curve
+    if "irlc" in config.methods and methods["irlc"]["dtw_mm"]:
+        methods["irlc"]["playbacks_to_top_speed"] = matched_irlc_iterations(max(speeds), config.iterations)
+    if "playback" in config.methods:
+        methods["playback"]["playbacks_to_top_speed"] = 1
+    if config.heldout:
+        heldout(execute, demo, finals, methods, config.heldout, report)
     results = {
         "task": task,
         "gain": config.gain,
         "iterations": config.iterations,
         "speeds": speeds,
-        "bound": list(config.bound) if config.bound else None,
+        "bound": _bound_json(config.bound),
+        "lead": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config.lead).items()},
+        "heldout_replays": config.heldout,
         "methods_run": list(config.methods),
         "methods": methods,
     }
     return RefinementResult(results, finals)
 
 
+def _bound_json(bound: Bound) -> dict | list | None:
+    if bound is None:
+        return None
+    if isinstance(bound, TaskBound):
+        return {"shape": "task", **asdict(bound)}
+    return list(bound)
+
+
+def heldout(
+    execute: Execute,
+    demo: Demonstration,
+    finals: dict[tuple[str, int], Iteration],
+    methods: dict[str, dict],
+    k: int,
+    report: Callable[[Iteration], None],
+) -> None:
+    """Each final reference (not a protective stop's) replayed `k` times with fresh noise in its
+    method's sitting: `heldout_dtw_mm` and `heldout_<outcome>` {speed: {mean, sd}}; at each method's
+    top speed also `k` times in new sittings: `heldout_new_sitting_dtw_mm`."""
+    by_method: dict[str, list[int]] = {}
+    for (method, n), it in finals.items():
+        if not it.protective_stop:
+            by_method.setdefault(method, []).append(n)
+    for method, ns in by_method.items():
+        m = methods[method]
+        plan = [(n, HELDOUT, "heldout") for n in sorted(ns)] + [(max(ns), NEW_SITTING, "heldout_new_sitting")]
+        for n, suffix, prefix in plan:
+            final = finals[(method, n)]
+            desired, _ = demo.at_speed(n)
+            runs = [_play(execute, method + suffix, n, r, r, final.reference, desired) for r in range(1, k + 1)]
+            for it in runs:
+                report(it)
+            m.setdefault(f"{prefix}_dtw_mm", {})[str(n)] = _mean_sd([it.dtw_mm for it in runs])
+            m.setdefault(f"{prefix}_protective_stops", {})[str(n)] = sum(it.protective_stop for it in runs)
+            if suffix == HELDOUT:
+                for key in runs[0].outcome or {}:
+                    values = [float(it.outcome[key]) for it in runs if it.outcome and key in it.outcome]
+                    m.setdefault(f"heldout_{key}", {})[str(n)] = _mean_sd(values)
+
+
+def _mean_sd(values: list[float]) -> dict:
+    a = np.asarray(values, float)
+    return {"mean": round(float(a.mean()), 4), "sd": round(float(a.std(ddof=1)) if len(a) > 1 else 0.0, 4)}
+
+
+LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC", "lirlc": "LIRLC"}
+
+
 def results_table_md(results: dict) -> str:
-    """The paper's two tables for one run: DTW per method and speed, RMS contact force IRLC vs I2RLC."""
-    speeds = [n for n in results["speeds"] if n >= 3] or results["speeds"]
+    """One run's tables: held-out DTW (mean ± sd over fresh noise) first, then the paper's two (DTW of
+    the final execution per method and speed, RMS contact force), outcomes, playbacks to the top speed."""
     m = results["methods"]
-    ran = results.get("methods_run", ["playback", "irlc", "i2rlc"])
-
-    def row(name: str, values: dict) -> str:
-        missing = "stop" if name.lower() in ran else "-"
-        cells = [f"{values[str(n)]:.3f}" if str(n) in values else missing for n in speeds]
-        return f"| {name} | " + " | ".join(cells) + " |"
-
+    ran = [x for x in results.get("methods_run", ["playback", "irlc", "i2rlc"]) if x in m]
+    all_speeds = sorted({int(n) for x in ran for n in m[x].get("dtw_mm", {})} | set(results["speeds"]))
+    speeds = [n for n in all_speeds if n >= 3] or all_speeds
     head = "| speed | " + " | ".join(f"{n}x" for n in speeds) + " |\n|---|" + "---|" * len(speeds)
-    lines = [
-        f"## {results['task']}: DTW on XYZ, mean per aligned pair [mm] (lower is better)",
-        "",
-        head,
-        row("playback", m["playback"]["dtw_mm"]),
-        row("IRLC", m["irlc"]["dtw_mm"]),
-        row("I2RLC", m["i2rlc"]["dtw_mm"]),
-        "",
-        f"## {results['task']}: RMS contact force at the final iteration [N]",
-        "",
-        head,
-        row("IRLC", m["irlc"]["rms_force_n"]),
-        row("I2RLC", m["i2rlc"]["rms_force_n"]),
-        "",
-    ]
-    outcomes = (
+
+    def cells(name: str, values: dict, fmt: str = "{:.3f}") -> str:
+        stopped = {str(s["speed"]) for s in m[name].get("protective_stops", [])}
+        out = []
+        for n in speeds:
+            v = values.get(str(n))
+            if isinstance(v, dict):
+                out.append(f"{fmt.format(v['mean'])} ± {fmt.format(v['sd'])}")
+            elif v is not None:
+                out.append(fmt.format(v))
+            else:
+                out.append("stop" if str(n) in stopped else "-")
+        return f"| {LABELS.get(name, name)} | " + " | ".join(out) + " |"
+
+    task = results["task"]
+    lines: list[str] = []
+    k = results.get("heldout_replays", 0)
+    if k and any(m[x].get("heldout_dtw_mm") for x in ran):
+        lines += [f"## {task}: held-out DTW [mm], final reference replayed under {k} fresh noise realisations (mean ± sd)", ""]
+        lines += [head, *(cells(x, m[x].get("heldout_dtw_mm", {})) for x in ran), ""]
+    lines += [f"## {task}: DTW on XYZ of the final execution, mean per aligned pair [mm] (lower is better)", "", head]
+    lines += [*(cells(x, m[x]["dtw_mm"]) for x in ran), ""]
+    lines += [f"## {task}: RMS contact force at the final iteration [N]", "", head]
+    lines += [*(cells(x, m[x]["rms_force_n"]) for x in ran if x != "playback"), ""]
+    for key, title, fmt in (
         ("erased_fraction", "erased fraction (ink model)", "{:.3f}"),
         ("insertion_depth_mm", "insertion depth [mm]", "{:.1f}"),
-    )
-    for key, title, fmt in outcomes:
-        if key not in m["playback"]:
+    ):
+        if not any(key in m[x] for x in ran):
             continue
-        lines += [f"## {results['task']}: {title} after the final iteration", "", head]
-        for name, label in (("playback", "playback"), ("irlc", "IRLC"), ("i2rlc", "I2RLC")):
-            vals = m[name].get(key, {})
-            lines.append(f"| {label} | " + " | ".join(fmt.format(vals[str(n)]) if str(n) in vals else "-" for n in speeds) + " |")
-        lines.append("")
+        held = any(f"heldout_{key}" in m[x] for x in ran)
+        lines += [f"## {task}: {title} {'held out (mean ± sd)' if held else 'after the final iteration'}", "", head]
+        lines += [*(cells(x, m[x].get(f"heldout_{key}" if held else key, {}), fmt) for x in ran), ""]
+    to_top = [f"{LABELS.get(x, x)} {m[x]['playbacks_to_top_speed']}" for x in ran if "playbacks_to_top_speed" in m[x]]
+    if to_top:
+        lines.append("Playbacks to the top speed: " + ", ".join(to_top) + ".")
     stops = [
-        f"{name} at {s['speed']}x, iteration {s['iteration']}" for name in ("irlc", "i2rlc") for s in m[name]["protective_stops"]
+        f"{LABELS.get(name, name)} at {s['speed']}x, iteration {s['iteration']}"
+        for name in ran
+        for s in m[name].get("protective_stops", [])
     ]
     lines.append("Protective stops: " + (", ".join(stops) if stops else "none") + ".")
     lines.append(
@@ -647,6 +752,7 @@ class CheckpointedExecute:
         self.execute = execute
         self.on_label = on_label
         self.session: int | None = None  # of the next playback, from its label
+        self.replay = 0  # its noise realisation (replay_of)
         self.session_time_s = 0.0  # of the playback being executed (replayed ones advance it too)
         self.clock = SessionClock(reset_duration_s)
         self.path = Path(path)
@@ -659,17 +765,18 @@ class CheckpointedExecute:
                     self.cache.setdefault(key, {})[part] = data[name]
 
     def label(self, method: str, speed: int, iteration: int) -> None:
-        self.session = sensor_session(method, speed)
+        self.session = sensor_session(method, speed, iteration)
+        self.replay = replay_of(method, iteration)
         if self.on_label is not None:
             self.on_label(method, speed, iteration)
 
     @staticmethod
-    def key(reference: PoseTrajectory, session: int | None = None) -> str:
-        return reference.digest()[:20] + ("" if session is None else f"-s{session}")
+    def key(reference: PoseTrajectory, session: int | None = None, replay: int = 0) -> str:
+        return reference.digest()[:20] + ("" if session is None else f"-s{session}") + (f"-r{replay}" if replay else "")
 
     def __call__(self, reference: PoseTrajectory) -> ExecutionLike:
-        k = self.key(reference, self.session)
-        self.session_time_s = self.clock.start(self.session or 0, reference.duration_s)
+        k = self.key(reference, self.session, self.replay)
+        self.session_time_s = self.clock.start(self.session or 0, reference.duration_s, reference.digest(), self.replay)
         if k in self.cache:
             self.replayed += 1
             c = self.cache[k]

@@ -51,10 +51,14 @@ class PoseTrajectory:
         h.update(np.ascontiguousarray(self.rotations, dtype=float).tobytes())
         return h.hexdigest()
 
-    def noise_run(self) -> int:
+    def noise_run(self, replay: int = 0) -> int:
         """A 32-bit number from the digest: the simulator's noise realisation for playing this
-        reference (different references, independent noise; the same one, the same noise)."""
-        return int(self.digest()[:8], 16)
+        reference (different references, independent noise; the same one, the same noise).
+        `replay` k > 0 names the k-th fresh realisation of the same reference (held-out replays)."""
+        base = int(self.digest()[:8], 16)
+        if replay == 0:
+            return base
+        return int(hashlib.sha1(f"{base}/{int(replay)}".encode()).hexdigest()[:8], 16)
 
     def as_vectors(self) -> np.ndarray:
         """(T, 6): translation and rotation vector (log3), the form ACT and the wire use."""

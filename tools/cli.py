@@ -14,6 +14,7 @@ from tools.cli_common import (
     add_profile_options,
     bound_arg,
     given,
+    methods_arg,
     offset_arg,
     positive_int,
     print_json,
@@ -79,15 +80,17 @@ def cmd_refine(args: argparse.Namespace) -> int:
     from core.sim.playback import SimFollower
     from core.sim.teleop import demonstrate
 
-    config = RefinementConfig(speeds=args.speeds, iterations=args.iters, gain=args.gain, bound=args.bound)
+    config = RefinementConfig(
+        speeds=args.speeds, iterations=args.iters, gain=args.gain, bound=args.bound, methods=args.methods, heldout=args.heldout
+    )
     tasks = list(TASKS) if args.task == "all" else [args.task]
     out = Path(args.out)
     summary = {}
     profile = profile_from_args(args)
     for task in tasks:
         follower = SimFollower(arm_for(task, (0.0, 0.0), profile))  # the follower's one control tick, in-process
-        ref, demo_exec = demonstrate(follower, profile)
-        demo = Demonstration(reference=ref, measured=demo_exec.measured)
+        ref, demo_exec = demonstrate(follower, profile, demo_index=args.demo)
+        demo = Demonstration(reference=ref, measured=demo_exec.measured, forces=demo_exec.forces)
 
         def progress(it, task=task) -> None:
             if args.quiet:
@@ -149,6 +152,15 @@ def cmd_bench_servoj(args: argparse.Namespace) -> int:
     with stdout_to_stderr(args.json):
         result = bench_servoj(**given(args, "duration_s", "repeats"))
     print_json(result) if args.json else print(servoj_table(result), end="")
+    return 0
+
+
+def cmd_bench_methods(args: argparse.Namespace) -> int:
+    from tools.bench.methods import bench_methods, methods_table
+
+    with stdout_to_stderr(args.json):
+        result = bench_methods(**({"tasks": (args.task,)} if args.task else {}), **given(args, "demos", "heldout"))
+    print_json(result) if args.json else print(methods_table(result))
     return 0
 
 
@@ -498,6 +510,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=(SchedulerParams.max_deviation_m, SchedulerParams.max_deviation_rad),
         help="max deviation from the demo's reference, M,RAD, or 'none' (the paper's); default: the scheduler's",
     )
+    refine.add_argument("--methods", type=methods_arg, default=("playback", "irlc", "i2rlc", "lirlc"), help="(default: all four)")
+    refine.add_argument(
+        "--heldout", type=int, default=SchedulerParams.heldout, help="fresh-noise replays of each final (default %(default)s)"
+    )
+    refine.add_argument("--demo", type=int, default=0, help="which of the simulated operator's demonstrations (default 0)")
     refine.add_argument("--out", default="runs/refine", help="writes OUT/<task>/results.json and table.md")
     refine.add_argument("--json", action="store_true", help=JSON_HELP)
     refine.add_argument("--quiet", action="store_true", help="no per-iteration progress lines")
@@ -610,6 +627,14 @@ def build_parser() -> argparse.ArgumentParser:
     bench_servoj_p.add_argument("--duration", dest="duration_s", type=float, help="seconds per loop run (default 5)")
     bench_servoj_p.add_argument("--repeats", type=positive_int, help="runs of each loop, interleaved (default 5)")
     bench_servoj_p.set_defaults(func=cmd_bench_servoj)
+    bench_methods_p = bench_sub.add_parser(
+        "methods", help="playback, IRLC, I2RLC, LIRLC on several demonstrations, sphere vs task bound (in-process)"
+    )
+    bench_methods_p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
+    bench_methods_p.add_argument("--demos", type=positive_int, help="demonstrations per task (default 3)")
+    bench_methods_p.add_argument("--heldout", type=positive_int, help="fresh-noise replays per final (default 3)")
+    bench_methods_p.add_argument("--json", action="store_true", help=JSON_HELP)
+    bench_methods_p.set_defaults(func=cmd_bench_methods)
     bench_actlr_p = bench_sub.add_parser(
         "act-lerobot", help="LeRobot's own ACT vs hasten's ACT on one LeRobot dataset hasten wrote (held-out error)"
     )

@@ -46,14 +46,35 @@ def speeds_arg(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"--speeds wants 2-10 or 2,4,6, got {text!r}") from None
 
 
-def bound_arg(text: str) -> tuple[float, float] | None:
+def bound_arg(text: str):
+    """--bound: M,RAD (a sphere), 'task' (core.refine.TaskBound's defaults), 'task:NORMAL,TANGENT,FREE'
+    (metres) or 'none'."""
+    from core.refine import TaskBound
+
     if text.lower() == "none":
         return None
+    if text.lower() == "task":
+        return TaskBound()
     try:
+        if text.lower().startswith("task:"):
+            normal, tangent, free = (float(x) for x in text[5:].split(","))
+            return TaskBound(normal_m=normal, tangent_m=tangent, free_m=free)
         m, rad = (float(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--bound wants M,RAD (e.g. 0.03,0.3) or none, got {text!r}") from None
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(
+            f"--bound wants M,RAD (e.g. 0.03,0.3), task, task:NORMAL,TANGENT,FREE or none, got {text!r} ({exc})"
+        ) from None
     return m, rad
+
+
+def methods_arg(text: str) -> tuple[str, ...]:
+    from core.refine import METHODS
+
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise argparse.ArgumentTypeError(f"--methods wants some of {','.join(METHODS)}, got {text!r}")
+    return methods
 
 
 def speeds_text(speeds: tuple[int, ...] | list[int]) -> str:

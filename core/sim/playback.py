@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from core.fdcc import FdccGains
 from core.follower import Execution, FollowerController, execute, start_playback
-from core.refine import SessionClock, sensor_session
+from core.refine import SessionClock, replay_of, sensor_session
 from core.safety import SafetyLimits
 from core.se3 import PoseTrajectory
 from core.sim.env import SimArm
@@ -39,23 +39,29 @@ class SimFollower:
             zero_each_session=zeroes_each_session(arm.profile),
         )
         self.session: int | None = None  # the sensor session of the next playbacks (None: the current)
+        self.replay = 0  # the noise realisation of the next playbacks (core.refine.replay_of)
         self.clock = SessionClock(arm.profile.ft.reset_duration_s)
 
     def label(self, method: str, speed: int, iteration: int) -> None:
-        """core.refine's hook before each playback: the run's sensor session."""
-        self.session = sensor_session(method, speed)
+        """core.refine's hook before each playback: the run's sensor session and noise realisation."""
+        self.session = sensor_session(method, speed, iteration)
+        self.replay = replay_of(method, iteration)
 
-    def start_at(self, reference: PoseTrajectory, session: int | None = None) -> None:
+    def start_at(self, reference: PoseTrajectory, session: int | None = None, replay: int = 0) -> None:
         """The scene reset of a playback of `reference` (in `session`, else the labelled one, else
-        the current one; at the session's time by this follower's clock), without playing it."""
+        the current one; at the session's time by this follower's clock; `replay` > 0: a fresh noise
+        realisation), without playing it."""
         s = self.session if session is None else session
         s = (self.arm.session or 0) if s is None else s
-        start_playback(self.controller, reference, session=s, session_time_s=self.clock.start(s, reference.duration_s))
+        t = self.clock.start(s, reference.duration_s, reference.digest(), replay)
+        start_playback(self.controller, reference, session=s, session_time_s=t, replay=replay)
 
-    def execute(self, reference: PoseTrajectory, start: bool = True, session: int | None = None) -> Execution:
+    def execute(
+        self, reference: PoseTrajectory, start: bool = True, session: int | None = None, replay: int | None = None
+    ) -> Execution:
         """Play `reference` (from a scene reset at its first pose, unless `start` is False)."""
         if start:
-            self.start_at(reference, session)
+            self.start_at(reference, session, self.replay if replay is None else replay)
         return execute(self.controller, reference, start=False)
 
     __call__ = execute

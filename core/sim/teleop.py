@@ -79,15 +79,15 @@ def record_demonstration(
     return PoseTrajectory(sent[: len(states)], intended.rotations[: len(states)].copy(), intended.rate_hz), ex
 
 
-def demonstrate(follower, profile) -> tuple[PoseTrajectory, Execution]:
+def demonstrate(follower, profile, demo_index: int = 0) -> tuple[PoseTrajectory, Execution]:
     """The demonstration of the follower's task on `profile`, in the demonstration's sensor session:
-    the scripted path played open loop (ideal), or a simulated person's, corrected by eye (rig).
-    `follower`: a `core.sim.playback.SimFollower`."""
+    the scripted path played open loop (ideal), or a simulated person's, corrected by eye (rig);
+    `demo_index` picks one of the person's demonstrations. `follower`: a `core.sim.playback.SimFollower`."""
     from core.refine import DEMO_SESSION
     from core.sim.demos import demo_reference
     from core.sim.plant import operator_for
 
-    intended = demo_reference(follower.arm.scene, operator_for(profile))
+    intended = demo_reference(follower.arm.scene, operator_for(profile, demo_index))
     if profile.operator.model == "scripted":
         return intended, follower.execute(intended, session=DEMO_SESSION)
     return record_demonstration(follower.controller, intended, DEMO_SESSION)

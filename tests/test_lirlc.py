@@ -1,0 +1,176 @@
+"""The lead-compensated refinement (core.refine.lirlc), the task-shaped bound and held-out replays."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_refine import LagPlant, Run, aligned_error_mm, arc_demo
+
+from core.refine import (
+    Demonstration,
+    LeadConfig,
+    RefinementConfig,
+    TaskBound,
+    compare_methods,
+    contact_normals,
+    irlc_update,
+    lead_update,
+    limit_shaped,
+    lirlc,
+    measure_lag,
+    replay_of,
+    results_table_md,
+    sensor_session,
+)
+from core.se3 import PoseTrajectory
+
+
+class DelayPlant:
+    """The arm follows the reference `delay` samples late (a servo and controller lag)."""
+
+    def __init__(self, delay: int) -> None:
+        self.delay = delay
+        self.calls = 0
+
+    def __call__(self, ref: PoseTrajectory) -> Run:
+        self.calls += 1
+        idx = np.maximum(np.arange(len(ref)) - self.delay, 0)
+        return Run(PoseTrajectory(ref.positions[idx], ref.rotations[idx], ref.rate_hz), np.zeros((len(ref), 3)))
+
+
+def line(n: int = 200, z: float = 0.1) -> PoseTrajectory:
+    x = np.linspace(0.0, 0.2, n)
+    return PoseTrajectory(np.stack([x, 0 * x, z + 0 * x], 1), np.repeat(np.eye(3)[None], n, 0))
+
+
+def test_measure_lag_finds_the_delay_of_the_arm():
+    demo = arc_demo(400)
+    for delay in (0, 3, 7):
+        ref = demo.reference.downsample(2)
+        assert measure_lag(ref, DelayPlant(delay)(ref).measured) == delay
+
+
+def test_lead_update_takes_the_error_ahead_and_is_irlc_at_lag_zero():
+    ref = line()
+    measured = DelayPlant(4)(ref).measured
+    same = lead_update(ref, measured, ref, 0.4, 0)
+    assert np.allclose(same.positions, irlc_update(ref, measured, ref, 0.4).positions)
+    led = lead_update(ref, measured, ref, 1.0, 4)
+    # with the error 4 samples ahead, the reference at t moves by what the arm missed at t + 4
+    err = ref.positions[14] - measured.positions[14]
+    assert np.allclose(led.positions[10] - ref.positions[10], err)
+    with pytest.raises(ValueError, match="lag"):
+        lead_update(ref, measured, ref, 0.4, -1)
+
+
+def test_on_a_delayed_arm_the_lead_update_converges_where_the_same_sample_one_does_not():
+    desired = line(300)
+    plant = DelayPlant(5)
+    ref_lead, ref_same = desired, desired
+    for _ in range(8):
+        ref_lead = lead_update(ref_lead, plant(ref_lead).measured, desired, 0.6, 5)
+        ref_same = lead_update(ref_same, plant(ref_same).measured, desired, 0.6, 0)
+
+    def rms_mm(ref: PoseTrajectory) -> float:
+        e = plant(ref).measured.positions - desired.positions
+        return float(np.sqrt((e**2).sum(1).mean())) * 1000
+
+    assert rms_mm(ref_lead) < 0.1 * rms_mm(desired)
+    assert rms_mm(ref_lead) < 0.5 * rms_mm(ref_same)
+
+
+def test_task_bound_clips_pressing_into_the_surface_but_not_leading_along_the_path():
+    anchor = line(100)
+    forces = np.zeros((100, 3))
+    forces[40:80, 2] = 5.0  # touching a board below from 40 to 80: the force on the tool points up (+z)
+    bound = TaskBound(normal_m=0.01, tangent_m=0.05, free_m=0.05, near_s=0.1)  # near: 5 samples at 50 Hz
+    pushed = anchor.positions.copy()
+    pushed[:, 2] -= 0.03  # 30 mm deeper everywhere
+    pushed[:, 0] += 0.04  # and leading 40 mm along the path
+    out = limit_shaped(PoseTrajectory(pushed, anchor.rotations), anchor, forces, bound).positions
+    dz = out[:, 2] - anchor.positions[:, 2]
+    dx = out[:, 0] - anchor.positions[:, 0]
+    assert np.allclose(dz[40:80], -0.01) and np.allclose(dx[40:80], 0.04)  # contact: normal clipped, path kept
+    assert np.allclose(dz[35:40], -0.01) and np.allclose(dz[80:85], -0.01)  # the 0.1 s around it: not deeper
+    d_free = np.linalg.norm(out[:30] - anchor.positions[:30], axis=1)
+    assert np.allclose(d_free, 0.05)  # free space: the 50 mm sphere
+    lifted = anchor.positions.copy()
+    lifted[:, 2] += 0.008  # lifting off the board by 8 mm is within the normal bound
+    out = limit_shaped(PoseTrajectory(lifted, anchor.rotations), anchor, forces, bound).positions
+    assert np.allclose(out, lifted)
+
+
+def test_contact_normals_reads_the_force_direction_and_marks_the_approach():
+    f = np.zeros((20, 3))
+    f[10:15] = [0.0, 3.0, 4.0]  # 5 N
+    normals, contact, near = contact_normals(f, 3.0, 2)
+    assert contact.sum() == 5 and np.allclose(normals[12], [0, 0.6, 0.8])
+    assert list(np.flatnonzero(near)) == [8, 9, 15, 16] and np.allclose(normals[8], [0, 0.6, 0.8])
+    assert not normals[:8].any()
+    with pytest.raises(ValueError, match="normal_m"):
+        TaskBound(normal_m=0)
+
+
+def test_lirlc_runs_its_schedule_carries_and_extrapolates_the_correction():
+    demo = arc_demo(1201)
+    plant = LagPlant()
+    config = LeadConfig(speeds=(2, 4, 6), iterations=2)
+    its = list(lirlc(plant, demo, config))
+    assert [(it.speed, it.iteration) for it in its] == [(n, i) for n in (2, 4, 6) for i in (1, 2)]
+    assert [it.update for it in its] == list(range(1, 7)) and config.playbacks == 6
+    # the first playback of each later stage is far better than playing that speed naively
+    naive = {n: next(iter(lirlc(LagPlant(), demo, LeadConfig(speeds=(n,), iterations=1)))) for n in (4, 6)}
+    err = {n: aligned_error_mm(it, demo) for n, it in naive.items()}
+    assert aligned_error_mm(its[2], demo) < 0.7 * err[4]  # measured 0.36 vs 0.63 mm: the carried correction
+    assert aligned_error_mm(its[4], demo) < 0.15 * err[6]  # measured 0.07 vs 0.94 mm: extrapolated from 2x and 4x
+    off = list(lirlc(LagPlant(), demo, LeadConfig(speeds=(2, 4, 6), iterations=2, extrapolate=False)))
+    assert aligned_error_mm(off[4], demo) > 3 * aligned_error_mm(its[4], demo)  # measured 0.37: the part switched off
+
+
+def test_compare_methods_with_lirlc_and_heldout_replays():
+    demo = arc_demo(601)
+    config = RefinementConfig(
+        speeds=[2, 3, 4], iterations=2, methods=("playback", "i2rlc", "lirlc"), lead=LeadConfig(speeds=(2, 4), iterations=2)
+    )
+    labels: list[tuple[str, int, int]] = []
+
+    class Labelled(LagPlant):
+        def label(self, method: str, speed: int, iteration: int) -> None:
+            labels.append((method, speed, iteration))
+
+    result = compare_methods(Labelled(), demo, config, "arc")
+    m = result.results["methods"]
+    assert m["lirlc"]["playbacks_to_top_speed"] == 4 and m["i2rlc"]["playbacks_to_top_speed"] == 6
+    assert m["playback"]["playbacks_to_top_speed"] == 1
+    assert set(m["lirlc"]["heldout_dtw_mm"]) == {"2", "4"} and set(m["i2rlc"]["heldout_dtw_mm"]) == {"2", "3", "4"}
+    h = m["i2rlc"]["heldout_dtw_mm"]["4"]
+    assert h["sd"] == 0.0 and h["mean"] == pytest.approx(m["i2rlc"]["dtw_mm"]["4"], abs=1e-3)  # a noiseless plant
+    assert set(m["lirlc"]["heldout_new_sitting_dtw_mm"]) == {"4"}
+    heldout_labels = [lab for lab in labels if lab[0] == "lirlc:heldout"]
+    assert heldout_labels == [("lirlc:heldout", n, k) for n in (2, 4) for k in (1, 2, 3)]
+    assert ("lirlc:new-sitting", 4, 3) in labels
+    assert sorted(result.finals) == sorted(
+        [("playback", n) for n in (2, 3, 4)] + [("i2rlc", n) for n in (2, 3, 4)] + [("lirlc", n) for n in (2, 4)]
+    )
+    table = results_table_md(result.results)
+    assert table.index("held-out DTW") < table.index("of the final execution")
+    assert "| LIRLC |" in table and "Playbacks to the top speed: playback 1, I2RLC 6, LIRLC 4." in table
+
+
+def test_heldout_replays_are_fresh_noise_in_the_same_sitting_or_a_new_one():
+    assert replay_of("i2rlc", 3) == 0 and replay_of("i2rlc:heldout", 3) == 3
+    assert sensor_session("i2rlc:heldout", 10, 2) == sensor_session("i2rlc", 10)
+    assert sensor_session("irlc:heldout", 7, 1) == sensor_session("irlc", 7)
+    fresh = {sensor_session("lirlc:new-sitting", 10, k) for k in (1, 2, 3)}
+    assert len(fresh) == 3 and not fresh & {sensor_session(m, 10) for m in ("playback", "irlc", "i2rlc", "lirlc")}
+    ref = line()
+    assert len({ref.noise_run(k) for k in range(4)}) == 4 and ref.noise_run(0) == ref.noise_run()
+
+
+def test_the_task_bound_needs_the_demonstrations_forces_else_is_its_sphere():
+    demo = arc_demo(401)
+    no_forces = list(lirlc(LagPlant(), demo, LeadConfig(speeds=(2,), iterations=2), TaskBound(free_m=0.001)))
+    dev = np.linalg.norm(no_forces[1].reference.positions - demo.reference.downsample(2).positions, axis=1)
+    assert dev.max() <= 0.001 + 1e-9
+    with_forces = Demonstration(demo.reference, demo.measured, forces=np.zeros((401, 3)))
+    assert with_forces.forces_at_speed(2).shape == (200, 3)

@@ -1,0 +1,104 @@
+"""`hasten bench methods`: the four refinement methods on several demonstrations of each task, in-process
+on the simulator (the rig profile), with today's 30 mm sphere and with the task-shaped bound, side by side.
+
+Each (task, demonstration, bound) is one `hasten refine` run (core.refine.compare_methods); the table
+shows, per method at the top speed, the held-out DTW (mean over the demonstrations of each one's mean
+over K fresh noise realisations, and the spread over demonstrations), the erased fraction or insertion
+depth the same way, the RMS force, the playbacks to the top speed and the protective stops.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+from core.refine import METHODS, Demonstration, RefinementConfig, TaskBound, compare_methods
+from core.sim.plant import arm_for
+from core.sim.playback import SimFollower
+from core.sim.profile import get_profile
+from core.sim.teleop import demonstrate
+
+BOUNDS = {"sphere": (0.03, 0.3), "task": TaskBound()}
+
+
+def run_one(task: str, demo_index: int, bound: str, profile_name: str = "rig", heldout: int = 3) -> dict:
+    profile = get_profile(profile_name)
+    follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
+    ref, ex = demonstrate(follower, profile, demo_index=demo_index)
+    demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
+    config = RefinementConfig(bound=BOUNDS[bound], methods=METHODS, heldout=heldout)
+    return compare_methods(follower, demo, config, task).results
+
+
+def bench_methods(
+    tasks: tuple[str, ...] = ("flat-erase", "curved-erase", "peg-in-hole"), demos: int = 3, heldout: int = 3
+) -> dict:
+    runs = []
+    for task in tasks:
+        for bound in BOUNDS:
+            for d in range(demos):
+                t0 = time.perf_counter()
+                r = run_one(task, d, bound, heldout=heldout)
+                runs.append({"task": task, "bound": bound, "demo": d, "wall_s": time.perf_counter() - t0, "results": r})
+    return {"runs": runs, "summary": summarise(runs)}
+
+
+def _top(values: dict) -> tuple[str, object] | None:
+    if not values:
+        return None
+    n = max(values, key=int)
+    return n, values[n]
+
+
+def summarise(runs: list[dict]) -> dict:
+    out: dict = {}
+    for r in runs:
+        for method, m in r["results"]["methods"].items():
+            if method not in r["results"]["methods_run"]:
+                continue
+            key = f"{r['task']}/{r['bound']}/{method}"
+            row = out.setdefault(key, {"heldout_dtw_mm": [], "dtw_mm": [], "rms_force_n": [], "outcome": [], "stops": 0})
+            top = _top(m.get("heldout_dtw_mm", {}))
+            row["heldout_dtw_mm"].append(top[1]["mean"] if top else None)
+            final = _top(m.get("dtw_mm", {}))
+            row["dtw_mm"].append(final[1] if final else None)
+            force = _top(m.get("rms_force_n", {}))
+            row["rms_force_n"].append(force[1] if force else None)
+            for okey in ("heldout_erased_fraction", "heldout_insertion_depth_mm"):
+                o = _top(m.get(okey, {}))
+                if o:
+                    row["outcome"].append(o[1]["mean"])
+            row["stops"] += len(m.get("protective_stops", []))
+            row["top_speed"] = top[0] if top else None
+            row["playbacks_to_top_speed"] = m.get("playbacks_to_top_speed")
+    for row in out.values():
+        for k in ("heldout_dtw_mm", "dtw_mm", "rms_force_n", "outcome"):
+            vals = [v for v in row[k] if v is not None]
+            row[k] = {
+                "mean": statistics.fmean(vals) if vals else None,
+                "min": min(vals) if vals else None,
+                "max": max(vals) if vals else None,
+                "n": len(vals),
+            }
+    return out
+
+
+def methods_table(result: dict) -> str:
+    lines = [
+        "| task | bound | method | playbacks to top | held-out DTW at top, mm (min–max over demos) | final DTW mm "
+        "| RMS force N | erased / inserted mm, held out | protective stops |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, row in result["summary"].items():
+        task, bound, method = key.split("/")
+
+        def f(x: dict, fmt: str = "{:.3f}") -> str:
+            return "stop" if x["mean"] is None else fmt.format(x["mean"])
+
+        h = row["heldout_dtw_mm"]
+        spread = "" if h["mean"] is None else f" ({h['min']:.2f}–{h['max']:.2f}, {h['n']} demos)"
+        lines.append(
+            f"| {task} | {bound} | {method} | {row['playbacks_to_top_speed']} | {f(h)}{spread} | {f(row['dtw_mm'])} "
+            f"| {f(row['rms_force_n'], '{:.2f}')} | {f(row['outcome'])} | {row['stops']} |"
+        )
+    return "\n".join(lines)
