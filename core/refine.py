@@ -556,7 +556,9 @@ def compare_methods(
         return {"dtw_mm": {}, "rms_force_n": {}, "curve_dtw_mm": {}, "protective_stops": [], "playbacks": 0}
 
     methods: dict[str, dict] = {"playback": {"dtw_mm": {}, "rms_force_n": {}, "playbacks": 0}}
-    methods |= {m: new_entry() for m in ("irlc", "i2rlc", "lirlc")}
+    methods |= {m: new_entry() for m in ("irlc", "i2rlc")}
+    if "lirlc" in config.methods:  # (results.json of the paper's three methods keeps its shape)
+        methods["lirlc"] = new_entry()
 
     def outcome(method: str, it: Iteration) -> None:
         for key, value in (it.outcome or {}).items():
