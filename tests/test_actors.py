@@ -275,7 +275,7 @@ def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_check
         f'out_dir = "{tmp_path / "runs"}"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "scheduler"\n'
         '[actors.recorder]\nkind = "recorder"\n[actors.follower]\nkind = "follower"\nsource = "pose"\n'
-        '[actors.scheduler]\nkind = "scheduler"\nspeeds = [2, 3]\niterations = 2\nwait_for = ["follower", "recorder"]\n'
+        '[actors.scheduler]\nkind = "scheduler"\nspeeds = [2, 3]\niterations = 2\nheldout = 1\nwait_for = ["follower", "recorder"]\n'
     )
     env = dict(os.environ, MUJOCO_GL="egl")
     cmd = [sys.executable, "-m", "tools.cli", "launch", str(refine), "--quiet"]
@@ -290,6 +290,10 @@ def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_check
     rec = read_recording(tmp_path / "runs" / "r1" / "session.mcap")
     methods = {(e["method"], e["speed"]) for e in rec.episodes if e["kind"] == "playback"}
     assert {("playback", 2), ("playback", 3), ("i2rlc", 3), ("irlc", 3)} <= methods
+    # held-out replays: one fresh-noise replay of each final in its sitting, one in a new sitting at 3x
+    assert {("i2rlc:heldout", 2), ("i2rlc:heldout", 3), ("irlc:heldout", 3), ("playback:new-sitting", 3)} <= methods
+    assert set(m["i2rlc"]["heldout_dtw_mm"]) == {"2", "3"} and m["i2rlc"]["heldout_dtw_mm"]["3"]["mean"] > 0
+    assert set(m["irlc"]["heldout_new_sitting_dtw_mm"]) == {"3"}
     # A second run resumes from the checkpoint: every execution replayed, the same results.
     second = subprocess.run(cmd + ["--session", "r2"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stderr[-3000:]

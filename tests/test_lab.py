@@ -35,7 +35,7 @@ def refine_actors(session: Path, out: Path) -> str:
         f'[actors.recorder]\nkind = "recorder"\nhost = "robot"\npath = "{out / "refine.mcap"}"\n'
         '[actors.follower]\nkind = "follower"\nhost = "robot"\nsource = "pose"\n'
         f'[actors.scheduler]\nkind = "scheduler"\nhost = "gpu"\nsession = "{session}"\nspeeds = [2, 4]\n'
-        f'iterations = 1\nout = "{out}"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+        f'iterations = 1\nheldout = 0\nout = "{out}"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
     )
 
 

@@ -48,7 +48,7 @@ TELEOP = '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\
 
 def refine(session: Path, out: Path) -> str:
     return (
-        f'[actors.scheduler]\nkind = "scheduler"\nsession = "{session}"\nspeeds = [2]\niterations = 2\n'
+        f'[actors.scheduler]\nkind = "scheduler"\nsession = "{session}"\nspeeds = [2]\niterations = 2\nheldout = 0\n'
         f'methods = ["irlc"]\nout = "{out}"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
     )
 
