@@ -53,7 +53,9 @@ from core.refine import (
     SessionClock,
     TaskBound,
     compare_methods,
+    i2rlc_stages,
     load_reference,
+    matched_irlc_iterations,
     replay_of,
     sensor_session,
 )
@@ -315,12 +317,11 @@ class SchedulerActor(Actor):
         self.session_time_s = lambda: execute.session_time_s  # the sensor session's time of this playback
         self.done_keys = set(execute.cache)
         self._resume()
-        speeds = list(params.speeds)
-        stages = range(2, max(speeds) + 1)
+        speeds = config.speeds
         per_method = {
             "playback": len(speeds),
-            "i2rlc": params.iterations * len(stages),
-            "irlc": sum(params.iterations * (n - 1) for n in speeds),
+            "i2rlc": params.iterations * len(i2rlc_stages(speeds)),
+            "irlc": sum(matched_irlc_iterations(n, params.iterations, speeds) for n in speeds),
             "lirlc": config.lead.playbacks,
         }
         finals = {"playback": len(speeds), "i2rlc": len(speeds), "irlc": len(speeds), "lirlc": len(config.lead.speeds)}

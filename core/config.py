@@ -182,7 +182,7 @@ class DatasetWriterParams:
 class SchedulerParams:
     session: str = ""  # the demonstration's session MCAP ("" = the newest under rig.out_dir)
     episode: int = 0
-    speeds: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8, 9, 10)
+    speeds: tuple[float, ...] = (2, 3, 4, 5, 6, 7, 8, 9, 10)  # fractional ones too (2.5: resampled on SE(3))
     iterations: int = 3  # I
     gain: float = 0.4  # l
     max_deviation_m: float = 0.03  # bound on a refined reference's distance from the demo's (0: none)

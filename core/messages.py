@@ -28,9 +28,9 @@ from core.timing import ends_tick
 
 SCHEMA_VERSION = 1
 ENCODING = "application/msgpack"
-# docs/wire-format.md; 2 added follower_steps, 3 the arm controller's fault statuses (older
-# recordings read the same)
-WIRE_FORMAT_VERSION = 3
+# docs/wire-format.md; 2 added follower_steps, 3 the arm controller's fault statuses, 4 fractional
+# episode speeds (older recordings read the same)
+WIRE_FORMAT_VERSION = 4
 
 # Tracking, holding (no valid stream), or stopped: the follower's own protective stop (its force
 # limit), or a fault the arm's controller reports (a real UR: its protective stop, an emergency stop,
@@ -236,7 +236,7 @@ class Episode:
     episode: int
     kind: str
     task: str
-    speed: int = 1
+    speed: int | float = 1  # an integer, or a fractional speed-up such as 2.5
     method: str = ""
     iteration: int = 0
     header: Header = field(default_factory=Header)
@@ -378,11 +378,20 @@ def decode(payload: bytes) -> Message:
         episode=_int(mtype, "episode", need("episode")),
         kind=_str(mtype, "kind", need("kind"), EPISODE_KINDS),
         task=_str(mtype, "task", need("task")),
-        speed=_int(mtype, "speed", raw.get("speed", 1), 1),
+        speed=_speed(mtype, raw.get("speed", 1)),
         method=_str(mtype, "method", raw.get("method", "")),
         iteration=_int(mtype, "iteration", raw.get("iteration", 0)),
         header=header,
     )
+
+
+def _speed(mtype: str, value: Any) -> int | float:
+    """An episode's speed-up: an integer >= 1, or a finite number >= 1 (2.5); 3.0 reads as 3."""
+    if type(value) is int:
+        return _int(mtype, "speed", value, 1)
+    if type(value) is not float or not math.isfinite(value) or not 1.0 <= value <= 1000.0:
+        raise MessageError(mtype, "speed", f"expected a number from 1 to 1000, got {str(value)[:MAX_TEXT]!r}")
+    return int(value) if value.is_integer() else value
 
 
 def _bool(mtype: str, name: str, value: Any) -> bool:

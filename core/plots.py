@@ -85,6 +85,6 @@ def write_plots(results: dict, demo_measured: PoseTrajectory, finals: dict[tuple
     at_top = {m: finals[(m, top)] for m in ("playback", "irlc", "i2rlc") if (m, top) in finals}
     files = [out / "learning_curves.png", out / f"paths_{top}x.png", out / f"force_{top}x.png"]
     learning_curves(results, files[0])
-    paths_xy(demo_measured.downsample(top), at_top, top, results["task"], files[1])
+    paths_xy(demo_measured.at_speed(top), at_top, top, results["task"], files[1])
     contact_force(at_top, top, results["task"], files[2])
     return files

@@ -277,8 +277,8 @@ def sensor_session(method: str, speed: int, iteration: int = 0) -> int:
     fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2, "lirlc": 4}
     if method in fixed:
         return fixed[method]
-    if method == "irlc":
-        return 100 + int(speed)
+    if method == "irlc":  # one sitting per speed
+        return 100 + int(speed) if float(speed).is_integer() else 1000 + int(round(100 * float(speed)))
     return 3  # rollouts and anything else: one more sitting
 
 
@@ -318,15 +318,29 @@ class Demonstration:
     measured: PoseTrajectory
     forces: np.ndarray | None = None  # (T, 3) measured contact force, N: where it touched (TaskBound)
 
-    def at_speed(self, n: int) -> tuple[PoseTrajectory, PoseTrajectory]:
-        """(tau_hat_n, tau_hat_n^ref)."""
-        return self.measured.downsample(n), self.reference.downsample(n)
+    def at_speed(self, n: float) -> tuple[PoseTrajectory, PoseTrajectory]:
+        """(tau_hat_n, tau_hat_n^ref); a fractional n resamples on SE(3) (`PoseTrajectory.at_speed`)."""
+        return self.measured.at_speed(n), self.reference.at_speed(n)
 
-    def forces_at_speed(self, n: int) -> np.ndarray | None:
-        """The measured forces at the samples `at_speed(n)` keeps."""
+    def forces_at_speed(self, n: float) -> np.ndarray | None:
+        """The measured forces at the samples `at_speed(n)` takes (the nearest one where it falls between)."""
         if self.forces is None:
             return None
-        return np.asarray(self.forces, float)[n - 1 :: n][: len(self.measured) // n]
+        k = int(len(self.measured) // n)
+        idx = np.minimum(np.round(np.arange(1, k + 1) * float(n) - 1.0).astype(int), len(self.forces) - 1)
+        return np.asarray(self.forces, float)[idx]
+
+
+def as_speed(x: float) -> int | float:
+    """A speed as results.json keys it: 3 (not 3.0) for an integer, 2.5 for a fractional one."""
+    x = float(x)
+    return int(x) if x.is_integer() else x
+
+
+def i2rlc_stages(speeds: list[float]) -> list[int | float]:
+    """I2RLC's stages up to the top of `speeds`: the paper's 2, 3, ..., N, plus any fractional speeds asked for."""
+    top = max(speeds)
+    return sorted({as_speed(n) for n in range(2, int(top) + 1)} | {as_speed(n) for n in speeds})
 
 
 def _play(
@@ -360,13 +374,14 @@ def playback(execute: Execute, demo: Demonstration, speeds: list[int]) -> Iterat
         yield _play(execute, "playback", n, 1, 1, ref, desired)
 
 
-def matched_irlc_iterations(speed: int, iterations_per_stage: int) -> int:
-    """IRLC at speed n gets as many executions as I2RLC spent to finish stage n: I (n - 1)."""
-    return iterations_per_stage * (speed - 1)
+def matched_irlc_iterations(speed: float, iterations_per_stage: int, speeds: list[float] | None = None) -> int:
+    """IRLC at speed n gets as many executions as I2RLC spent to finish stage n: I (n - 1) with the
+    paper's stages; I times the stages up to n where `speeds` adds fractional ones (`i2rlc_stages`)."""
+    return iterations_per_stage * sum(1 for m in i2rlc_stages(list(speeds or []) + [speed]) if m <= speed)
 
 
 def irlc(
-    execute: Execute, demo: Demonstration, speed: int, iterations: int, gain: float, bound: Bound = None
+    execute: Execute, demo: Demonstration, speed: float, iterations: int, gain: float, bound: Bound = None
 ) -> Iterator[Iteration]:
     """IRLC at a fixed speed from scratch; stops early at a protective stop. `bound`: a sphere (m, rad)
     around the demonstration's reference, a TaskBound, or None for the paper's unbounded update."""
@@ -381,12 +396,18 @@ def irlc(
 
 
 def i2rlc(
-    execute: Execute, demo: Demonstration, max_speed: int, iterations: int, gain: float, bound: Bound = None
+    execute: Execute,
+    demo: Demonstration,
+    max_speed: float,
+    iterations: int,
+    gain: float,
+    bound: Bound = None,
+    stages: list[float] | None = None,
 ) -> Iterator[Iteration]:
-    """I2RLC: speeds 2..max_speed, `iterations` each, warm-started stage to stage (Algorithm 1)."""
+    """I2RLC: speeds 2..max_speed (or `stages`), `iterations` each, warm-started stage to stage (Algorithm 1)."""
     ref: PoseTrajectory | None = None
     update = 0
-    for n in range(2, max_speed + 1):
+    for n in stages or i2rlc_stages([max_speed]):
         desired, first = demo.at_speed(n)
         ref = first if ref is None else subsample_to(ref, len(desired))
         for i in range(1, iterations + 1):
@@ -410,7 +431,7 @@ class LeadConfig:
     stage's last playback; off: the one played last, as I2RLC does), `gain`, and the coarse `speeds`
     with `iterations` playbacks at each."""
 
-    speeds: tuple[int, ...] = (2, 4, 7, 10)
+    speeds: tuple[float, ...] = (2, 4, 7, 10)
     iterations: int = 3
     gain: float = 0.6
     lead: bool = True
@@ -419,8 +440,8 @@ class LeadConfig:
     max_lag: int = 25
 
     def __post_init__(self) -> None:
-        if not self.speeds or min(self.speeds) < 2 or sorted(set(self.speeds)) != list(self.speeds):
-            raise ValueError(f"lirlc speeds must be increasing integers >= 2, got {list(self.speeds)}")
+        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
+            raise ValueError(f"lirlc speeds must be increasing numbers > 1, got {list(self.speeds)}")
         if self.iterations < 1:
             raise ValueError(f"lirlc iterations must be >= 1, got {self.iterations}")
         if not self.gain > 0:
@@ -500,8 +521,9 @@ class RefinementConfig:
             raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {list(self.methods)}")
         if self.heldout < 0:
             raise ValueError(f"heldout must be >= 0 replays, got {self.heldout}")
-        if not self.speeds or min(self.speeds) < 2 or sorted(self.speeds) != self.speeds:
-            raise ValueError(f"speeds must be increasing integers >= 2, got {self.speeds}")
+        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
+            raise ValueError(f"speeds must be increasing numbers > 1 (e.g. 2, 2.5, 3), got {self.speeds}")
+        self.speeds = [as_speed(n) for n in self.speeds]
         if self.iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
         if not 0.0 < self.gain <= 1.0:
@@ -571,7 +593,10 @@ def compare_methods(
         methods["playback"]["rms_force_n"][str(it.speed)] = it.rms_force_n
         outcome("playback", it)
     incremental = {
-        "i2rlc": (lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound), config.iterations),
+        "i2rlc": (
+            lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds)),
+            config.iterations,
+        ),
         "lirlc": (lambda: lirlc(execute, demo, config.lead, config.bound), config.lead.iterations),
     }
     for name, (run, last_iteration) in incremental.items():
@@ -591,12 +616,12 @@ def compare_methods(
             if it.protective_stop:
                 m["protective_stops"].append({"speed": it.speed, "iteration": it.iteration, "update": it.update})
         if m["dtw_mm"]:
-            top = max(int(n) for n in m["dtw_mm"])
+            top = max(as_speed(float(n)) for n in m["dtw_mm"])
             m["playbacks_to_top_speed"] = finals[(name, top)].update  # executions of the method up to its final at the top
     for n in speeds if "irlc" in config.methods else ():
         last = None
         irlc_curve = []
-        for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations), config.gain, config.bound):
+        for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations, speeds), config.gain, config.bound):
             report(it)
             methods["irlc"]["playbacks"] += 1
             irlc_curve.append(it.dtw_mm)
@@ -614,7 +639,7 @@ def compare_methods(
             outcome("irlc", last)
         m["curve_dtw_mm"][str(n)] = irlc_curve
     if "irlc" in config.methods and methods["irlc"]["dtw_mm"]:
-        methods["irlc"]["playbacks_to_top_speed"] = matched_irlc_iterations(max(speeds), config.iterations)
+        methods["irlc"]["playbacks_to_top_speed"] = matched_irlc_iterations(max(speeds), config.iterations, speeds)
     if "playback" in config.methods:
         methods["playback"]["playbacks_to_top_speed"] = 1
     if config.heldout:
@@ -686,8 +711,8 @@ def results_table_md(results: dict) -> str:
     the final execution per method and speed, RMS contact force), outcomes, playbacks to the top speed."""
     m = results["methods"]
     ran = [x for x in results.get("methods_run", ["playback", "irlc", "i2rlc"]) if x in m]
-    all_speeds = sorted({int(n) for x in ran for n in m[x].get("dtw_mm", {})} | set(results["speeds"]))
-    speeds = [n for n in all_speeds if n >= 3] or all_speeds
+    all_speeds = sorted({as_speed(float(n)) for x in ran for n in m[x].get("dtw_mm", {})} | set(results["speeds"]))
+    speeds = [n for n in all_speeds if n != 2] or all_speeds  # the paper's tables start at 3x
     head = "| speed | " + " | ".join(f"{n}x" for n in speeds) + " |\n|---|" + "---|" * len(speeds)
 
     def cells(name: str, values: dict, fmt: str = "{:.3f}") -> str:
@@ -824,17 +849,18 @@ def save_references(path: str | Path, references: dict[tuple[str, int], PoseTraj
     return path
 
 
-def load_reference(path: str | Path, method: str, speed: int = 0) -> tuple[PoseTrajectory, int]:
+def load_reference(path: str | Path, method: str, speed: float = 0) -> tuple[PoseTrajectory, int | float]:
     """(reference, speed) of `method` from `save_references`' file; speed 0 = the highest there."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no refined references; run the refinement first (hasten demo / hasten refine)")
     with np.load(path) as data:
-        speeds = sorted({int(n.split(".")[1]) for n in data.files if n.split(".")[0] == method})
+        keys = [(n.split(".", 1)[0], n.split(".", 1)[1].rsplit(".", 1)[0]) for n in data.files]  # method.speed.part
+        speeds = sorted({as_speed(float(sp)) for m, sp in keys if m == method})
         if not speeds:
-            methods = sorted({n.split(".")[0] for n in data.files})
+            methods = sorted({m for m, _ in keys})
             raise ValueError(f"{path}: no {method!r} reference (methods there: {', '.join(methods)})")
-        speed = speed or speeds[-1]
+        speed = as_speed(speed) if speed else speeds[-1]
         if speed not in speeds:
             raise ValueError(f"{path}: no {method} reference at {speed}x (speeds there: {speeds})")
         return PoseTrajectory(data[f"{method}.{speed}.p"], data[f"{method}.{speed}.r"]), speed

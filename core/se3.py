@@ -44,6 +44,28 @@ class PoseTrajectory:
         idx = np.arange(n - 1, len(self), n)
         return PoseTrajectory(self.positions[idx], self.rotations[idx], self.rate_hz)
 
+    def at_speed(self, speed: float) -> PoseTrajectory:
+        """The trajectory `speed` times faster, played at the same rate: floor(T / speed) samples, the
+        k-th (1-based) taken at k * speed samples of this one. An integer speed keeps every n-th
+        sample (`downsample`); a fractional one falls between samples: positions interpolated
+        linearly, rotations along the geodesic between the two (R_i exp(a log(R_i^T R_i+1)))."""
+        if not speed >= 1:
+            raise ValueError(f"speed-up must be >= 1, got {speed}")
+        if float(speed).is_integer():
+            return self.downsample(int(speed))
+        n = int(len(self) // speed)
+        at = np.arange(1, n + 1) * float(speed) - 1.0  # 0-based fractional sample index
+        i = np.minimum(np.floor(at).astype(int), len(self) - 2)
+        a = at - i
+        pos = self.positions[i] * (1 - a)[:, None] + self.positions[i + 1] * a[:, None]
+        rot = np.array(
+            [
+                r0 @ pin.exp3(ak * pin.log3(r0.T @ r1))
+                for r0, r1, ak in zip(self.rotations[i], self.rotations[i + 1], a, strict=True)
+            ]
+        ).reshape(n, 3, 3)
+        return PoseTrajectory(pos, rot, self.rate_hz)
+
     def digest(self) -> str:
         """A stable content hash (hex): names a reference for checkpoints and noise seeds."""
         h = hashlib.sha1()

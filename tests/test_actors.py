@@ -275,7 +275,8 @@ def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_check
         f'out_dir = "{tmp_path / "runs"}"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "scheduler"\n'
         '[actors.recorder]\nkind = "recorder"\n[actors.follower]\nkind = "follower"\nsource = "pose"\n'
-        '[actors.scheduler]\nkind = "scheduler"\nspeeds = [2, 3]\niterations = 2\nheldout = 1\nwait_for = ["follower", "recorder"]\n'
+        '[actors.scheduler]\nkind = "scheduler"\nspeeds = [2, 3]\niterations = 2\nheldout = 1\n'
+        'wait_for = ["follower", "recorder"]\n'
     )
     env = dict(os.environ, MUJOCO_GL="egl")
     cmd = [sys.executable, "-m", "tools.cli", "launch", str(refine), "--quiet"]

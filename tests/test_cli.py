@@ -39,7 +39,8 @@ def test_sim_peg_reports_insertion():
     "args, message",
     [
         (["sim", "--task", "wipe"], "invalid choice"),
-        (["sim", "--speed", "0"], "positive integer"),
+        (["sim", "--speed", "0"], "--speed wants a number >= 1"),
+        (["refine", "--speeds", "2,x"], "--speeds wants"),
         (["sim", "--offset", "3cm"], "--offset"),
         (["sim", "--offset", "0.5,0"], "offset"),
     ],

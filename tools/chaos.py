@@ -163,7 +163,8 @@ class ChaosRig:
             self._rig("scheduler")
             + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
             + f'[actors.scheduler]\nkind = "scheduler"\nsession = "{self.demo}"\nout = "{self.root / name}"\n'
-            + f'speeds = [{speeds}]\niterations = {self.iterations}\nheldout = 0\nwait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
+            + f"speeds = [{speeds}]\niterations = {self.iterations}\nheldout = 0\n"
+            + 'wait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
         )
         return path
 

@@ -20,6 +20,7 @@ from tools.cli_common import (
     print_json,
     profile_from_args,
     resolve_lazy,
+    speed_arg,
     speeds_arg,
     speeds_text,
     stdout_to_stderr,
@@ -476,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim", help="play a task's demonstration N-fold faster through FDCC in MuJoCo")
     sim.add_argument("--task", choices=[*TASKS, "all"], default=RigConfig.task)
-    sim.add_argument("--speed", type=positive_int, default=1, help="speed-up factor n (downsampling)")
+    sim.add_argument("--speed", type=speed_arg, default=1, help="speed-up factor n (>= 1; fractional: resampled on SE(3))")
     sim.add_argument("--speeds", type=speeds_arg, help="several speeds, e.g. 3-10: the playback table beside the paper's")
     sim.add_argument("--seeds", type=positive_int, default=1, help="plant/operator seeds 0..N-1; the table shows medians")
     add_profile_options(sim)

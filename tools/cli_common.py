@@ -36,14 +36,33 @@ def offset_arg(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"--offset: {exc}") from None
 
 
-def speeds_arg(text: str) -> list[int]:
+def _speed_value(x: str) -> int | float:
+    v = float(x)
+    if not (v == v and v != float("inf")):
+        raise ValueError(x)
+    return int(v) if v.is_integer() else v
+
+
+def speeds_arg(text: str) -> list[int | float]:
+    """--speeds: a range of integers (2-10) or a list that may hold fractional speeds (2,2.5,3,12,15)."""
     try:
         if "-" in text:
             lo, hi = (int(x) for x in text.split("-"))
             return list(range(lo, hi + 1))
-        return [int(x) for x in text.split(",")]
+        return [_speed_value(x) for x in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--speeds wants 2-10 or 2,4,6, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"--speeds wants 2-10 or 2,2.5,4,12, got {text!r}") from None
+
+
+def speed_arg(text: str) -> int | float:
+    """--speed: a speed-up >= 1, integer or fractional (7.5)."""
+    try:
+        v = _speed_value(text)
+    except ValueError:
+        v = 0
+    if not v >= 1:
+        raise argparse.ArgumentTypeError(f"--speed wants a number >= 1 (e.g. 10 or 7.5), got {text!r}")
+    return v
 
 
 def bound_arg(text: str):

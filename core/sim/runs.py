@@ -32,7 +32,7 @@ class SimRun:
 
 def run_speeds(
     task: str,
-    speeds: list[int],
+    speeds: list[float],
     offset: tuple[float, float] = (0.0, 0.0),
     profile: RigProfile | str | None = None,
     force_limit_n: float = SafetyLimits.force_limit_n,
@@ -43,7 +43,7 @@ def run_speeds(
     """The demonstration at 1x, then playback of it downsampled `speed`-fold for each speed (1
     included: the demonstration's own reference played again, in the playback session)."""
     if not speeds or min(speeds) < 1:
-        raise ValueError(f"speeds must be positive integers, got {speeds}")
+        raise ValueError(f"speeds must be >= 1, got {speeds}")
     profile = get_profile(profile)
     arm = arm_for(task, offset, profile, noise)
     scene = arm.scene
@@ -52,8 +52,8 @@ def run_speeds(
     erasing = scene.ink is not None
     runs = []
     for speed in speeds:
-        desired = demo_exec.measured.downsample(speed)
-        reference = demo.downsample(speed)
+        desired = demo_exec.measured.at_speed(speed)
+        reference = demo.at_speed(speed)
         follower.start_at(reference, session=sensor_session("playback", speed))
         before = arm.render("board_top", show_robot=False) if erasing and measure_images else None
         ex = follower.execute(reference, start=False)

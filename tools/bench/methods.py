@@ -46,7 +46,7 @@ def bench_methods(
 def _top(values: dict) -> tuple[str, object] | None:
     if not values:
         return None
-    n = max(values, key=int)
+    n = max(values, key=float)
     return n, values[n]
 
 
