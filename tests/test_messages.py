@@ -238,3 +238,14 @@ def test_decode_never_raises_anything_but_message_error(data):
         if isinstance(value, list) and value and isinstance(value[0], float):
             assert all(math.isfinite(x) for x in value)
     assert 0 <= msg.header.t_ns <= 2**63 - 1 and 0 <= msg.header.tick <= 2**63 - 1
+
+
+def test_episode_speed_may_be_fractional_but_not_anything():
+    ep = Episode(event="start", episode=0, kind="playback", task="flat-erase", speed=2.5, method="lirlc", iteration=1)
+    assert decode(encode(ep)).speed == 2.5
+    assert decode(encode(Episode(event="start", episode=0, kind="playback", task="t", speed=3.0))).speed == 3
+    for bad in (0.5, float("nan"), float("inf"), "2.5", True, 5000.0):
+        body = msgpack.unpackb(encode(Episode(event="start", episode=0, kind="playback", task="t")))
+        body["speed"] = bad
+        with pytest.raises(MessageError, match="speed"):
+            decode(msgpack.packb(body))

@@ -42,3 +42,19 @@ def test_digest_names_the_content_and_noise_runs_differ():
     assert a.digest() == PoseTrajectory(a.positions.copy(), a.rotations.copy()).digest()
     assert a.digest() != b.digest() and a.noise_run() != b.noise_run()
     assert 0 <= a.noise_run() < 2**32
+
+
+def test_at_speed_is_downsample_for_integers_and_resamples_on_se3_between_samples():
+    traj = trajectory(23)
+    assert np.array_equal(traj.at_speed(5).positions, traj.downsample(5).positions)
+    assert np.array_equal(traj.at_speed(3.0).rotations, traj.downsample(3).rotations)
+    fast = traj.at_speed(2.5)
+    assert len(fast) == 9  # floor(23 / 2.5)
+    # sample k (1-based) lies at 2.5 k samples: k = 1 halfway between samples 1 and 2 (0-based), k = 2 on sample 4
+    assert np.allclose(fast.positions[0], 0.5 * (traj.positions[1] + traj.positions[2]))
+    assert np.allclose(fast.positions[1], traj.positions[4])
+    r1, r2 = traj.rotations[1], traj.rotations[2]
+    assert np.allclose(fast.rotations[0], r1 @ pin.exp3(0.5 * pin.log3(r1.T @ r2)))  # on the geodesic, a rotation
+    assert np.allclose(fast.rotations[0] @ fast.rotations[0].T, np.eye(3))
+    with pytest.raises(ValueError, match=">= 1"):
+        traj.at_speed(0.5)
