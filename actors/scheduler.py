@@ -318,13 +318,14 @@ class SchedulerActor(Actor):
         self.done_keys = set(execute.cache)
         self._resume()
         speeds = config.speeds
+        lead = config.lead.up_to(max(speeds))
         per_method = {
             "playback": len(speeds),
             "i2rlc": params.iterations * len(i2rlc_stages(speeds)),
             "irlc": sum(matched_irlc_iterations(n, params.iterations, speeds) for n in speeds),
-            "lirlc": config.lead.playbacks,
+            "lirlc": lead.playbacks,
         }
-        finals = {"playback": len(speeds), "i2rlc": len(speeds), "irlc": len(speeds), "lirlc": len(config.lead.speeds)}
+        finals = {"playback": len(speeds), "i2rlc": len(speeds), "irlc": len(speeds), "lirlc": len(lead.speeds)}
         total = sum(per_method[m] + config.heldout * (finals[m] + 1) for m in params.methods)  # + held-out replays
         done = [0]
 

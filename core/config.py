@@ -192,7 +192,7 @@ class SchedulerParams:
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
-    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")
+    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc", "lirlc")
     heldout: int = 3  # fresh-noise replays of each method's final reference at each speed (0: none)
     # mode "rollouts": noisy executions of a refined reference, the IL dataset (core/rollouts.py)
     mode: str = "refine"  # refine | rollouts

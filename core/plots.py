@@ -13,23 +13,27 @@ import matplotlib.pyplot as plt  # noqa: E402
 from core.refine import Iteration  # noqa: E402
 from core.se3 import PoseTrajectory  # noqa: E402
 
-COLORS = {"playback": "#888888", "irlc": "#d62728", "i2rlc": "#1f77b4"}
-LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC"}
+COLORS = {"playback": "#888888", "irlc": "#d62728", "i2rlc": "#1f77b4", "lirlc": "#2ca02c"}
+LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC", "lirlc": "LIRLC"}
 
 
 def learning_curves(results: dict, path: Path) -> None:
-    top = str(max(results["speeds"]))
+    """DTW after each playback (an execution of the arm: the budget a lab pays) up to each method's top speed."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
-    for method in ("irlc", "i2rlc"):
-        curve = results["methods"][method]["curve_dtw_mm"].get(top, [])
+    for method in ("irlc", "i2rlc", "lirlc"):
+        curves = results["methods"].get(method, {}).get("curve_dtw_mm", {})
+        if not curves:
+            continue
+        top = max(curves, key=float)
+        curve = curves[top]
         ax.plot(range(1, len(curve) + 1), curve, marker="o", ms=3, color=COLORS[method], label=f"{LABELS[method]} (to {top}x)")
-    for stop in results["methods"]["irlc"]["protective_stops"]:
-        if str(stop["speed"]) == top:
-            ax.axvline(stop["iteration"], color=COLORS["irlc"], ls=":", lw=1)
-            ax.text(stop["iteration"], ax.get_ylim()[1] * 0.9, " protective stop", color=COLORS["irlc"], fontsize=8)
-    ax.set_xlabel("update (execution)")
+        for stop in results["methods"][method].get("protective_stops", []):
+            if method == "irlc" and str(stop["speed"]) == top:
+                ax.axvline(stop["iteration"], color=COLORS[method], ls=":", lw=1)
+                ax.text(stop["iteration"], ax.get_ylim()[1] * 0.9, " protective stop", color=COLORS[method], fontsize=8)
+    ax.set_xlabel("playbacks (executions of the arm)")
     ax.set_ylabel("DTW [mm]")
-    ax.set_title(f"{results['task']}: learning curves, matched budget")
+    ax.set_title(f"{results['task']}: learning curves to the top speed")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -82,7 +86,7 @@ def contact_force(finals: dict[str, Iteration], speed: int, task: str, path: Pat
 def write_plots(results: dict, demo_measured: PoseTrajectory, finals: dict[tuple[str, int], Iteration], out: Path) -> list[Path]:
     """learning_curves.png, paths_<N>x.png and force_<N>x.png for the top speed N."""
     top = max(results["speeds"])
-    at_top = {m: finals[(m, top)] for m in ("playback", "irlc", "i2rlc") if (m, top) in finals}
+    at_top = {m: finals[(m, top)] for m in ("playback", "irlc", "i2rlc", "lirlc") if (m, top) in finals}
     files = [out / "learning_curves.png", out / f"paths_{top}x.png", out / f"force_{top}x.png"]
     learning_curves(results, files[0])
     paths_xy(demo_measured.at_speed(top), at_top, top, results["task"], files[1])

@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -451,6 +451,10 @@ class LeadConfig:
     def playbacks(self) -> int:
         return len(self.speeds) * self.iterations
 
+    def up_to(self, top: float) -> LeadConfig:
+        """The schedule for a refinement whose top speed is `top`: its stages below `top`, then `top`."""
+        return replace(self, speeds=tuple(as_speed(n) for n in self.speeds if n < top) + (as_speed(top),))
+
 
 Bound = tuple[float, float] | TaskBound | None
 
@@ -597,7 +601,7 @@ def compare_methods(
             lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds)),
             config.iterations,
         ),
-        "lirlc": (lambda: lirlc(execute, demo, config.lead, config.bound), config.lead.iterations),
+        "lirlc": (lambda: lirlc(execute, demo, config.lead.up_to(max(speeds)), config.bound), config.lead.iterations),
     }
     for name, (run, last_iteration) in incremental.items():
         if name not in config.methods:
@@ -650,7 +654,7 @@ def compare_methods(
         "iterations": config.iterations,
         "speeds": speeds,
         "bound": _bound_json(config.bound),
-        "lead": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config.lead).items()},
+        "lead": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config.lead.up_to(max(speeds))).items()},
         "heldout_replays": config.heldout,
         "methods_run": list(config.methods),
         "methods": methods,

@@ -108,5 +108,5 @@ def test_demo_json_is_a_summary_of_the_main_job(tmp_path):
     task = d["tasks"]["peg-in-hole"]
     assert set(task) == {"session", "refine_recording", "references", "results"}
     assert all(Path(task[k]).exists() for k in ("session", "refine_recording", "references"))
-    assert task["results"]["speeds"] == [2] and set(task["results"]["methods"]) == {"playback", "irlc", "i2rlc"}
+    assert task["results"]["speeds"] == [2] and set(task["results"]["methods"]) == {"playback", "irlc", "i2rlc", "lirlc"}
     assert task["results"] == json.loads((out / "peg-in-hole" / "results.json").read_text())

@@ -157,11 +157,15 @@ def cmd_bench_servoj(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_methods(args: argparse.Namespace) -> int:
-    from tools.bench.methods import bench_methods, methods_table
+    from tools.bench.methods import ablations_table, bench_ablations, bench_methods, methods_table
 
+    tasks = {"tasks": (args.task,)} if args.task else {}
     with stdout_to_stderr(args.json):
-        result = bench_methods(**({"tasks": (args.task,)} if args.task else {}), **given(args, "demos", "heldout"))
-    print_json(result) if args.json else print(methods_table(result))
+        if args.ablations:
+            result = bench_ablations(**tasks, **given(args, "demos", "heldout"))
+        else:
+            result = bench_methods(**tasks, **given(args, "demos", "heldout"))
+    print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
     return 0
 
 
@@ -634,6 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_methods_p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
     bench_methods_p.add_argument("--demos", type=positive_int, help="demonstrations per task (default 3)")
     bench_methods_p.add_argument("--heldout", type=positive_int, help="fresh-noise replays per final (default 3)")
+    bench_methods_p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
     bench_methods_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_methods_p.set_defaults(func=cmd_bench_methods)
     bench_actlr_p = bench_sub.add_parser(

@@ -9,10 +9,11 @@ depth the same way, the RMS force, the playbacks to the top speed and the protec
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 
-from core.refine import METHODS, Demonstration, RefinementConfig, TaskBound, compare_methods
+from core.refine import METHODS, Demonstration, LeadConfig, RefinementConfig, TaskBound, compare_methods
 from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
@@ -21,13 +22,70 @@ from core.sim.teleop import demonstrate
 BOUNDS = {"sphere": (0.03, 0.3), "task": TaskBound()}
 
 
-def run_one(task: str, demo_index: int, bound: str, profile_name: str = "rig", heldout: int = 3) -> dict:
+# Each part of lirlc switched off alone (LeadConfig's fields), for `--ablations`.
+ABLATIONS = {
+    "lirlc": {},
+    "no lead (same-sample update)": {"lead": False},
+    "no extrapolation (last stage's correction)": {"extrapolate": False},
+    "no carried update (the reference played last)": {"carry_update": False},
+    "the paper's gain 0.4": {"gain": 0.4},
+    "I2RLC's schedule (2..10x, 27 playbacks)": {"speeds": tuple(range(2, 11))},
+}
+
+
+def run_one(
+    task: str,
+    demo_index: int,
+    bound: str,
+    profile_name: str = "rig",
+    heldout: int = 3,
+    methods: tuple[str, ...] = METHODS,
+    lead: LeadConfig | None = None,
+) -> dict:
     profile = get_profile(profile_name)
     follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
     ref, ex = demonstrate(follower, profile, demo_index=demo_index)
     demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
-    config = RefinementConfig(bound=BOUNDS[bound], methods=METHODS, heldout=heldout)
+    config = RefinementConfig(bound=BOUNDS[bound], methods=methods, heldout=heldout, lead=lead or LeadConfig())
     return compare_methods(follower, demo, config, task).results
+
+
+def bench_ablations(tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demos: int = 3, heldout: int = 3) -> dict:
+    """lirlc with each part switched off alone, task bound, held-out DTW at 10x."""
+    rows = []
+    for task in tasks:
+        for name, change in ABLATIONS.items():
+            lead = dataclasses.replace(LeadConfig(), **change)
+            held, final, erased = [], [], []
+            for d in range(demos):
+                m = run_one(task, d, "task", heldout=heldout, methods=("lirlc",), lead=lead)["methods"]["lirlc"]
+                top = max(m["heldout_dtw_mm"], key=float)
+                held.append(m["heldout_dtw_mm"][top]["mean"])
+                final.append(m["dtw_mm"][top])
+                erased.append(m.get("heldout_erased_fraction", {}).get(top, {}).get("mean"))
+            rows.append(
+                {
+                    "task": task,
+                    "variant": name,
+                    "playbacks_to_top_speed": lead.playbacks,
+                    "heldout_dtw_mm": statistics.fmean(held),
+                    "heldout_dtw_mm_range": [min(held), max(held)],
+                    "dtw_mm": statistics.fmean(final),
+                    "heldout_erased_fraction": statistics.fmean([e for e in erased if e is not None] or [float("nan")]),
+                }
+            )
+    return {"ablations": rows}
+
+
+def ablations_table(result: dict) -> str:
+    lines = ["| task | variant | playbacks | held-out DTW at 10x, mm (min–max) | erased, held out |", "|---|---|---|---|---|"]
+    for r in result["ablations"]:
+        lo, hi = r["heldout_dtw_mm_range"]
+        lines.append(
+            f"| {r['task']} | {r['variant']} | {r['playbacks_to_top_speed']} | {r['heldout_dtw_mm']:.3f} ({lo:.2f}–{hi:.2f}) "
+            f"| {r['heldout_erased_fraction']:.3f} |"
+        )
+    return "\n".join(lines)
 
 
 def bench_methods(
