@@ -198,7 +198,7 @@ class SchedulerParams:
     mode: str = "refine"  # refine | rollouts
     references: str = ""  # references.npz of a refinement ("" = <session dir>/<task>/references.npz)
     method: str = "i2rlc"
-    rollout_speed: int = 0  # 0 = the highest speed refined
+    rollout_speed: float = 0  # 0 = the highest speed refined; fractional ones (7.5) too
     rollouts: int = 30
     noise_m: float = 0.002
     noise_rad: float = 0.01
