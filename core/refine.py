@@ -39,20 +39,11 @@ Execute = Callable[[PoseTrajectory], ExecutionLike]
 
 
 def irlc_update(reference: PoseTrajectory, measured: PoseTrajectory, desired: PoseTrajectory, gain: float) -> PoseTrajectory:
-    """U_t = Tref_t exp(l log(T_t^-1 That_t)) for every t (all three of one length)."""
-    if not (len(reference) == len(measured) == len(desired)):
-        raise ValueError(
-            f"IRLC update needs equal lengths, got reference {len(reference)}, measured {len(measured)}, desired {len(desired)}"
-        )
+    """U_t = Tref_t exp(l log(T_t^-1 That_t)) for every t (all three of one length): the paper's update,
+    `lead_update` with no lead."""
     if not 0.0 < gain <= 1.0:
         raise ValueError(f"learning gain must be in (0, 1], got {gain}")
-    pos = np.empty_like(reference.positions)
-    rot = np.empty_like(reference.rotations)
-    for t in range(len(reference)):
-        err = pin.log6(measured.pose(t).actInv(desired.pose(t)))  # log(T_t^-1 That_t)
-        u = reference.pose(t) * pin.exp6(gain * err.vector)
-        pos[t], rot[t] = u.translation, u.rotation
-    return PoseTrajectory(pos, rot, reference.rate_hz)
+    return lead_update(reference, measured, desired, gain, 0)
 
 
 def limit_deviation(reference: PoseTrajectory, anchor: PoseTrajectory, max_m: float, max_rad: float) -> PoseTrajectory:
@@ -108,7 +99,7 @@ def lead_update(
     reference at t caused; the paper's update (lag 0) corrects the sample that could not have caused it."""
     if not (len(reference) == len(measured) == len(desired)):
         raise ValueError(
-            f"update needs equal lengths, got reference {len(reference)}, measured {len(measured)}, desired {len(desired)}"
+            f"IRLC update needs equal lengths, got reference {len(reference)}, measured {len(measured)}, desired {len(desired)}"
         )
     if gain <= 0.0:
         raise ValueError(f"learning gain must be > 0, got {gain}")

@@ -1,7 +1,8 @@
 """`hasten bench methods`: the four refinement methods on several demonstrations of each task, in-process
 on the simulator (the rig profile), with today's 30 mm sphere and with the task-shaped bound, side by side.
 
-Each (task, demonstration, bound) is one `hasten refine` run (core.refine.compare_methods); the table
+Each (task, demonstration d, bound) is one `hasten refine` run (core.refine.compare_methods) on plant seed d
+(the sittings' sensor bias and drift differ from run to run, not only the operator's demonstration); the table
 shows, per method at the top speed, the held-out DTW (mean over the demonstrations of each one's mean
 over K fresh noise realisations, and the spread over demonstrations), the erased fraction or insertion
 depth the same way, the RMS force, the playbacks to the top speed and the protective stops.
@@ -42,7 +43,9 @@ def run_one(
     methods: tuple[str, ...] = METHODS,
     lead: LeadConfig | None = None,
 ) -> dict:
-    profile = get_profile(profile_name)
+    # demonstration d on plant seed d: each run's sittings draw their own sensor bias and drift, so that a
+    # method is not judged on one lucky or unlucky sitting (each method has a sitting of its own)
+    profile = get_profile(profile_name).with_overrides({"seed": demo_index})
     follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
     ref, ex = demonstrate(follower, profile, demo_index=demo_index)
     demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
