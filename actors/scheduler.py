@@ -383,9 +383,6 @@ class SchedulerActor(Actor):
                 self._recover()
         raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
 
-    def _label_args(self) -> dict:
-        return {"method": self.label.get("method", ""), "iteration": self.label.get("iteration", 0)}
-
     def _sensor_session(self) -> int:
         """The F/T session of this playback: rollouts are a sitting of their own."""
         if self.episode_kind == "rollout":
@@ -404,7 +401,9 @@ class SchedulerActor(Actor):
             self.reset_sim_scene(
                 first.translation,
                 first.rotation,
-                noise_run=reference.noise_run(0 if self.episode_kind == "rollout" else replay_of(**self._label_args())),
+                noise_run=reference.noise_run(
+                    0 if self.episode_kind == "rollout" else replay_of(self.label["method"], self.label["iteration"])
+                ),
                 tick=ep.first_tick,
                 session=self._sensor_session(),
                 session_time_s=self.session_time_s(),
