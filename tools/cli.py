@@ -305,7 +305,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for task in tasks:
             task_dir = out / task
             demo_mcap = out / "session.mcap" if len(tasks) == 1 else task_dir / "session.mcap"
-            code = record_and_refine(task, task_dir, demo_mcap, out, args.speeds, args.iters, args.gain)
+            code = record_and_refine(
+                task, task_dir, demo_mcap, out, args.speeds, args.iters, args.gain, bound_shape=args.bound_shape
+            )
             results = task_dir / "results.json"
             summary["tasks"][task] = {
                 "session": str(demo_mcap),
@@ -499,6 +501,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="main job: record a demonstration in simulation, refine it over the actors")
     _refine_options(demo)
     demo.add_argument("--out", help=f"output folder (default {RigConfig.out_dir}/<id>)")
+    demo.add_argument(
+        "--bound-shape",
+        choices=("sphere", "task"),
+        default=SchedulerParams.bound_shape,
+        help="the refined reference's bound: the 30 mm sphere or the task-shaped one (default %(default)s)",
+    )
     demo.add_argument("--with-policy", action="store_true", help="then rollouts -> dataset -> ACT training -> evaluation")
     demo.add_argument("--recipe", choices=RECIPE_NAMES, default="short", help="--with-policy: training recipe")
     demo.add_argument("--eval-rollouts", type=positive_int, default=5, help="--with-policy: rollouts per position")

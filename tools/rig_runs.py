@@ -43,6 +43,7 @@ def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
 def record_and_refine(
     task: str, task_dir: Path, demo_mcap: Path, out: Path, speeds: list[int], iters: int, gain: float,
     offset: tuple[float, float] = (0.0, 0.0), methods: tuple[str, ...] = SchedulerParams.methods, label: str = "",
+    bound_shape: str = SchedulerParams.bound_shape,
 ) -> int:  # fmt: skip
     """A teleoperated demonstration (sim-teleop.toml) refined over the actors (sim-refine.toml)."""
     task_dir.mkdir(parents=True, exist_ok=True)
@@ -61,6 +62,7 @@ def record_and_refine(
                 f"actors.scheduler.iterations={iters}",
                 f"actors.scheduler.gain={gain}",
                 f"actors.scheduler.methods={methods_toml}",
+                f'actors.scheduler.bound_shape="{bound_shape}"',
             ],
         ),
     ]
