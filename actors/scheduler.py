@@ -318,7 +318,7 @@ class SchedulerActor(Actor):
         self.done_keys = set(execute.cache)
         self._resume()
         speeds = config.speeds
-        lead = config.lead.up_to(max(speeds))
+        lead = config.lead_schedule
         per_method = {
             "playback": len(speeds),
             "i2rlc": params.iterations * len(i2rlc_stages(speeds)),

@@ -524,6 +524,11 @@ class RefinementConfig:
         if not 0.0 < self.gain <= 1.0:
             raise ValueError(f"gain must be in (0, 1], got {self.gain}")
 
+    @property
+    def lead_schedule(self) -> LeadConfig:
+        """lirlc's settings for this refinement: its schedule up to the top of `speeds`."""
+        return self.lead.up_to(max(self.speeds))
+
 
 @dataclass
 class RefinementResult:
@@ -592,7 +597,7 @@ def compare_methods(
             lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds)),
             config.iterations,
         ),
-        "lirlc": (lambda: lirlc(execute, demo, config.lead.up_to(max(speeds)), config.bound), config.lead.iterations),
+        "lirlc": (lambda: lirlc(execute, demo, config.lead_schedule, config.bound), config.lead.iterations),
     }
     for name, (run, last_iteration) in incremental.items():
         if name not in config.methods:
@@ -645,7 +650,7 @@ def compare_methods(
         "iterations": config.iterations,
         "speeds": speeds,
         "bound": _bound_json(config.bound),
-        "lead": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config.lead.up_to(max(speeds))).items()},
+        "lead": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config.lead_schedule).items()},
         "heldout_replays": config.heldout,
         "methods_run": list(config.methods),
         "methods": methods,
