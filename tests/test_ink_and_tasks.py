@@ -97,3 +97,29 @@ def test_sensor_noise_is_drawn_per_run_and_reproducible():
     assert np.abs(a - b)[:, :3].std() > 0.5  # independent 1 N noise: the difference has std ~1.4 N
     assert abs(np.corrcoef(a[:, 0], b[:, 0])[0, 1]) < 0.3
     arm.close()
+
+
+def test_a_seated_peg_pressed_against_the_wall_holds_on_the_rig(monkeypatch):
+    """Method-free: the demonstration replayed 3 mm to one side (what another sitting's sensor bias
+    does to it) seats the peg against the hole's wall. On the rig profile (FZI's 10 solver iterations,
+    servoj's lag) FDCC chattered on that rigid lateral contact into the 50 N stop; with the mount's
+    lateral give it holds there, and without that give it still stops (the test can fail both ways)."""
+    import core.sim.scenes as scenes
+    from core.se3 import PoseTrajectory
+    from core.sim.plant import arm_for
+    from core.sim.playback import SimFollower
+    from core.sim.profile import RIG
+    from core.sim.teleop import demonstrate
+
+    def replay_beside_the_hole():
+        follower = SimFollower(arm_for("peg-in-hole", (0.0, 0.0), RIG))
+        ref, demo = demonstrate(follower, RIG)
+        assert not demo.protective_stop and demo.outcome["inserted"]
+        side = PoseTrajectory(ref.positions + np.array([0.003, 0.0, 0.0]), ref.rotations, ref.rate_hz)
+        return follower.execute(side.at_speed(3), session=0)
+
+    run = replay_beside_the_hole()
+    assert not run.protective_stop and run.outcome["inserted"]
+    assert run.peak_force_n < 15.0
+    monkeypatch.setattr(scenes, "PEG_MOUNT_LATERAL_N_PER_M", 0.0)  # rigid laterally
+    assert replay_beside_the_hole().protective_stop

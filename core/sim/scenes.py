@@ -43,6 +43,12 @@ PEG_MOUNT_LENGTH = 0.040
 PEG_HOLDER_SPRING_N_PER_M = 2000.0
 PEG_HOLDER_DAMPING = 20.0
 PEG_HOLDER_TRAVEL = 0.015
+# The peg's lateral give at its tip: the arm's own joint compliance (the MJCF's position servos are
+# rigid), the holder's bushing and the printed peg, in series. Without it a seated peg pressed
+# against the hole's wall is a rigid lateral contact, and FDCC with FZI's 10 solver iterations and
+# servoj's lag chatters on it into the protective stop (README: the peg's plant).
+PEG_MOUNT_LATERAL_N_PER_M = 20000.0
+PEG_MOUNT_LATERAL_DAMPING = 20.0
 
 
 ARM_GROUP, TOOL_GROUP, SCENE_GROUP = 1, 2, 0
@@ -152,6 +158,18 @@ def _add_eraser(spec: mujoco.MjSpec, pad_half: tuple[float, float]) -> pin.SE3:
 
 def _add_peg(spec: mujoco.MjSpec) -> pin.SE3:
     peg = _add_sprung_tool(spec, PEG_HOLDER, "peg_body")
+    for name, axis in (("peg_body_lateral_x", [1, 0, 0]), ("peg_body_lateral_y", [0, 1, 0])):
+        if not PEG_MOUNT_LATERAL_N_PER_M:  # 0: rigid laterally (what the scene had before)
+            break
+        peg.add_joint(
+            name=name,
+            type=mujoco.mjtJoint.mjJNT_SLIDE,
+            axis=axis,
+            stiffness=PEG_MOUNT_LATERAL_N_PER_M,
+            springref=0.0,
+            damping=PEG_MOUNT_LATERAL_DAMPING,
+            armature=0.01,
+        )
     peg.add_geom(
         name="peg",
         # A capsule: a round-nosed peg (the usual lead-in) whose tip contact is one stable point,
