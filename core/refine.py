@@ -420,7 +420,12 @@ class LeadConfig:
     stage starts from the last two stages' corrections extrapolated in speed; off: the last stage's
     correction as it is), `carry_update` (the next stage starts from the reference updated after the
     stage's last playback; off: the one played last, as I2RLC does), `gain`, and the coarse `speeds`
-    with `iterations` playbacks at each."""
+    with `iterations` playbacks at each.
+
+    `force_backoff` (off: None): where the next playback would press harder than `force_backoff` N (a
+    fraction of the protective stop's limit), predicted from this playback's force and how much deeper
+    the update goes, the reference is drawn back along that force (`back_off`): the update backs off
+    instead of tripping the stop."""
 
     speeds: tuple[float, ...] = (2, 4, 7, 10)
     iterations: int = 3
@@ -429,6 +434,8 @@ class LeadConfig:
     extrapolate: bool = True
     carry_update: bool = True
     max_lag: int = 25
+    force_backoff: float | None = 25.0  # N: half the follower's 50 N protective stop
+    backoff_m_per_n: float = 1.0 / 300.0  # FDCC's compliance along a contact, 1/K_c (the paper's 300 N/m)
 
     def __post_init__(self) -> None:
         if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
@@ -437,6 +444,8 @@ class LeadConfig:
             raise ValueError(f"lirlc iterations must be >= 1, got {self.iterations}")
         if not self.gain > 0:
             raise ValueError(f"lirlc gain must be > 0, got {self.gain}")
+        if self.force_backoff is not None and not self.force_backoff > 0:
+            raise ValueError(f"lirlc force_backoff must be > 0 N or None, got {self.force_backoff}")
 
     @property
     def playbacks(self) -> int:
@@ -448,6 +457,42 @@ class LeadConfig:
 
 
 Bound = tuple[float, float] | TaskBound | None
+
+
+def back_off(
+    updated: PoseTrajectory,
+    played: PoseTrajectory,
+    forces: np.ndarray,
+    limit_n: float,
+    m_per_n: float,
+    lag: int = 0,
+    contact_n: float = 1.0,
+) -> PoseTrajectory:
+    """`updated` (the reference after `played`'s update) drawn back where its next playback would press
+    harder than `limit_n`. Under FDCC the force along a contact is about 1/`m_per_n` (K_c) times the
+    reference's depth, so at sample t the next force is predicted as |F| + K_c times how much deeper
+    along F the update went, F the force measured `lag` samples ahead (what the reference at t caused;
+    the largest of the next `lag` + 1, so the whole rise is covered); past the limit, the reference
+    moves back along F (the environment's push on the tool, away from the surface) by the excess
+    over K_c. Samples without contact (|F| <= `contact_n`) are left as they are."""
+    forces = np.asarray(forces, float)
+    n = len(updated)
+    if len(played) != n:
+        raise ValueError(f"back_off needs the played and updated references of one length, got {len(played)} and {n}")
+    m = min(len(forces), n)  # a stopped playback measured fewer samples
+    norms = np.linalg.norm(forces[:m], axis=1)
+    pos = updated.positions.copy()
+    for t in range(min(n, m)):
+        window = slice(min(t + lag, m - 1), min(t + 2 * lag, m - 1) + 1)
+        k = window.start + int(np.argmax(norms[window]))
+        if norms[k] <= contact_n:
+            continue
+        push = forces[k] / norms[k]  # unit: away from the surface
+        deeper = float(np.dot(played.positions[t] - pos[t], push))  # how much deeper the update went
+        predicted = norms[k] + max(deeper, 0.0) / m_per_n
+        if predicted > limit_n:
+            pos[t] += (predicted - limit_n) * m_per_n * push
+    return PoseTrajectory(pos, updated.rotations.copy(), updated.rate_hz)
 
 
 def bounded(reference: PoseTrajectory, anchor: PoseTrajectory, forces: np.ndarray | None, bound: Bound) -> PoseTrajectory:
@@ -488,6 +533,8 @@ def lirlc(execute: Execute, demo: Demonstration, config: LeadConfig, bound: Boun
             if update == 1 and config.lead:
                 lag = measure_lag(ref, it.measured, config.max_lag)
             new = lead_update(ref, it.measured, desired, config.gain, lag)
+            if config.force_backoff is not None:
+                new = back_off(new, ref, it.forces, config.force_backoff, config.backoff_m_per_n, lag)
             new = bounded(new, first, forces, bound)
             if i < config.iterations:
                 ref = new

@@ -11,6 +11,7 @@ from core.refine import (
     LeadConfig,
     RefinementConfig,
     TaskBound,
+    back_off,
     compare_methods,
     contact_normals,
     irlc_update,
@@ -174,3 +175,64 @@ def test_the_task_bound_needs_the_demonstrations_forces_else_is_its_sphere():
     assert dev.max() <= 0.001 + 1e-9
     with_forces = Demonstration(demo.reference, demo.measured, forces=np.zeros((401, 3)))
     assert with_forces.forces_at_speed(2).shape == (200, 3)
+
+
+class PressPlant:
+    """A board at z = 0 under FDCC: the arm follows the reference down to the board, and below it
+    presses with K_c (300 N/m) times the reference's depth; above `stop_n` it stops there."""
+
+    def __init__(self, stop_n: float = 50.0) -> None:
+        self.stop_n = stop_n
+        self.peaks: list[float] = []
+        self.stops = 0
+
+    def __call__(self, ref: PoseTrajectory) -> Run:
+        depth = np.maximum(-ref.positions[:, 2], 0.0)
+        forces = np.zeros((len(ref), 3))
+        forces[:, 2] = 300.0 * depth  # the board pushes the tool up
+        measured = ref.positions.copy()
+        measured[:, 2] = np.maximum(measured[:, 2], 0.0)
+        self.peaks.append(float(forces[:, 2].max()))
+        over = np.nonzero(forces[:, 2] > self.stop_n)[0]
+        n = int(over[0]) + 1 if len(over) else len(ref)
+        self.stops += bool(len(over))
+        run = Run(PoseTrajectory(measured[:n], ref.rotations[:n], ref.rate_hz), forces[:n])
+        run.protective_stop = bool(len(over))
+        return run
+
+
+def test_back_off_caps_the_force_the_next_playback_would_press_with():
+    played = line(100, z=-0.05)  # 50 mm into a board at z = 0: 15 N at K_c = 300 N/m
+    forces = np.zeros((100, 3))
+    forces[40:60, 2] = 15.0  # the board pushes the tool up where it touched
+    deeper = PoseTrajectory(played.positions - [0.0, 0.0, 0.1], played.rotations)  # the update: 30 N more
+    out = back_off(deeper, played, forces, 25.0, 1 / 300.0)
+    moved = out.positions - deeper.positions
+    # 15 + 30 = 45 N predicted, 20 N over: drawn back up by 20/300 m there; x, y and free space untouched
+    assert np.allclose(moved[40:60, 2], 20.0 / 300.0) and np.allclose(moved[:, :2], 0.0)
+    assert np.allclose(moved[:40], 0.0) and np.allclose(moved[60:], 0.0)
+    shallower = PoseTrajectory(played.positions + [0.0, 0.0, 0.01], played.rotations)
+    assert np.allclose(back_off(shallower, played, forces, 25.0, 1 / 300.0).positions, shallower.positions)
+    led = back_off(deeper, played, forces, 25.0, 1 / 300.0, lag=5)  # the reference 5 samples before caused it
+    assert np.allclose((led.positions - deeper.positions)[35:55, 2], 20.0 / 300.0)
+    assert np.allclose((led.positions - deeper.positions)[55:], 0.0)
+
+
+def test_force_backoff_keeps_lirlc_off_the_protective_stop():
+    """A demonstration that pressed 20 N is wanted deeper with speed (the path it must match lies
+    under the board here): without the back-off the updates press past 50 N and stop; with it the
+    force stays under the limit at every playback."""
+    n = 300
+    x = np.linspace(0.0, 0.2, n)
+    pressed = np.stack([x, 0 * x, -(20.0 / 300.0) * np.sin(np.pi * x / 0.2)], 1)  # up to 20 N
+    rot = np.repeat(np.eye(3)[None], n, 0)
+    wanted = pressed.copy()
+    wanted[:, 2] = pressed[:, 2] * 3.0  # what the measured path asks of the reference: 60 N deep
+    demo = Demonstration(PoseTrajectory(pressed, rot), PoseTrajectory(wanted, rot))
+    config = LeadConfig(speeds=(2, 4), iterations=3, lead=False, extrapolate=False)
+    for backoff, stops in ((None, True), (25.0, False)):
+        plant = PressPlant()
+        its = list(lirlc(plant, demo, LeadConfig(**{**config.__dict__, "force_backoff": backoff})))
+        assert bool(plant.stops) is stops
+        if not stops:
+            assert len(its) == config.playbacks and max(plant.peaks) < 50.0
