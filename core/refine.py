@@ -451,9 +451,12 @@ class LeadConfig:
     def playbacks(self) -> int:
         return len(self.speeds) * self.iterations
 
-    def up_to(self, top: float) -> LeadConfig:
-        """The schedule for a refinement whose top speed is `top`: its stages below `top`, then `top`."""
-        return replace(self, speeds=tuple(as_speed(n) for n in self.speeds if n < top) + (as_speed(top),))
+    def up_to(self, top: float, asked: list[float] | tuple[float, ...] = ()) -> LeadConfig:
+        """The schedule for a refinement whose top speed is `top`: its stages below `top`, every speed
+        `asked` for past the schedule's own end (12x and 15x after 10x), then `top`."""
+        below = {as_speed(n) for n in self.speeds if n < top}
+        beyond = {as_speed(n) for n in asked if max(self.speeds) < n < top}
+        return replace(self, speeds=tuple(sorted(below | beyond)) + (as_speed(top),))
 
 
 Bound = tuple[float, float] | TaskBound | None
@@ -574,7 +577,7 @@ class RefinementConfig:
     @property
     def lead_schedule(self) -> LeadConfig:
         """lirlc's settings for this refinement: its schedule up to the top of `speeds`."""
-        return self.lead.up_to(max(self.speeds))
+        return self.lead.up_to(max(self.speeds), self.speeds)
 
 
 @dataclass

@@ -236,3 +236,10 @@ def test_force_backoff_keeps_lirlc_off_the_protective_stop():
         assert bool(plant.stops) is stops
         if not stops:
             assert len(its) == config.playbacks and max(plant.peaks) < 50.0
+
+
+def test_lirlc_schedule_keeps_the_speeds_asked_for_past_10x():
+    assert RefinementConfig().lead_schedule.speeds == (2, 4, 7, 10)
+    assert RefinementConfig(speeds=[2, 3, 6]).lead_schedule.speeds == (2, 4, 6)
+    past = RefinementConfig(speeds=[*range(2, 11), 12, 15]).lead_schedule
+    assert past.speeds == (2, 4, 7, 10, 12, 15) and past.playbacks == 18
