@@ -51,13 +51,13 @@ from core.refine import (
     Demonstration,
     RefinementConfig,
     SessionClock,
-    TaskBound,
     compare_methods,
     i2rlc_stages,
     load_reference,
     matched_irlc_iterations,
     replay_of,
     sensor_session,
+    task_bound,
 )
 from core.robot import Kinematics
 from core.rollouts import RolloutNoise, noisy_reference
@@ -81,12 +81,12 @@ def newest_session(out_dir: str, task: str, exclude: str = "") -> Path:
     )
 
 
-def refinement_config(params: SchedulerParams) -> RefinementConfig:
-    """The scheduler's refinement settings as core.refine takes them."""
+def refinement_config(params: SchedulerParams, task: str) -> RefinementConfig:
+    """The scheduler's refinement settings for `task` as core.refine takes them."""
     if params.max_deviation_m <= 0:
         bound = None
     elif params.bound_shape == "task":
-        bound = TaskBound(normal_m=params.max_normal_deviation_m, max_rad=params.max_deviation_rad)
+        bound = task_bound(task, normal_m=params.max_normal_deviation_m, max_rad=params.max_deviation_rad)
     else:
         bound = (params.max_deviation_m, params.max_deviation_rad)
     return RefinementConfig(
@@ -306,7 +306,7 @@ class SchedulerActor(Actor):
 
     def _refine(self, params: SchedulerParams, demo: Demonstration, out: Path) -> int:
         rig = self.config.rig
-        config = refinement_config(params)
+        config = refinement_config(params, rig.task)
         # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
         execute = CheckpointedExecute(
             lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref, execute.session, execute.replay)),

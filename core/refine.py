@@ -165,6 +165,21 @@ class TaskBound:
             raise ValueError(f"task bound: near_s must be >= 0, got {self.near_s}")
 
 
+# The shape per task where it is not the board's. A peg in a hole has no "along the surface": the walls
+# make every lateral direction a contact normal, so in contact it is held within normal_m every way; and
+# inside the hole the demonstration's force is often below contact_n (the peg between the walls), so
+# "free space" there is held to the 30 mm sphere's radius: FDCC presses a wall with K_c times the
+# deviation (~0.3 N/mm), 9 N at 30 mm. (Measured: with the board's 60 mm, LIRLC's reference led the
+# peg 12-18 mm sideways and 51 mm down in the hole at 10x, and tripped the stop on 3 of 3 demonstrations.)
+TASK_BOUND_SHAPES: dict[str, dict[str, float]] = {"peg-in-hole": {"tangent_m": 0.02, "free_m": 0.03}}
+
+
+def task_bound(task: str, **overrides: float) -> TaskBound:
+    """The task-shaped bound of `task`: TaskBound's defaults (the board's), with the task's own shape
+    (TASK_BOUND_SHAPES) and then `overrides` (e.g. normal_m) on top."""
+    return TaskBound(**{**TASK_BOUND_SHAPES.get(task, {}), **overrides})
+
+
 def contact_normals(forces: np.ndarray, contact_n: float, near: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(normals (T, 3), in_contact (T,), near_contact (T,)) from a playback's measured forces: the unit
     force direction where |F| > contact_n; for free samples within `near` samples of a contact one,

@@ -22,6 +22,7 @@ from core.refine import (
     replay_of,
     results_table_md,
     sensor_session,
+    task_bound,
 )
 from core.se3 import PoseTrajectory
 
@@ -99,6 +100,21 @@ def test_task_bound_clips_pressing_into_the_surface_but_not_leading_along_the_pa
     lifted[:, 2] += 0.008  # lifting off the board by 8 mm is within the normal bound
     out = limit_shaped(PoseTrajectory(lifted, anchor.rotations), anchor, forces, bound).positions
     assert np.allclose(out, lifted)
+
+
+def test_the_pegs_bound_holds_sideways_moves_in_contact_as_the_boards_does_not():
+    """In a hole every lateral direction is a wall: leading 40 mm sideways at the hole's floor (force
+    up, as on a board) is kept on the board and clipped to 20 mm for the peg; free space is 30 mm."""
+    anchor = line(100)
+    forces = np.zeros((100, 3))
+    forces[40:80, 2] = 5.0
+    sideways = anchor.positions + [0.04, 0.0, 0.0]
+    board = limit_shaped(PoseTrajectory(sideways, anchor.rotations), anchor, forces, task_bound("flat-erase"))
+    peg = limit_shaped(PoseTrajectory(sideways, anchor.rotations), anchor, forces, task_bound("peg-in-hole"))
+    assert np.allclose((board.positions - anchor.positions)[40:80, 0], 0.04)
+    assert np.allclose((peg.positions - anchor.positions)[40:80, 0], 0.02)
+    assert np.allclose(np.linalg.norm(peg.positions[:30] - anchor.positions[:30], axis=1), 0.03)
+    assert task_bound("peg-in-hole", normal_m=0.01).normal_m == 0.01 and task_bound("curved-erase") == TaskBound()
 
 
 def test_contact_normals_reads_the_force_direction_and_marks_the_approach():

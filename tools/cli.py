@@ -76,14 +76,18 @@ def cmd_refine(args: argparse.Namespace) -> int:
     """In-process refinement on the simulator: the fast path for experiments (no Zenoh)."""
     import sys as _sys
 
-    from core.refine import Demonstration, RefinementConfig, compare_methods
+    from core.refine import Demonstration, RefinementConfig, compare_methods, task_bound
     from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
     from core.sim.teleop import demonstrate
 
-    config = RefinementConfig(
-        speeds=args.speeds, iterations=args.iters, gain=args.gain, bound=args.bound, methods=args.methods, heldout=args.heldout
-    )
+    def config_for(task: str) -> RefinementConfig:
+        bound = task_bound(task) if args.bound == "task" else args.bound
+        return RefinementConfig(
+            speeds=args.speeds, iterations=args.iters, gain=args.gain, bound=bound, methods=args.methods, heldout=args.heldout
+        )
+
+    config_for(TASKS[0])  # a bad combination fails here, before any demonstration
     tasks = list(TASKS) if args.task == "all" else [args.task]
     out = Path(args.out)
     summary = {}
@@ -102,7 +106,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
                 file=_sys.stderr,
             )
 
-        result = compare_methods(follower, demo, config, task, progress=progress)  # follower.label: sessions
+        result = compare_methods(follower, demo, config_for(task), task, progress=progress)  # follower.label: sessions
         result.write(out / task)
         summary[task] = result.results
         if not args.json:
@@ -160,11 +164,12 @@ def cmd_bench_methods(args: argparse.Namespace) -> int:
     from tools.bench.methods import ablations_table, bench_ablations, bench_methods, methods_table
 
     tasks = {"tasks": (args.task,)} if args.task else {}
+    bounds = {"bounds": (args.bound,)} if args.bound else {}
     with stdout_to_stderr(args.json):
         if args.ablations:
             result = bench_ablations(**tasks, **given(args, "demos", "heldout"))
         else:
-            result = bench_methods(**tasks, **given(args, "demos", "heldout"))
+            result = bench_methods(**tasks, **given(args, "demos", "heldout", "speeds", "methods", "at"), **bounds)
     print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
     return 0
 
@@ -646,6 +651,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench_methods_p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
     bench_methods_p.add_argument("--demos", type=positive_int, help="demonstrations per task (default 3)")
     bench_methods_p.add_argument("--heldout", type=positive_int, help="fresh-noise replays per final (default 3)")
+    bench_methods_p.add_argument("--speeds", type=speeds_arg, help="refined speeds (default 2-10), e.g. 2-10,12,15")
+    bench_methods_p.add_argument("--methods", type=methods_arg, help="(default: all four)")
+    bench_methods_p.add_argument("--bound", choices=("sphere", "task"), help="one bound (default: both)")
+    bench_methods_p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")
     bench_methods_p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
     bench_methods_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_methods_p.set_defaults(func=cmd_bench_methods)

@@ -44,14 +44,21 @@ def _speed_value(x: str) -> int | float:
 
 
 def speeds_arg(text: str) -> list[int | float]:
-    """--speeds: a range of integers (2-10) or a list that may hold fractional speeds (2,2.5,3,12,15)."""
+    """--speeds: ranges of integers and single speeds, which may be fractional: 2-10, 2,2.5,3,12,15,
+    2-10,12,15 (sorted, each once)."""
     try:
-        if "-" in text:
-            lo, hi = (int(x) for x in text.split("-"))
-            return list(range(lo, hi + 1))
-        return [_speed_value(x) for x in text.split(",")]
+        speeds: set[int | float] = set()
+        for item in text.split(","):
+            if "-" in item:
+                lo, hi = (int(x) for x in item.split("-"))
+                if lo > hi:
+                    raise ValueError(item)
+                speeds.update(range(lo, hi + 1))
+            else:
+                speeds.add(_speed_value(item))
+        return sorted(speeds)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--speeds wants 2-10 or 2,2.5,4,12, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"--speeds wants 2-10, 2,2.5,4,12 or 2-10,12,15, got {text!r}") from None
 
 
 def speed_arg(text: str) -> int | float:
@@ -66,14 +73,14 @@ def speed_arg(text: str) -> int | float:
 
 
 def bound_arg(text: str):
-    """--bound: M,RAD (a sphere), 'task' (core.refine.TaskBound's defaults), 'task:NORMAL,TANGENT,FREE'
-    (metres) or 'none'."""
+    """--bound: M,RAD (a sphere), 'task' (each task's own shape, core.refine.task_bound: returned as
+    "task", resolved per task), 'task:NORMAL,TANGENT,FREE' (metres, every task) or 'none'."""
     from core.refine import TaskBound
 
     if text.lower() == "none":
         return None
     if text.lower() == "task":
-        return TaskBound()
+        return "task"
     try:
         if text.lower().startswith("task:"):
             normal, tangent, free = (float(x) for x in text[5:].split(","))

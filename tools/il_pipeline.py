@@ -1,11 +1,13 @@
 """`hasten demo --with-policy`: after recording and refining, the paper's IL pipeline (§IV-D).
 
-peg-in-hole: 30 noisy rollouts at 10x of the I2RLC and of the IRLC reference (recorded through the
-actors), a dataset and an ACT policy per method, each evaluated at the start position it was trained
-on and 3 cm either side.
+peg-in-hole: 30 noisy rollouts at 10x of the I2RLC, the IRLC and (where it was refined) the LIRLC
+reference (recorded through the actors), a dataset and an ACT policy per method, each evaluated at the
+start position it was trained on and 3 cm either side.
 flat-erase: the demonstrated line (pattern 4) plus two more demonstrations at patterns 2 and 6 (the
 board moved 3 cm either way), each refined with I2RLC up to 6x; 20 noisy rollouts of each at 6x,
-one dataset, one policy, evaluated on all seven patterns (three seen, four unseen).
+one dataset, one policy, evaluated on all seven patterns (three seen, four unseen). The same again
+with LIRLC's references up to 6x (schedule 2, 4, 6), where the refinement ran it: same rollouts,
+same recipe, same evaluation, so the two policies differ in the refinement alone.
 curved-erase has no IL part, as in the paper.
 """
 
@@ -60,11 +62,24 @@ def _rollouts(
     return run_rig(ROOT_DEPLOY / "sim-rollouts.toml", sets, out, label)
 
 
+def _refined(references: Path, method: str, speed: int = 0) -> bool:
+    """Whether `references` holds `method`'s final at `speed` (0: any)."""
+    from core.refine import load_reference
+
+    try:
+        load_reference(references, method, speed)
+    except ValueError:
+        return False
+    return True
+
+
 def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
     from tools.dataset import build_dataset
 
     reports = {}
-    for method in ("i2rlc", "irlc"):
+    for method in ("i2rlc", "irlc", "lirlc"):
+        if method == "lirlc" and not _refined(task_dir / "references.npz", method):
+            continue  # a refinement without lirlc (--methods)
         mcap = task_dir / f"rollouts_{method}.mcap"
         code = _rollouts("peg-in-hole", task_dir / "references.npz", method, 0, PEG_ROLLOUTS, mcap, out, f"peg-in-hole {method}")
         if code != 0:
@@ -83,46 +98,49 @@ def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
     from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN
     from tools.dataset import build_dataset
 
-    mcaps = []
-    for pattern in ERASE_SEEN:
-        offset = (0.0, ERASE_PATTERNS[pattern])
-        label = f"flat-erase pattern {pattern}"
-        if offset == (0.0, 0.0):
-            pdir, references = task_dir, task_dir / "references.npz"  # the main job's demonstration
-        else:
-            pdir = task_dir / f"pattern{pattern}"
-            speeds = list(range(2, ERASE_SPEED + 1))
-            code = record_and_refine(
-                "flat-erase", pdir, pdir / "session.mcap", out, speeds, args.iters, args.gain, offset, ("i2rlc",), label
-            )
+    methods = ["i2rlc"] + (["lirlc"] if _refined(task_dir / "references.npz", "lirlc") else [])
+    speeds = list(range(2, ERASE_SPEED + 1))
+    reports = {}
+    for method in methods:
+        mcaps = []
+        for pattern in ERASE_SEEN:
+            offset = (0.0, ERASE_PATTERNS[pattern])
+            label = f"flat-erase pattern {pattern} {method}"
+            pdir = task_dir if offset == (0.0, 0.0) else task_dir / f"pattern{pattern}"
+            references = pdir / "references.npz"  # pattern 4: the main job's demonstration
+            if method == "lirlc":  # lirlc's main schedule (2, 4, 7, 10) has no 6x final: its own, to 6x
+                pdir = pdir / "lirlc-6x"
+                references = pdir / "references.npz"
+            if not _refined(references, method, ERASE_SPEED):
+                code = record_and_refine(
+                    "flat-erase", pdir, pdir / "session.mcap", out, speeds, args.iters, args.gain, offset, (method,), label
+                )
+                if code != 0:
+                    raise RuntimeError(f"{label}: recording or refinement failed (exit {code})")
+            mcap = pdir / f"rollouts_pattern{pattern}_{method}.mcap"
+            code = _rollouts(
+                "flat-erase", references, method, ERASE_SPEED, ERASE_ROLLOUTS_PER_PATTERN, mcap, out, label,
+                noise_m=0.002, start_noise_m=0.01, fade_fraction=0.15, offset=offset,
+            )  # fmt: skip
             if code != 0:
-                raise RuntimeError(f"{label}: recording or refinement failed (exit {code})")
-            references = pdir / "references.npz"
-        mcap = pdir / f"rollouts_pattern{pattern}.mcap"
-        code = _rollouts(
-            "flat-erase", references, "i2rlc", ERASE_SPEED, ERASE_ROLLOUTS_PER_PATTERN, mcap, out, label,
-            noise_m=0.002, start_noise_m=0.01, fade_fraction=0.15, offset=offset,
-        )  # fmt: skip
-        if code != 0:
-            raise RuntimeError(f"{label}: rollouts failed (exit {code})")
-        mcaps.append(mcap)
-    ds = build_dataset(mcaps, method="i2rlc")
-    ds.save(task_dir / "dataset_i2rlc")
-    print(f"[flat-erase] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
-    _train(task_dir / "dataset_i2rlc", task_dir / "policy_i2rlc", args.recipe)
-    rep = evaluate(task_dir / "policy_i2rlc" / "policy.pt", "flat-erase", None, args.eval_rollouts, profile=args.profile)
-    (task_dir / "eval_i2rlc.json").write_text(json.dumps(rep, indent=1))
-    return {"i2rlc": rep}
+                raise RuntimeError(f"{label}: rollouts failed (exit {code})")
+            mcaps.append(mcap)
+        ds = build_dataset(mcaps, method=method)
+        ds.save(task_dir / f"dataset_{method}")
+        print(f"[flat-erase {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
+        _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
+        rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", "flat-erase", None, args.eval_rollouts, profile=args.profile)
+        (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
+        reports[method] = rep
+    return reports
 
 
 def il_tables_md(reports: dict) -> str:
     lines = []
     if "flat-erase" in reports:
-        lines += [
-            "## Erased-area rate with ACT [%] (S: seen pattern, U: unseen)",
-            "",
-            eval_table_md(reports["flat-erase"]["i2rlc"]),
-        ]
+        lines += ["## Erased-area rate with ACT [%] (S: seen pattern, U: unseen)", ""]
+        for method, rep in reports["flat-erase"].items():
+            lines += [f"**{method.upper()}-trained**", "", eval_table_md(rep), ""]
     if "peg-in-hole" in reports:
         lines += ["## Peg-in-hole with ACT: success and RMS contact force (start 3 cm either side unseen)", ""]
         for method, rep in reports["peg-in-hole"].items():

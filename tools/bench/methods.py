@@ -14,13 +14,13 @@ import dataclasses
 import statistics
 import time
 
-from core.refine import METHODS, Demonstration, LeadConfig, RefinementConfig, TaskBound, compare_methods
+from core.refine import METHODS, Demonstration, LeadConfig, RefinementConfig, compare_methods, task_bound
 from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
 from core.sim.teleop import demonstrate
 
-BOUNDS = {"sphere": (0.03, 0.3), "task": TaskBound()}
+BOUNDS = {"sphere": lambda task: (0.03, 0.3), "task": task_bound}
 
 
 # Each part of lirlc switched off alone (LeadConfig's fields), for `--ablations`.
@@ -31,6 +31,7 @@ ABLATIONS = {
     "no carried update (the reference played last)": {"carry_update": False},
     "the paper's gain 0.4": {"gain": 0.4},
     "I2RLC's schedule (2..10x, 27 playbacks)": {"speeds": tuple(range(2, 11))},
+    "no force back-off": {"force_backoff": None},
 }
 
 
@@ -42,6 +43,7 @@ def run_one(
     heldout: int = 3,
     methods: tuple[str, ...] = METHODS,
     lead: LeadConfig | None = None,
+    speeds: list[float] | None = None,
 ) -> dict:
     # demonstration d on plant seed d: each run's sittings draw their own sensor bias and drift, so that a
     # method is not judged on one lucky or unlucky sitting (each method has a sitting of its own)
@@ -49,7 +51,13 @@ def run_one(
     follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
     ref, ex = demonstrate(follower, profile, demo_index=demo_index)
     demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
-    config = RefinementConfig(bound=BOUNDS[bound], methods=methods, heldout=heldout, lead=lead or LeadConfig())
+    config = RefinementConfig(
+        speeds=list(speeds or range(2, 11)),
+        bound=BOUNDS[bound](task),
+        methods=methods,
+        heldout=heldout,
+        lead=lead or LeadConfig(),
+    )
     return compare_methods(follower, demo, config, task).results
 
 
@@ -92,44 +100,60 @@ def ablations_table(result: dict) -> str:
 
 
 def bench_methods(
-    tasks: tuple[str, ...] = ("flat-erase", "curved-erase", "peg-in-hole"), demos: int = 3, heldout: int = 3
+    tasks: tuple[str, ...] = ("flat-erase", "curved-erase", "peg-in-hole"),
+    demos: int = 3,
+    heldout: int = 3,
+    speeds: list[float] | None = None,
+    methods: tuple[str, ...] = METHODS,
+    bounds: tuple[str, ...] = tuple(BOUNDS),
+    at: float | None = None,
 ) -> dict:
+    """Every (task, bound, demonstration) refined with `methods` over `speeds` (default 2..10); the
+    summary at speed `at` (default: each method's top speed)."""
     runs = []
     for task in tasks:
-        for bound in BOUNDS:
+        for bound in bounds:
             for d in range(demos):
                 t0 = time.perf_counter()
-                r = run_one(task, d, bound, heldout=heldout)
+                r = run_one(task, d, bound, heldout=heldout, methods=methods, speeds=speeds)
                 runs.append({"task": task, "bound": bound, "demo": d, "wall_s": time.perf_counter() - t0, "results": r})
-    return {"runs": runs, "summary": summarise(runs)}
+    return {"runs": runs, "summary": summarise(runs, at)}
 
 
-def _top(values: dict) -> tuple[str, object] | None:
+def _top(values: dict, at: float | None = None) -> tuple[str, object] | None:
+    """The entry at speed `at` (None: the highest speed), or None where there is none."""
     if not values:
         return None
+    if at is not None:
+        n = next((k for k in values if float(k) == float(at)), None)
+        return None if n is None else (n, values[n])
     n = max(values, key=float)
     return n, values[n]
 
 
-def summarise(runs: list[dict]) -> dict:
+def summarise(runs: list[dict], at: float | None = None) -> dict:
+    """Per task/bound/method at speed `at` (None: the top), and the speeds any playback stopped at."""
     out: dict = {}
     for r in runs:
         for method, m in r["results"]["methods"].items():
             if method not in r["results"]["methods_run"]:
                 continue
             key = f"{r['task']}/{r['bound']}/{method}"
-            row = out.setdefault(key, {"heldout_dtw_mm": [], "dtw_mm": [], "rms_force_n": [], "outcome": [], "stops": 0})
-            top = _top(m.get("heldout_dtw_mm", {}))
+            row = out.setdefault(
+                key, {"heldout_dtw_mm": [], "dtw_mm": [], "rms_force_n": [], "outcome": [], "stops": 0, "stop_speeds": []}
+            )
+            top = _top(m.get("heldout_dtw_mm", {}), at)
             row["heldout_dtw_mm"].append(top[1]["mean"] if top else None)
-            final = _top(m.get("dtw_mm", {}))
+            final = _top(m.get("dtw_mm", {}), at)
             row["dtw_mm"].append(final[1] if final else None)
-            force = _top(m.get("rms_force_n", {}))
+            force = _top(m.get("rms_force_n", {}), at)
             row["rms_force_n"].append(force[1] if force else None)
             for okey in ("heldout_erased_fraction", "heldout_insertion_depth_mm"):
-                o = _top(m.get(okey, {}))
+                o = _top(m.get(okey, {}), at)
                 if o:
                     row["outcome"].append(o[1]["mean"])
             row["stops"] += len(m.get("protective_stops", []))
+            row["stop_speeds"] += [s["speed"] for s in m.get("protective_stops", [])]
             row["top_speed"] = top[0] if top else None
             row["playbacks_to_top_speed"] = m.get("playbacks_to_top_speed")
     for row in out.values():
