@@ -187,7 +187,7 @@ class SchedulerParams:
     gain: float = 0.4  # l
     max_deviation_m: float = 0.03  # bound on a refined reference's distance from the demo's (0: none)
     max_deviation_rad: float = 0.3
-    bound_shape: str = "sphere"  # sphere (max_deviation_m any way) | task (core.refine.TaskBound: tight along the contact normal)
+    bound_shape: str = "sphere"  # sphere (max_deviation_m any way) | task (core.refine.task_bound: the task's own shape)
     max_normal_deviation_m: float = 0.02  # bound_shape "task": along the contact normal where the demonstration touched
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
