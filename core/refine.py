@@ -651,6 +651,17 @@ def compare_methods(
         for key, value in (it.outcome or {}).items():
             methods[method].setdefault(key, {})[str(it.speed)] = value
 
+    def every_playback(method: str, it: Iteration) -> None:
+        """What must hold at every playback, not only the finals: the largest force, and where a peg
+        was not inserted (`not_inserted`: [{speed, iteration}], empty when every one was)."""
+        m = methods[method]
+        peak = float(np.linalg.norm(it.forces, axis=1).max()) if it.forces is not None and len(it.forces) else 0.0
+        m["max_peak_force_n"] = round(max(m.get("max_peak_force_n", 0.0), peak), 3)
+        if it.outcome is not None and "inserted" in it.outcome:
+            m.setdefault("not_inserted", [])
+            if not it.outcome["inserted"]:
+                m["not_inserted"].append({"speed": it.speed, "iteration": it.iteration})
+
     for it in playback(execute, demo, speeds) if "playback" in config.methods else ():
         report(it)
         methods["playback"]["playbacks"] += 1
@@ -671,6 +682,7 @@ def compare_methods(
         m = methods[name]
         for it in run():
             report(it)
+            every_playback(name, it)
             m["playbacks"] += 1
             curve.append(it.dtw_mm)
             if it.iteration == last_iteration and (name == "lirlc" or it.speed in speeds):
@@ -688,6 +700,7 @@ def compare_methods(
         irlc_curve = []
         for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations, speeds), config.gain, config.bound):
             report(it)
+            every_playback("irlc", it)
             methods["irlc"]["playbacks"] += 1
             irlc_curve.append(it.dtw_mm)
             last = it

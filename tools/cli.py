@@ -143,6 +143,14 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_peg_plant(args: argparse.Namespace) -> int:
+    from tools.bench.peg_plant import bench_peg_plant, peg_plant_table
+
+    result = bench_peg_plant()
+    print_json(result) if args.json else print(peg_plant_table(result))
+    return 0
+
+
 def cmd_bench_hold(args: argparse.Namespace) -> int:
     from tools.bench.hold import bench_hold, hold_table
 
@@ -635,6 +643,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench_step_p = bench_sub.add_parser("step", help="free-space step response of the whole rig, per profile")
     bench_step_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_step_p.set_defaults(func=cmd_bench_step)
+    bench_peg_p = bench_sub.add_parser(
+        "peg-plant", help="the peg's demonstration replayed in new sittings and shifted: the mount's give vs rigid"
+    )
+    bench_peg_p.add_argument("--json", action="store_true", help=JSON_HELP)
+    bench_peg_p.set_defaults(func=cmd_bench_peg_plant)
     bench_hold_p = bench_sub.add_parser("hold", help="tool travel after the stream stops: hold in place vs the last target")
     bench_hold_p.add_argument("--json", action="store_true", help=JSON_HELP)
     bench_hold_p.set_defaults(func=cmd_bench_hold)

@@ -154,6 +154,8 @@ def summarise(runs: list[dict], at: float | None = None) -> dict:
                     row["outcome"].append(o[1]["mean"])
             row["stops"] += len(m.get("protective_stops", []))
             row["stop_speeds"] += [s["speed"] for s in m.get("protective_stops", [])]
+            row["not_inserted"] = row.get("not_inserted", 0) + len(m.get("not_inserted", []))
+            row["max_peak_force_n"] = max(row.get("max_peak_force_n", 0.0), m.get("max_peak_force_n", 0.0))
             row["top_speed"] = top[0] if top else None
             row["playbacks_to_top_speed"] = m.get("playbacks_to_top_speed")
     for row in out.values():
