@@ -259,3 +259,15 @@ def test_lirlc_schedule_keeps_the_speeds_asked_for_past_10x():
     assert RefinementConfig(speeds=[2, 3, 6]).lead_schedule.speeds == (2, 4, 6)
     past = RefinementConfig(speeds=[*range(2, 11), 12, 15]).lead_schedule
     assert past.speeds == (2, 4, 7, 10, 12, 15) and past.playbacks == 18
+
+
+def test_the_il_pipeline_sees_which_finals_a_refinement_wrote(tmp_path):
+    """`hasten demo --with-policy` trains on LIRLC's data where LIRLC ran, and refines it to 6x for the
+    erasing IL where its schedule has no 6x final."""
+    from core.refine import save_references
+    from tools.il_pipeline import _refined
+
+    path = save_references(tmp_path / "references.npz", {("i2rlc", 6): line(), ("lirlc", 10): line()})
+    assert _refined(path, "i2rlc", 6) and _refined(path, "lirlc") and _refined(path, "lirlc", 10)
+    assert not _refined(path, "lirlc", 6) and not _refined(path, "irlc")
+    assert not _refined(tmp_path / "missing.npz", "i2rlc")

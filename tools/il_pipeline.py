@@ -68,7 +68,7 @@ def _refined(references: Path, method: str, speed: int = 0) -> bool:
 
     try:
         load_reference(references, method, speed)
-    except ValueError:
+    except (ValueError, FileNotFoundError):
         return False
     return True
 
