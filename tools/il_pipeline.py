@@ -73,9 +73,20 @@ def _refined(references: Path, method: str, speed: int = 0) -> bool:
     return True
 
 
-def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
+def _learn(args: argparse.Namespace, task: str, method: str, mcaps: list[Path], task_dir: Path) -> dict:
+    """One method's rollouts -> `dataset_<method>` -> ACT `policy_<method>` -> `eval_<method>.json`."""
     from tools.dataset import build_dataset
 
+    ds = build_dataset(mcaps, method=method)
+    ds.save(task_dir / f"dataset_{method}")
+    print(f"[{task} {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
+    _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
+    rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", task, None, args.eval_rollouts, profile=args.profile)
+    (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
+    return rep
+
+
+def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
     reports = {}
     for method in ("i2rlc", "irlc", "lirlc"):
         if method == "lirlc" and not _refined(task_dir / "references.npz", method):
@@ -84,19 +95,12 @@ def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
         code = _rollouts("peg-in-hole", task_dir / "references.npz", method, 0, PEG_ROLLOUTS, mcap, out, f"peg-in-hole {method}")
         if code != 0:
             raise RuntimeError(f"rollouts of {method} failed (exit {code})")
-        ds = build_dataset([mcap], method=method)
-        ds.save(task_dir / f"dataset_{method}")
-        print(f"[peg-in-hole {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
-        _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
-        rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", "peg-in-hole", None, args.eval_rollouts, profile=args.profile)
-        (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
-        reports[method] = rep
+        reports[method] = _learn(args, "peg-in-hole", method, [mcap], task_dir)
     return reports
 
 
 def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
     from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN
-    from tools.dataset import build_dataset
 
     methods = ["i2rlc"] + (["lirlc"] if _refined(task_dir / "references.npz", "lirlc") else [])
     speeds = list(range(2, ERASE_SPEED + 1))
@@ -125,13 +129,7 @@ def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
             if code != 0:
                 raise RuntimeError(f"{label}: rollouts failed (exit {code})")
             mcaps.append(mcap)
-        ds = build_dataset(mcaps, method=method)
-        ds.save(task_dir / f"dataset_{method}")
-        print(f"[flat-erase {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
-        _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
-        rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", "flat-erase", None, args.eval_rollouts, profile=args.profile)
-        (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
-        reports[method] = rep
+        reports[method] = _learn(args, "flat-erase", method, mcaps, task_dir)
     return reports
 
 
