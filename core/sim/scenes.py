@@ -158,9 +158,8 @@ def _add_eraser(spec: mujoco.MjSpec, pad_half: tuple[float, float]) -> pin.SE3:
 
 def _add_peg(spec: mujoco.MjSpec) -> pin.SE3:
     peg = _add_sprung_tool(spec, PEG_HOLDER, "peg_body")
-    for name, axis in (("peg_body_lateral_x", [1, 0, 0]), ("peg_body_lateral_y", [0, 1, 0])):
-        if not PEG_MOUNT_LATERAL_N_PER_M:  # 0: rigid laterally (what the scene had before)
-            break
+    # 0: rigid laterally (what the scene had before)
+    for name, axis in (("peg_body_lateral_x", [1, 0, 0]), ("peg_body_lateral_y", [0, 1, 0])) if PEG_MOUNT_LATERAL_N_PER_M else ():
         peg.add_joint(
             name=name,
             type=mujoco.mjtJoint.mjJNT_SLIDE,
