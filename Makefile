@@ -23,7 +23,7 @@ sim: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	MUJOCO_GL=egl $(BIN)/pytest -q
+	MUJOCO_GL=egl $(BIN)/pytest -q --durations=15
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -29,7 +29,7 @@ import pinocchio as pin
 
 from actors.runtime import Actor
 from core.config import FollowerParams
-from core.follower import FollowerController, MoveTo
+from core.follower import FAULT_GRAVITY, FollowerController, MoveTo
 from core.messages import (
     CameraFrame,
     FollowerState,
@@ -417,7 +417,7 @@ class FollowerActor(Actor):
         `reconnect_s` without it the actor exits (ControllerLost)."""
         c, arm = self.controller, self.arm
         fault = arm.fault()
-        if fault is not None and c.fault is None:
+        if fault is not None and (c.fault is None or FAULT_GRAVITY[fault] > FAULT_GRAVITY[c.fault]):
             c.arm_fault(fault)
             self.log(
                 "controller_fault",

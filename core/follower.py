@@ -37,6 +37,9 @@ IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refuse
 ZEROING_SAMPLES = 25  # 50 ms of the arm at rest after a scene reset, before zeroing (fills both filters)
 FORCE_NOISE_N = 1.0  # the watchdog hold: a filtered force below this is noise
 CONTACT_FORCE_N = 2.0  # the watchdog hold: a force along the tool axis above this is a contact (below: a sensor offset)
+# How grave a controller's fault is: a graver one seen while stopped renames the stop (the operator
+# must be told of an emergency stop even when the program's stop was seen first).
+FAULT_GRAVITY = {"disconnected": 0, "script_stopped": 0, "protective_stop": 1, "emergency_stop": 2}
 HOLD_FORCE_MAX_N = 10.0  # the watchdog hold keeps at most this force (K^-1 F: 33 mm at 300 N/m)
 
 
@@ -127,11 +130,14 @@ class FollowerController:
     def arm_fault(self, fault: str) -> None:
         """The arm's controller reports `fault` (one of STOPPED_STATUS): the controller has stopped
         the arm (or cannot be reached), so nothing is commanded and references are refused until
-        `clear_fault`. The first fault is kept (a protective stop that also stops the program
-        stays a protective stop)."""
+        `clear_fault`. A fault no graver than the one already held changes nothing (a protective
+        stop that also stops the program stays a protective stop); a graver one names the stop
+        (an emergency stop seen after the program stopped is an emergency stop)."""
         if fault not in STOPPED_STATUS:
             raise ValueError(f"arm_fault: {fault!r} is not one of {sorted(STOPPED_STATUS)}")
         if self.fault is not None:
+            if FAULT_GRAVITY[fault] > FAULT_GRAVITY[self.fault]:
+                self.fault = fault  # already stopped and holding: only the name changes
             return
         self.fault = fault
         self.q = self.arm.q()

@@ -70,14 +70,15 @@ class Stream:
         self._thread.join(2.0)
 
 
-def wait_status(out: Outsider, status: str, timeout: float = 20.0):
+def wait_status(out: Outsider, status: str, timeout: float = 20.0, proc=None):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         s = out.latest()
         if s.status == status:
             return s
         time.sleep(0.005)
-    raise AssertionError(f"follower status stayed {out.latest().status!r}, expected {status!r}")
+    log = "" if proc is None else "; the follower's log ends:\n" + proc.log_path.read_text()[-3000:]
+    raise AssertionError(f"follower status stayed {out.latest().status!r}, expected {status!r}{log}")
 
 
 def reset_once_cleared(out: Outsider, timeout: float = 10.0) -> dict:
@@ -147,7 +148,7 @@ def test_controller_faults_stop_the_follower_and_clear_only_by_reset(tmp_path, e
         q_before = emu.q()
         emu.drop_connections()
         wait_status(out, "disconnected")
-        wait_status(out, "ok", timeout=10.0)  # reconnected, the stream followed again
+        wait_status(out, "ok", timeout=10.0, proc=proc)  # reconnected, the stream followed again
         assert events(proc, "reconnected"), proc.log_path.read_text()[-2000:]
         with out._lock:
             states = list(out.states)

@@ -30,6 +30,9 @@ from core.recording import decoded, read_recording  # noqa: E402
 from core.sim.env import FtNoise  # noqa: E402
 
 NS = "lab/ur"
+# The refinement's speed: at 4x the playback's error (2-3 mm) stands well above what the wall clock
+# varies between runs; at 2x it is at the noise floor (0.45-0.6 mm) and an iteration need not lower it.
+SPEED = 4
 
 
 def rig_config(path: Path, out: Path, follower: str, actors: str, exit_with: str) -> Path:
@@ -48,7 +51,7 @@ TELEOP = '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\
 
 def refine(session: Path, out: Path) -> str:
     return (
-        f'[actors.scheduler]\nkind = "scheduler"\nsession = "{session}"\nspeeds = [2]\niterations = 2\nheldout = 0\n'
+        f'[actors.scheduler]\nkind = "scheduler"\nsession = "{session}"\nspeeds = [{SPEED}]\niterations = 2\nheldout = 0\n'
         f'methods = ["irlc"]\nout = "{out}"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
     )
 
@@ -88,7 +91,7 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
     assert d_paths < 2.0  # measured 0.67 mm
     assert abs(track["ur"] - track["sim"]) < 1.5  # measured 15.36 / 15.10 mm (FDCC pressing: the tool trails)
 
-    # 2. a short refinement (2x, 2 iterations) of the UR-recorded demonstration on each backend: the same reference
+    # 2. a short refinement (SPEED, 2 iterations) of the UR-recorded demonstration on each backend: the same reference
     demo = tmp_path / "ur" / "demo" / "session.mcap"
     results = {}
     for name, follower in (("ur", ur), ("sim", sim)):
@@ -100,13 +103,13 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
         rec = read_recording(tmp_path / f"rr-{name}" / "refine" / "session.mcap", keep_messages=True)
         assert len(list(decoded(rec.topic(f"{NS}/follower/cmd/pose"), PoseCommand))) > 100  # recorded
     ur, sim = results["ur"]["irlc"], results["sim"]["irlc"]
-    curve_ur, curve_sim = np.array(ur["curve_dtw_mm"]["2"]), np.array(sim["curve_dtw_mm"]["2"])
+    curve_ur, curve_sim = np.array(ur["curve_dtw_mm"][str(SPEED)]), np.array(sim["curve_dtw_mm"][str(SPEED)])
     print(
-        f"IRLC at 2x, DTW per iteration: ur {curve_ur.round(2).tolist()} sim {curve_sim.round(2).tolist()} mm;"
-        f" RMS force ur {ur['rms_force_n']['2']:.2f} sim {sim['rms_force_n']['2']:.2f} N"
+        f"IRLC at {SPEED}x, DTW per iteration: ur {curve_ur.round(2).tolist()} sim {curve_sim.round(2).tolist()} mm;"
+        f" RMS force ur {ur['rms_force_n'][str(SPEED)]:.2f} sim {sim['rms_force_n'][str(SPEED)]:.2f} N"
     )
     assert ur["protective_stops"] == [] and sim["protective_stops"] == []
     assert curve_ur[-1] < curve_ur[0]  # the refinement works on the real path too
-    assert abs(curve_ur[-1] - curve_sim[-1]) < 0.5  # measured 0.60 / 0.51 mm
-    assert abs(ur["rms_force_n"]["2"] / sim["rms_force_n"]["2"] - 1) < 0.1  # measured 3.84 / 3.84 N
+    assert abs(curve_ur[-1] - curve_sim[-1]) < 0.5  # measured 0.82 / 0.59 mm (from 1.89 / 1.14: the emulated link lags a package)
+    assert abs(ur["rms_force_n"][str(SPEED)] / sim["rms_force_n"][str(SPEED)] - 1) < 0.1  # measured 3.82 / 3.87 N
     assert "erased_fraction" not in ur  # a real scene's outcome is not the follower's to report

@@ -8,6 +8,7 @@ work, by finite differences of the TCP position): with the moment about the flan
 
 import numpy as np
 import pinocchio as pin
+import pytest
 
 from actors.leader import feedback_torque
 from core.follower import FollowerController
@@ -73,3 +74,16 @@ def test_the_follower_publishes_the_wrench_about_the_tcp_and_the_leader_feedback
     w_s = sensor_reading()
     flange_moment = np.concatenate([rot @ w_s[:3], rot @ w_s[3:]])
     assert np.abs(feedback_torque(kin, HOME_Q, flange_moment, gain=1.0) - tau_fd).max() > 0.3
+
+
+def test_a_graver_controller_fault_renames_the_stop_a_lesser_one_does_not():
+    c = FollowerController(_StillArm(np.zeros(6)), TOOL, SafetyLimits(force_limit_n=1e3), 0.0)
+    c.arm_fault("script_stopped")  # the program's stop seen on one package, the e-stop's bits on the next
+    assert c.fault == "script_stopped" and c.gate.stopped
+    c.arm_fault("emergency_stop")
+    assert c.fault == "emergency_stop"
+    c.arm_fault("protective_stop")  # the stop goes on: an emergency stop stays one
+    c.arm_fault("disconnected")
+    assert c.fault == "emergency_stop" and c.gate.stopped
+    with pytest.raises(ValueError, match="'ok' is not one of"):
+        c.arm_fault("ok")

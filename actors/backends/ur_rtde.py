@@ -131,8 +131,10 @@ class UrRtdeArm:
         try:
             if not receive.isConnected() or self._fresh_data_age() > STALE_DATA_S or not self.control.isConnected():
                 return "disconnected"
-            bits = receive.getSafetyStatusBits()
+            # The runtime state before the safety bits: a package that lands between the two reads
+            # then shows a stop's bits with it, never a stopped program without the stop's bits.
             running = receive.getRuntimeState() == RUNTIME_PLAYING
+            bits = receive.getSafetyStatusBits()
         except Exception:  # noqa: BLE001 - ur_rtde throws from a connection its threads gave up on
             return "disconnected"
         if bits & (SAFETY_BIT_ROBOT_ESTOP | SAFETY_BIT_ESTOP):
@@ -165,8 +167,10 @@ class UrRtdeArm:
             raise RuntimeError(f"{self.robot_ip}: the controller is still stopped: clear the stop on the teach pendant first")
         if not self.control.reuploadScript():
             raise RuntimeError(f"{self.robot_ip}: re-uploading the control script failed")
+        # Running once the control interface says so and the data packages show it too: fault() reads
+        # the packages, which on a loaded machine arrive a few periods after the script started.
         deadline = time.monotonic() + SCRIPT_START_S
-        while not self.control.isProgramRunning():
+        while not (self.control.isProgramRunning() and self.receive.getRuntimeState() == RUNTIME_PLAYING):
             if time.monotonic() > deadline:
                 raise RuntimeError(
                     f"{self.robot_ip}: the control script did not start within {SCRIPT_START_S} s (remote control on?)"
@@ -185,8 +189,10 @@ class UrRtdeArm:
         # Only over a live connection: once the receive side has lost the controller (or its data is
         # late), ur_rtde's control interface is reconnecting in its own thread, and a servoJ then can
         # block, holding the GIL, for as long as that takes (the whole follower stops). A lost
-        # connection throws: the next fault() reports it, and nothing is sent again.
-        if not self.receive.isConnected() or self._fresh_data_age() > COMMAND_STALE_S:
+        # connection throws: the next fault() reports it, and nothing is sent again. A servoJ on a
+        # control connection already lost makes ur_rtde reconnect it inside the call (script
+        # re-uploaded, the GIL held): it is not sent; the follower's own reconnection does that.
+        if not self.receive.isConnected() or self._fresh_data_age() > COMMAND_STALE_S or not self.control.isConnected():
             return
         with contextlib.suppress(Exception):
             self.control.servoJ(list(map(float, q)), 0.0, 0.0, self.dt, SERVOJ_LOOKAHEAD_S, SERVOJ_GAIN)
