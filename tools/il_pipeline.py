@@ -111,13 +111,18 @@ def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
             offset = (0.0, ERASE_PATTERNS[pattern])
             label = f"flat-erase pattern {pattern} {method}"
             pdir = task_dir if offset == (0.0, 0.0) else task_dir / f"pattern{pattern}"
-            references = pdir / "references.npz"  # pattern 4: the main job's demonstration
-            if method == "lirlc":  # lirlc's main schedule (2, 4, 7, 10) has no 6x final: its own, to 6x
+            demo = pdir / "session.mcap"
+            if pdir == task_dir and not demo.exists():
+                demo = out / "session.mcap"  # pattern 4: the main job's demonstration (one task: in `out`)
+            references, record = pdir / "references.npz", not demo.exists()
+            if method == "lirlc":
+                # LIRLC's main schedule (2, 4, 7, 10) has no 6x final: its own, to 6x, of the same
+                # demonstration I2RLC refined (the two policies then differ in the refinement alone)
                 pdir = pdir / "lirlc-6x"
-                references = pdir / "references.npz"
+                references, record = pdir / "references.npz", False
             if not _refined(references, method, ERASE_SPEED):
                 code = record_and_refine(
-                    "flat-erase", pdir, pdir / "session.mcap", out, speeds, args.iters, args.gain, offset, (method,), label
+                    "flat-erase", pdir, demo, out, speeds, args.iters, args.gain, offset, (method,), label, record=record
                 )
                 if code != 0:
                     raise RuntimeError(f"{label}: recording or refinement failed (exit {code})")

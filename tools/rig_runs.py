@@ -43,9 +43,10 @@ def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
 def record_and_refine(
     task: str, task_dir: Path, demo_mcap: Path, out: Path, speeds: list[int], iters: int, gain: float,
     offset: tuple[float, float] = (0.0, 0.0), methods: tuple[str, ...] = SchedulerParams.methods, label: str = "",
-    bound_shape: str = SchedulerParams.bound_shape,
+    bound_shape: str = SchedulerParams.bound_shape, record: bool = True,
 ) -> int:  # fmt: skip
-    """A teleoperated demonstration (sim-teleop.toml) refined over the actors (sim-refine.toml)."""
+    """A teleoperated demonstration (sim-teleop.toml) refined over the actors (sim-refine.toml);
+    `record=False` refines the demonstration already at `demo_mcap` (another method on the same one)."""
     task_dir.mkdir(parents=True, exist_ok=True)
     rig = [f'rig.task="{task}"', f"rig.offset={format_offset(offset)}"]
     methods_toml = "[" + ", ".join(f'"{m}"' for m in methods) + "]"
@@ -66,6 +67,10 @@ def record_and_refine(
             ],
         ),
     ]
+    if not record:
+        if not demo_mcap.exists():
+            raise FileNotFoundError(f"{demo_mcap}: no demonstration to refine")
+        runs = runs[1:]
     for config_path, sets in runs:
         code = run_rig(config_path, sets, out, label or task)
         if code != 0:

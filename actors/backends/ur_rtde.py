@@ -144,8 +144,10 @@ class UrRtdeArm:
         return None if running else "script_stopped"
 
     def reconnect(self) -> None:
-        """A fresh connection after a lost one: both interfaces torn down and made again (ur_rtde's
-        own reconnection, running in its threads, is not relied on). Raises if the controller
+        """The lost connections made again, on the same two interfaces: ur_rtde's control interface
+        reconnects itself when a command finds its link down (a servoJ in flight at the drop does),
+        and a second control interface beside it would fight it for the controller's registers and
+        script (seen: both reconnecting in turn until the follower hung). Raises if the controller
         cannot be reached; the arm is where the controller stopped it (no command is replayed)."""
         # ur_rtde's calls hold the GIL (the whole process stops while they block): a controller that
         # does not even accept a TCP connection is found out by Python's own socket first.
@@ -153,12 +155,10 @@ class UrRtdeArm:
             socket.create_connection((self.robot_ip, RTDE_PORT), timeout=PROBE_TIMEOUT_S).close()
         except OSError as exc:
             raise RuntimeError(f"{self.robot_ip}:{RTDE_PORT} unreachable ({exc})") from None
-        for iface in (self.control, self.receive):
-            if iface is not None:
-                with contextlib.suppress(Exception):  # a dead connection may refuse even that
-                    iface.disconnect()
-        self.control = self.receive = None
-        self._connect()
+        for name, iface in (("control", self.control), ("receive", self.receive)):
+            if not iface.isConnected() and not iface.reconnect():
+                raise RuntimeError(f"{self.robot_ip}: the RTDE {name} interface did not reconnect")
+        self._last_stamp, self._stamp_seen_at = self.receive.getTimestamp(), time.monotonic()
 
     def restart_script(self) -> None:
         """After the controller stopped the program (a protective stop, the Stop button): upload the
