@@ -18,7 +18,9 @@ Commands are decoded and validated off the control thread (core/inbox.py); every
 
 from __future__ import annotations
 
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -52,13 +54,13 @@ REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
 # accepted one. A tick further ahead is not this stream (a second producer, a forgery): refused.
 MAX_TICK_ADVANCE = 25
 STATE_QUEUE = 250  # realtime: 0.5 s of states may wait for a slow subscriber before any is dropped
-RECONNECT_EVERY_S = 0.5  # a real arm's lost controller: how often a new connection is tried (the first after this)
+CLOSED_GRACE_S = 0.2  # a real arm's closed connection: `disconnected` states go out this long before the exit
 MOVE_WAIT_MAX_S = 12.0  # a real arm's scene reset must be done within this (the caller's RPC waits 15 s)
 
 
 class ControllerLost(RuntimeError):
-    """The arm's controller could not be reached again within `reconnect_s`: the actor exits and
-    its restart policy decides (a restarted follower connects afresh, or fails to start)."""
+    """The arm's controller is lost (its connection closed, or no data for `reconnect_s`): the actor
+    exits non-zero and its restart policy decides (a restarted follower connects afresh, or fails to start)."""
 
 
 class CameraThread:
@@ -137,7 +139,6 @@ class FollowerActor(Actor):
         self._move_done: threading.Event | None = None
         self._move_error: list[Exception] = []
         self._lost_since: float | None = None
-        self._last_reconnect = 0.0
         self.params = params
         self.arm = arm
         self.lockstep = rig.clock == "lockstep"
@@ -412,9 +413,11 @@ class FollowerActor(Actor):
 
     def _watch_controller(self, now: float) -> None:
         """A real arm: what its controller reports, each control step. A fault stops the follower
-        at once (nothing commanded, commands refused, status names it); a lost connection is
-        retried every RECONNECT_EVERY_S and, once back, the follower holds where the arm is; after
-        `reconnect_s` without it the actor exits (ControllerLost)."""
+        at once (nothing commanded, commands refused, status names it). Data that stops on a live
+        connection (a stalled controller, a late switch) is waited for `reconnect_s`: back, the
+        follower holds where the arm is. A closed connection cannot be opened again in this process
+        (`UrRtdeArm.connection_closed`): after CLOSED_GRACE_S of `disconnected` states the actor exits
+        non-zero (ControllerLost), and so after `reconnect_s` of silence; its restart policy decides."""
         c, arm = self.controller, self.arm
         fault = arm.fault()
         if fault is not None and (c.fault is None or FAULT_GRAVITY[fault] > FAULT_GRAVITY[c.fault]):
@@ -436,27 +439,34 @@ class FollowerActor(Actor):
             self._lost_since = None
             return
         if self._lost_since is None:
-            # The first try only after RECONNECT_EVERY_S: ur_rtde's connecting holds the GIL (no state
-            # goes out meanwhile), so `disconnected` is published for a while first.
-            self._lost_since = self._last_reconnect = now
-        if now - self._last_reconnect < RECONNECT_EVERY_S:
-            return
-        self._last_reconnect = now
-        try:
-            arm.reconnect()
-        except Exception as exc:  # ur_rtde raises what its C++ side threw (RuntimeError, mostly)
-            if now - self._lost_since > self.params.reconnect_s:
-                raise ControllerLost(
-                    f"{self.params.robot_ip}: no connection to the robot controller for {now - self._lost_since:.1f} s"
-                    f" (reconnect_s {self.params.reconnect_s:g}): {exc}"
-                ) from None
-            self.log("reconnect_failed", error=str(exc)[:200])
-            return
-        self.log("reconnected", after_s=round(time.monotonic() - self._lost_since, 3))
-        self._lost_since = None
-        if c.fault == "disconnected" and arm.fault() is None:
-            c.clear_fault(time.monotonic())  # hold where the arm is; a stream starts with an approach
-            self.order.reset()
+            self._lost_since = now
+        lost_s = now - self._lost_since
+        closed = arm.connection_closed()
+        if (closed and lost_s >= CLOSED_GRACE_S) or lost_s > self.params.reconnect_s:
+            # Nothing more goes over a link that failed (a servoStop on it can throw ur_rtde into its
+            # reconnecting loop): the controller holds the arm at its last target.
+            arm.abandoned = True
+        if closed and lost_s >= CLOSED_GRACE_S:
+            raise ControllerLost(
+                f"{self.params.robot_ip}: the connection to the robot controller closed; ur_rtde cannot open it"
+                " again in this process (its control interface would reconnect in a loop, restarting the"
+                " script): the follower exits and its restart policy decides"
+            )
+        if lost_s > self.params.reconnect_s:
+            raise ControllerLost(
+                f"{self.params.robot_ip}: no data from the robot controller for {lost_s:.1f} s"
+                f" (reconnect_s {self.params.reconnect_s:g})"
+            )
+
+    def main(self) -> int:
+        code = super().main()
+        if getattr(getattr(self, "arm", None), "abandoned", False):
+            # ur_rtde's threads are still reconnecting (UrRtdeArm.connection_closed): its objects'
+            # destructors would join them, maybe forever. The log and the final status are out.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+        return code
 
     def _run_realtime(self) -> None:
         c = self.controller

@@ -48,9 +48,8 @@ MERGE_MARK = re.compile(r"^#\s*merge into:\s*(\S+)")
 EVENTS = (
     "controller_fault",
     "protective_stop",
-    "reconnected",
     "connection_back",
-    "reconnect_failed",
+    "crashed",
     "fault_cleared",
     "demo_started",
     "demo_done",

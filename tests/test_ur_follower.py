@@ -1,7 +1,7 @@
 """The follower actor on the real UR path: `backend = "ur_rtde"`, the real ur_rtde 1.6.5 client, the
 UR controller emulator (tools/ur_emulator.py) as the robot. Faults the controller reports reach the
 follower's status and are driven from outside, as a lab would meet them: a protective stop, the
-program stopped, the connection dropped, the controller gone.
+program stopped, a stall, the connection dropped, the controller gone.
 """
 
 from __future__ import annotations
@@ -144,18 +144,7 @@ def test_controller_faults_stop_the_follower_and_clear_only_by_reset(tmp_path, e
         assert ok and reply["cleared"] is True, reply
         wait_status(out, "ok")
 
-        # 3. the connection dropped: the follower says so, reconnects, holds where the arm is
-        q_before = emu.q()
-        emu.drop_connections()
-        wait_status(out, "disconnected")
-        wait_status(out, "ok", timeout=10.0, proc=proc)  # reconnected, the stream followed again
-        assert events(proc, "reconnected"), proc.log_path.read_text()[-2000:]
-        with out._lock:
-            states = list(out.states)
-        last_lost = max(i for i, s in enumerate(states) if s.status == "disconnected")
-        np.testing.assert_allclose(states[last_lost + 1].q, q_before, atol=2e-3)  # held where it was
-
-        # 4. an emergency stop: its own status, cleared like a protective stop
+        # 3. an emergency stop: its own status, cleared like a protective stop
         emu.emergency_stop()
         wait_status(out, "emergency_stop")
         ok, reply = out.rpc("follower", "reset")
@@ -164,11 +153,26 @@ def test_controller_faults_stop_the_follower_and_clear_only_by_reset(tmp_path, e
         reset_once_cleared(out)
         wait_status(out, "ok")
 
-        # 5. the controller's data stalls for 0.3 s (a late package): stopped while it lasts, then back
+        # 4. the controller's data stalls for 0.3 s (a late package): stopped while it lasts, then back
         emu.delay_next_package(0.3)
         wait_status(out, "disconnected")
         wait_status(out, "ok")
         assert events(proc, "connection_back"), proc.log_path.read_text()[-2000:]
+
+        # 5. the connections dropped: ur_rtde cannot reopen them in one process (its control interface
+        # reconnects in a loop, restarting the script), so the follower reports it, then exits non-zero
+        q_before = emu.q()
+        uploads = emu.get("script_uploads")
+        emu.drop_connections()
+        wait_status(out, "disconnected")
+        assert proc.wait(timeout=20) == 1, proc.log_path.read_text()[-2000:]
+        lost = events(proc, "crashed")[-1]["error"]
+        assert "ControllerLost" in lost and "connection to the robot controller closed" in lost, lost
+        time.sleep(0.5)  # with the process gone nothing uploads the control script again
+        settled = emu.get("script_uploads")
+        time.sleep(0.5)
+        assert emu.get("script_uploads") == settled <= uploads + 20
+        np.testing.assert_allclose(emu.q(), q_before, atol=2e-3)  # the arm stayed where it was
     finally:
         if stream is not None:
             stream.close()
@@ -182,18 +186,36 @@ def test_controller_faults_stop_the_follower_and_clear_only_by_reset(tmp_path, e
 
 
 def test_a_controller_that_stays_away_ends_the_follower(tmp_path, emu, actor_process):  # noqa: F811 - the fixture of test_hostile
-    """Connection lost beyond `reconnect_s`: the follower reports it and exits non-zero (its restart
-    policy decides what next); it never commanded anything meanwhile."""
+    """The controller gone (its connections closed): the follower reports it and exits non-zero
+    (its restart policy decides what next); it never commanded anything meanwhile."""
     port = free_local_port()
-    cfg = follower_config(tmp_path, "t/ur2", port, emu.host, "reconnect_s = 1.0\n")
+    cfg = follower_config(tmp_path, "t/ur2", port, emu.host)
     proc = actor_process(cfg, "follower", port)
     out = Outsider(port, "t/ur2")
     try:
         assert out.latest().status == "holding"
-        emu.stop()  # the controller is gone (a cable out, the controller powered down)
+        emu.stop()  # the controller powered down
         wait_status(out, "disconnected")
-        assert proc.wait(timeout=30) != 0
+        assert proc.wait(timeout=30) == 1
     finally:
         out.close()
     text = proc.log_path.read_text()
-    assert "no connection to the robot controller" in text and "reconnect_s 1" in text, text[-2000:]
+    assert "connection to the robot controller closed" in text, text[-2000:]
+
+
+def test_a_controller_that_goes_quiet_past_reconnect_s_ends_the_follower(tmp_path, emu, actor_process):  # noqa: F811 - the fixture of test_hostile
+    """No data on a live connection (a stalled controller) for longer than `reconnect_s`: the same
+    exit, naming the silence; shorter stalls are ridden through (the faults test, `connection_back`)."""
+    port = free_local_port()
+    cfg = follower_config(tmp_path, "t/ur3", port, emu.host, "reconnect_s = 0.5\n")
+    proc = actor_process(cfg, "follower", port)
+    out = Outsider(port, "t/ur3")
+    try:
+        assert out.latest().status == "holding"
+        emu.delay_next_package(3.0)
+        wait_status(out, "disconnected")
+        assert proc.wait(timeout=30) == 1
+    finally:
+        out.close()
+    text = proc.log_path.read_text()
+    assert "no data from the robot controller" in text and "reconnect_s 0.5" in text, text[-2000:]

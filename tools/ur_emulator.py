@@ -236,6 +236,7 @@ class UrEmulator:
         self.safety_mode = SAFETY_NORMAL
         self.safety_bits = SAFETY_BIT_NORMAL
         self.script_text = ""
+        self.script_uploads = 0  # programs received on the script port
         self.program_stopped_at_s: float | None = None
         self.reg_offset_int = 0
         self.reg_offset_float = 0
@@ -718,6 +719,7 @@ class UrEmulator:
         first = text.lstrip().split("\n", 1)[0]
         if first.startswith(("def ", "sec ")):
             self._log(f"program received ({len(text)} chars): {first}")
+            self.script_uploads += 1
             self._load_script(text)
         else:
             self._log(f"script line received, not emulated: {first[:60]}")

@@ -17,7 +17,6 @@ which FDCC's 300 N/m turns into 5.7 mm of tool offset in free space); the averag
 from __future__ import annotations
 
 import contextlib
-import socket
 import time
 
 import numpy as np
@@ -36,8 +35,6 @@ SAFETY_BIT_PROTECTIVE_STOP, SAFETY_BIT_ROBOT_ESTOP, SAFETY_BIT_ESTOP = 1 << 2, 1
 # package or two (a loaded robot PC, a switch) must not stop the arm; a pulled cable must.
 STALE_DATA_S = 0.05
 COMMAND_STALE_S = 0.01  # no servoJ on data older than this (5 packages): the connection may be going
-RTDE_PORT = 30004
-PROBE_TIMEOUT_S = 0.2  # a reconnection first tries a plain TCP connection this long
 SCRIPT_START_S = 1.0  # a re-uploaded control script must be running within this
 ZERO_REFUSE_N = 15.0  # no zeroing at start while the sensor reads more than this (a tool in contact)
 TARE_S = 0.2  # after zeroFtSensor: the sensor averaged this long (100 packages), the rest subtracted
@@ -69,6 +66,7 @@ class UrRtdeArm:
         self.robot_ip, self.rate_hz = robot_ip, rate_hz
         self.dt = 1.0 / rate_hz
         self.control = self.receive = None
+        self.abandoned = False  # a connection closed: ur_rtde's threads are past saving (connection_closed)
         self._connect()
         self.kin = Kinematics()
         # Zeroing a tool that presses on something would take that force for zero (FDCC would then
@@ -143,22 +141,18 @@ class UrRtdeArm:
             return "protective_stop"
         return None if running else "script_stopped"
 
-    def reconnect(self) -> None:
-        """The lost connections made again, on the same two interfaces: ur_rtde's control interface
-        reconnects itself when a command finds its link down (a servoJ in flight at the drop does),
-        and a second control interface beside it would fight it for the controller's registers and
-        script (seen: both reconnecting in turn until the follower hung). Raises if the controller
-        cannot be reached; the arm is where the controller stopped it (no command is replayed)."""
-        # ur_rtde's calls hold the GIL (the whole process stops while they block): a controller that
-        # does not even accept a TCP connection is found out by Python's own socket first.
+    def connection_closed(self) -> bool:
+        """Whether a connection to the controller has closed (not merely gone quiet). ur_rtde 1.6.5
+        cannot open it again in this process: the receive interface stays closed, and the control
+        interface's own thread reconnects in a loop (the flag that sends it there is never reset),
+        stopping and uploading the control script several times a second (measured on the emulator:
+        eight a second, forever). Only the process's end stops that; `close()` then leaves both alone."""
         try:
-            socket.create_connection((self.robot_ip, RTDE_PORT), timeout=PROBE_TIMEOUT_S).close()
-        except OSError as exc:
-            raise RuntimeError(f"{self.robot_ip}:{RTDE_PORT} unreachable ({exc})") from None
-        for name, iface in (("control", self.control), ("receive", self.receive)):
-            if not iface.isConnected() and not iface.reconnect():
-                raise RuntimeError(f"{self.robot_ip}: the RTDE {name} interface did not reconnect")
-        self._last_stamp, self._stamp_seen_at = self.receive.getTimestamp(), time.monotonic()
+            closed = not self.receive.isConnected() or not self.control.isConnected()
+        except Exception:  # noqa: BLE001 - ur_rtde throws from a connection its threads gave up on
+            closed = True
+        self.abandoned = self.abandoned or closed
+        return closed
 
     def restart_script(self) -> None:
         """After the controller stopped the program (a protective stop, the Stop button): upload the
@@ -202,8 +196,8 @@ class UrRtdeArm:
 
     def close(self) -> None:
         """Stop servoing and the control script, then disconnect both interfaces (whatever failed)."""
-        if self.control is None:
-            return
+        if self.control is None or self.abandoned or self.connection_closed():
+            return  # a closed connection: servoStop would reconnect inside the call; the process's end cleans up
         try:
             if self.control.isConnected() and self.control.isProgramRunning():
                 self.control.servoStop()
