@@ -834,9 +834,16 @@ def results_table_md(results: dict) -> str:
         for s in m[name].get("protective_stops", [])
     ]
     lines.append("Protective stops: " + (", ".join(stops) if stops else "none") + ".")
-    lines.append(
-        f"I = {results['iterations']} iterations per speed, gain l = {results['gain']}; IRLC gets I(n-1) iterations at speed n."
-    )
+    paper = [x for x in ran if x in ("irlc", "i2rlc")]
+    if paper:
+        lines.append(
+            f"{', '.join(LABELS[x] for x in paper)}: I = {results['iterations']} iterations per speed, gain l ="
+            f" {results['gain']}; IRLC gets I(n-1) iterations at speed n."
+        )
+    lead = results.get("lead")
+    if "lirlc" in ran and lead:
+        stages = ", ".join(f"{n:g}" for n in lead["speeds"])
+        lines.append(f"LIRLC: stages {stages}x, {lead['iterations']} iterations each, gain {lead['gain']}.")
     return "\n".join(lines) + "\n"
 
 
