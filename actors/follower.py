@@ -441,22 +441,22 @@ class FollowerActor(Actor):
         if self._lost_since is None:
             self._lost_since = now
         lost_s = now - self._lost_since
-        closed = arm.connection_closed()
-        if (closed and lost_s >= CLOSED_GRACE_S) or lost_s > self.params.reconnect_s:
-            # Nothing more goes over a link that failed (a servoStop on it can throw ur_rtde into its
-            # reconnecting loop): the controller holds the arm at its last target.
-            arm.abandoned = True
-        if closed and lost_s >= CLOSED_GRACE_S:
+        closed = arm.connection_closed() and lost_s >= CLOSED_GRACE_S
+        if not closed and lost_s <= self.params.reconnect_s:
+            return
+        # Nothing more goes over a link that failed (a servoStop on it can throw ur_rtde into its
+        # reconnecting loop): the controller holds the arm at its last target.
+        arm.abandoned = True
+        if closed:
             raise ControllerLost(
                 f"{self.params.robot_ip}: the connection to the robot controller closed; ur_rtde cannot open it"
                 " again in this process (its control interface would reconnect in a loop, restarting the"
                 " script): the follower exits and its restart policy decides"
             )
-        if lost_s > self.params.reconnect_s:
-            raise ControllerLost(
-                f"{self.params.robot_ip}: no data from the robot controller for {lost_s:.1f} s"
-                f" (reconnect_s {self.params.reconnect_s:g})"
-            )
+        raise ControllerLost(
+            f"{self.params.robot_ip}: no data from the robot controller for {lost_s:.1f} s"
+            f" (reconnect_s {self.params.reconnect_s:g})"
+        )
 
     def main(self) -> int:
         code = super().main()
