@@ -66,7 +66,7 @@ class UrRtdeArm:
         self.robot_ip, self.rate_hz = robot_ip, rate_hz
         self.dt = 1.0 / rate_hz
         self.control = self.receive = None
-        self.abandoned = False  # a connection closed: ur_rtde's threads are past saving (connection_closed)
+        self.abandoned = False  # set by the follower once the link failed: nothing more is sent on it
         self._connect()
         self.kin = Kinematics()
         # Zeroing a tool that presses on something would take that force for zero (FDCC would then
@@ -148,11 +148,9 @@ class UrRtdeArm:
         stopping and uploading the control script several times a second (measured on the emulator:
         eight a second, forever). Only the process's end stops that; `close()` then leaves both alone."""
         try:
-            closed = not self.receive.isConnected() or not self.control.isConnected()
+            return not self.receive.isConnected() or not self.control.isConnected()
         except Exception:  # noqa: BLE001 - ur_rtde throws from a connection its threads gave up on
-            closed = True
-        self.abandoned = self.abandoned or closed
-        return closed
+            return True
 
     def restart_script(self) -> None:
         """After the controller stopped the program (a protective stop, the Stop button): upload the
