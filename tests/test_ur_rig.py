@@ -109,7 +109,10 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
         f" RMS force ur {ur['rms_force_n'][str(SPEED)]:.2f} sim {sim['rms_force_n'][str(SPEED)]:.2f} N"
     )
     assert ur["protective_stops"] == [] and sim["protective_stops"] == []
-    assert curve_ur[-1] < curve_ur[0]  # the refinement works on the real path too
-    assert abs(curve_ur[-1] - curve_sim[-1]) < 0.5  # measured 0.82 / 0.59 mm (from 1.89 / 1.14: the emulated link lags a package)
+    # Where each ends: the median of its last three iterations (one noisy iteration, e.g. ur 0.71 -> 1.26
+    # mm in one CI run, is the realisation's, not the path's).
+    end_ur, end_sim = np.median(curve_ur[-3:]), np.median(curve_sim[-3:])
+    assert end_ur < curve_ur[0]  # the refinement works on the real path too
+    assert abs(end_ur - end_sim) < 0.5  # measured 0.71 / 0.68 mm (from 2.52 / 1.39: the emulated link lags a package)
     assert abs(ur["rms_force_n"][str(SPEED)] / sim["rms_force_n"][str(SPEED)] - 1) < 0.1  # measured 3.82 / 3.87 N
     assert "erased_fraction" not in ur  # a real scene's outcome is not the follower's to report
