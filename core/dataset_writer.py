@@ -14,7 +14,7 @@ the end of tick t and the camera frame of tick t.
   tripped the force limit is not a demonstration to imitate;
 - a tick missing its state or frame is an `EpisodeError` naming the episode and the tick.
 
-`tools/dataset.py` (offline: a recording replayed in the recorder's order) and `actors/dataset_writer.py`
+`tools/cli/dataset.py` (offline: a recording replayed in the recorder's order) and `actors/dataset_writer.py`
 (live) both go through this, so the same session gives the same episodes. Pure: numpy, pinocchio.
 """
 

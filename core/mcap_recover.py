@@ -1,4 +1,4 @@
-"""A complete, indexed MCAP rebuilt from a truncated one (`hasten recover`, tools/recover.py).
+"""A complete, indexed MCAP rebuilt from a truncated one (`hasten recover`, tools/cli/recover.py).
 
 A recorder killed mid-write (or stopped by a full disk) leaves magic, header, then complete chunks
 and records, perhaps a last record cut in the middle, and no DataEnd, summary or footer: the

@@ -21,7 +21,7 @@ from core.messages import FollowerState, Header, LeaderJoints, PoseCommand, deco
 from core.recording import decoded, read_recording
 from core.robot import Kinematics
 from core.sim.scenes import build_scene
-from tools.chaos import log_events, wait_for_event
+from tools.adversarial.chaos import log_events, wait_for_event
 
 ROOT = Path(__file__).resolve().parents[1]
 

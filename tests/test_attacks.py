@@ -1,4 +1,4 @@
-"""tools/attacks.py against the OPEN profile (today's configs): a realtime sim follower with a camera
+"""tools/adversarial/attacks.py against the OPEN profile (today's configs): a realtime sim follower with a camera
 on a router on 127.0.0.1, an attacker that is just another client of it. What the issue says an
 outsider could do, it does; what the follower already refuses (a scene reset outside its
 workspace box, garbage), it refuses."""
@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from actors.runtime import free_local_port, router_config
-from tools.attacks import ALL, MOVED_MM, client_config, open_session, results_table_md, run_attacks
+from tools.adversarial.attacks import ALL, MOVED_MM, client_config, open_session, results_table_md, run_attacks
 
 ROOT = Path(__file__).resolve().parents[1]
 NS = "test/attacks"
@@ -110,7 +110,7 @@ def test_an_attacker_that_cannot_connect_achieves_nothing_and_the_cli_reports_js
         [
             sys.executable,
             "-m",
-            "tools.attacks",
+            "tools.adversarial.attacks",
             "--namespace",
             NS,
             "--connect",

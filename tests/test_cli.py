@@ -69,8 +69,8 @@ def test_bad_arguments_of_other_commands_are_named(args, message):
 def test_cli_defaults_are_the_configs():
     from core.config import FollowerParams, PolicyParams, RigConfig, SchedulerParams
     from core.safety import SafetyLimits
-    from tools.cli import build_parser
-    from tools.cli_common import resolve_lazy
+    from tools.cli.common import resolve_lazy
+    from tools.cli.main import build_parser
 
     parser = build_parser()
     for command in ("demo", "refine"):
@@ -87,13 +87,13 @@ def test_cli_defaults_are_the_configs():
 
 def test_recipe_choices_are_the_trainers():
     from core.act.train import RECIPES
-    from tools.il import RECIPE_NAMES
+    from tools.cli.il import RECIPE_NAMES
 
     assert set(RECIPE_NAMES) == set(RECIPES)
 
 
 def test_every_reporting_command_has_json():
-    from tools.cli import build_parser
+    from tools.cli.main import build_parser
 
     parser = build_parser()
     reporting = [["sim"], ["demo"], ["refine"], ["launch", "x.toml"], ["inspect", "f"], ["dataset", "s", "--out", "d"]]

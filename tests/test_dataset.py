@@ -13,7 +13,7 @@ from core.act.data import pose_features
 from core.refine import save_references
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
-from tools.dataset import build_dataset
+from tools.cli.dataset import build_dataset
 
 
 def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:

@@ -1,7 +1,7 @@
 """docs/bring-up.md against the code it documents.
 
 - Every line of its fenced shell blocks is a command this test checks: `hasten ...` (parsed by the
-  real parser, tools/cli.py `build_parser`) or `python -m tools.<module> ...` (parsed by the
+  real parser, tools/cli/main.py `build_parser`) or `python -m tools.<module> ...` (parsed by the
   module's own argparse parser, captured from its `main()`, and each flag found in its `--help`).
   Flags must be spelled out exactly (argparse would accept an abbreviation). Comments, blank lines
   and `$ ` prompts are ignored; a line ending in a backslash continues on the next.
@@ -10,7 +10,7 @@
   into that file. Commands that name one of these configs load it, with their `--set` / `--task`
   overrides and their `--host`.
 - The guide names every follower status (core/messages.py FOLLOWER_STATUS) and every doctor check
-  (the names tools/doctor.py gives its `Check`s), each in a table row of its own.
+  (the names tools/lab/doctor.py gives its `Check`s), each in a table row of its own.
 - The lab refinement config it asks for (deploy/lab-refine.toml) is deploy/lab.toml (with the
   guide's keys merged) with the scheduler as the follower's source, and the lab's generated ACL lets
   that scheduler move the real arm to a playback's start; the numbers it quotes from the code (the
@@ -36,7 +36,7 @@ import pytest
 
 from core.config import load_config, parse_config
 from core.messages import FOLLOWER_STATUS
-from tools.cli import _overrides, build_parser
+from tools.cli.main import _overrides, build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "bring-up.md"
@@ -315,7 +315,7 @@ def _config_paths(ns: argparse.Namespace) -> list[str]:
 def test_commands_load_the_configs_they_name(tmp_path):
     """A command naming a config: the config exists (in the repo, or written as the guide says),
     loads with the command's overrides, and has the host the command names."""
-    from tools import doctor
+    from tools.lab import doctor
 
     configs = _configs()
     written: dict[str, Path] = {}
@@ -349,8 +349,8 @@ def test_commands_load_the_configs_they_name(tmp_path):
 
 # --- names --------------------------------------------------------------------------------------------
 def _doctor_checks() -> set[str]:
-    """The name of every Check tools/doctor.py makes: the first argument of each `Check(...)`."""
-    tree = ast.parse((ROOT / "tools" / "doctor.py").read_text())
+    """The name of every Check tools/lab/doctor.py makes: the first argument of each `Check(...)`."""
+    tree = ast.parse((ROOT / "tools" / "lab" / "doctor.py").read_text())
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Check" and node.args:

@@ -1,5 +1,5 @@
-"""`hasten doctor` against the emulators: the UR controller (tools/ur_emulator.py, through the real
-ur_rtde client), the Dynamixel bus (tools/dxl_emulator.py, through the real dynamixel_sdk) and a real
+"""`hasten doctor` against the emulators: the UR controller (tools/emulators/ur.py, through the real
+ur_rtde client), the Dynamixel bus (tools/emulators/dynamixel.py, through the real dynamixel_sdk) and a real
 Zenoh router (`hasten router`), loopback only."""
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from ur_emu import free_host  # noqa: E402
 from actors.runtime import free_local_port, wait_listening  # noqa: E402
 from core.config import load_config  # noqa: E402
 from core.sim.env import FtNoise  # noqa: E402
-from tools import doctor  # noqa: E402
-from tools.dxl_emulator import ADDR_CURRENT_LIMIT, ADDR_HW_ERROR, leader_bus  # noqa: E402
-from tools.ur_emulator import EmulatorProcess  # noqa: E402
+from tools.lab import doctor  # noqa: E402
+from tools.emulators.dynamixel import ADDR_CURRENT_LIMIT, ADDR_HW_ERROR, leader_bus  # noqa: E402
+from tools.emulators.ur import EmulatorProcess  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = {
@@ -152,7 +152,7 @@ def test_an_absent_robot_fails_fast_naming_its_address(tmp_path, rig):
     assert f"{ip}:29999" in checks["robot_reachable"].detail and "connection refused" in checks["robot_reachable"].detail
     assert all(c.status == "skip" for n, c in checks.items() if n != "robot_reachable")
     # the human table and the exit code, through the command line
-    from tools.cli import main
+    from tools.cli.main import main
 
     assert main(["doctor", "--config", str(cfg), "--host", "robot"]) == 1
 
@@ -331,7 +331,7 @@ def test_clock_offset_and_bound():
 
 
 def test_mtls_router_identity_measures_the_clock_an_operator_only_reaches(tmp_path):
-    from tools.keys import init as keys_init
+    from tools.lab.keys import init as keys_init
 
     port = free_local_port()
     cfg = tmp_path / "lab.toml"
@@ -361,7 +361,7 @@ def test_mtls_router_identity_measures_the_clock_an_operator_only_reaches(tmp_pa
 
 
 def test_configs_without_a_router_and_config_errors(tmp_path, capsys):
-    from tools.cli import main
+    from tools.cli.main import main
 
     peer = tmp_path / "peer.toml"
     peer.write_text('[rig]\nclock = "lockstep"\n[actors.follower]\nkind = "follower"\n')

@@ -20,7 +20,7 @@ from core.messages import FollowerState, decode, encode
 from core.robot import HOME_Q, Kinematics
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
-from tools.dxl_emulator import (
+from tools.emulators.dynamixel import (
     ADDR_BUS_WATCHDOG,
     ADDR_OPERATING_MODE,
     ADDR_TORQUE_ENABLE,

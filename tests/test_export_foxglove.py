@@ -25,7 +25,7 @@ from core.messages import (
 )
 from core.recording import REJECTED_TOPIC
 from core.robot import HOME_Q, Kinematics
-from tools.export_foxglove import ExportError, export_foxglove
+from tools.exports.foxglove import ExportError, export_foxglove
 
 pytest.importorskip("google.protobuf", reason="decoding the export needs protobuf (pip install protobuf)")
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory  # noqa: E402

@@ -10,7 +10,7 @@ import pytest
 from mcap.writer import CompressionType, Writer
 
 from core.messages import CameraFrame, Episode, Header, encode
-from tools.export_video import ExportError, export_side_by_side, export_video
+from tools.exports.video import ExportError, export_side_by_side, export_video
 
 av = pytest.importorskip("av", reason="hasten export video needs PyAV (pip install av)")
 
@@ -148,7 +148,7 @@ def test_one_episode_one_camera(demos, tmp_path):
 
 
 def test_cli(demos, tmp_path, capsys):
-    from tools.cli import main
+    from tools.cli.main import main
 
     d, _ = demos
     assert main(["export", "video", str(d / "session.mcap"), "--out", str(tmp_path), "--episode", "0", "--json"]) == 0

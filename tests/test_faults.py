@@ -25,8 +25,8 @@ from core.keys import RigKeys
 from core.mcap_recover import MAGIC, NotRecoverable, default_output, recover
 from core.messages import ActorStatus, CameraFrame, Episode, Header, LeaderJoints, decode, encode
 from core.recording import REJECTED_TOPIC, read_recording
-from tools.chaos import log_events, wait_for_event
-from tools.recover import add_parser
+from tools.adversarial.chaos import log_events, wait_for_event
+from tools.cli.recover import add_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")

@@ -36,8 +36,8 @@ from core.safety import SafetyLimits
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
 from core.timing import STEPS_PER_TICK
-from tools.chaos import log_events, start_launch, wait_for_event
-from tools.fuzz import FAR_TICK, Fuzzer
+from tools.adversarial.chaos import log_events, start_launch, wait_for_event
+from tools.adversarial.fuzz import FAR_TICK, Fuzzer
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")

@@ -12,7 +12,7 @@ from core.journal import RunJournal
 from core.messages import Episode, FollowerState, Header, PoseCommand, encode
 from core.recording import next_part_path, part_paths, read_recording, session_metadata
 from core.safety import FeedbackGuard, FeedbackLimits
-from tools.fuzz import FAR_TICK, Fuzzer
+from tools.adversarial.fuzz import FAR_TICK, Fuzzer
 
 
 def pose(tick: int) -> bytes:

@@ -20,9 +20,9 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.recording import read_recording
-from tools.chaos import ChaosRig, episode_report, final_counts, log_events, playback_span_s, random_kills
-from tools.dataset import build_dataset
-from tools.fuzz import FAR_TICK, Fuzzer
+from tools.adversarial.chaos import ChaosRig, episode_report, final_counts, log_events, playback_span_s, random_kills
+from tools.adversarial.fuzz import FAR_TICK, Fuzzer
+from tools.cli.dataset import build_dataset
 
 NAMESPACE = "test/kills"
 ACTORS = ("scheduler", "follower", "recorder")

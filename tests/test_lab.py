@@ -18,7 +18,7 @@ from lab_net import LabNet, lab_config
 from core.config import load_config
 from core.messages import FollowerState
 from core.recording import decoded, read_recording
-from tools.keys import init as keys_init
+from tools.lab.keys import init as keys_init
 
 HOSTS = ["robot", "leader", "gpu"]
 HELD_MM = 1.5  # tool travel allowed while the follower holds through a cut (see the link-cut test)
@@ -281,7 +281,7 @@ def attacker_configs(net: LabNet, cfg: Path, tmp_path: Path) -> dict[str, dict]:
     no certificate, a certificate from another CA claiming to be the follower, plain TCP, and two
     real credentials of the wrong role (a viewer, the leader)."""
     from core.network import Identity, ca_path, session_zenoh_config
-    from tools.keys import make_ca, make_identity
+    from tools.lab.keys import make_ca, make_identity
 
     config = load_config(cfg, paths=False)
     robot = f"tls/{net.ip['robot']}:7447"
@@ -331,7 +331,7 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
         wait_for_line(tmp_path / "robot.log", '"event": "ready", "source"')
         time.sleep(2.0)  # the arm settles
         for name in ("no certificate", "another CA", "plain TCP", "unlisted operator", "viewer", "leader (wrong role)"):
-            run = net.python("gpu", "-m", "tools.attacks", "--namespace", "lab/rig1", "--json", "--n", "50",
+            run = net.python("gpu", "-m", "tools.adversarial.attacks", "--namespace", "lab/rig1", "--json", "--n", "50",
                              "--attacker-config", str(tmp_path / f"{name.split()[0]}.json"),
                              "--observer-config", str(tmp_path / "observer.json"))  # fmt: skip
             assert run.returncode == 0, run.stderr[-3000:]

@@ -116,8 +116,8 @@ def test_no_import_cycles():
 
 
 def test_the_cycle_check_sees_function_level_imports():
-    assert "tools.il_pipeline" in GRAPH["tools.cli"]  # imported inside cmd_demo
-    assert "tools.cli" not in GRAPH["tools.il_pipeline"]
+    assert "tools.cli.il_pipeline" in GRAPH["tools.cli.main"]  # imported inside cmd_demo
+    assert "tools.cli.main" not in GRAPH["tools.cli.il_pipeline"]
 
 
 HEAVY = ("mujoco", "torch", "pinocchio", "zenoh")
@@ -141,7 +141,7 @@ HELP_ARGVS = [
 def test_help_loads_no_simulator_pinocchio_torch_or_zenoh():
     probe = f"""
 import contextlib, io, sys
-from tools.cli import main
+from tools.cli.main import main
 for argv in {HELP_ARGVS!r}:
     with contextlib.redirect_stdout(io.StringIO()):
         try:

@@ -122,14 +122,16 @@ def test_bad_timestamp_is_refused(tmp_path):
 @pytest.fixture(scope="module")
 def lerobot_python() -> Path:
     """LeRobot's own code runs in a venv of its own (its pins clash with hasten's torch): made here on the
-    first run (about a minute from the package index), kept in .venv-lerobot/ (tools/lerobot_env.py)."""
-    from tools.lerobot_env import ensure
+    first run (about a minute from the package index), kept in .venv-lerobot/ (tools/exports/lerobot_env.py)."""
+    from tools.exports.lerobot_env import ensure
 
     return ensure()
 
 
 def _check(py: Path, *args: str) -> dict:
-    r = subprocess.run([str(py), str(ROOT / "tools/check_lerobot.py"), *args], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [str(py), str(ROOT / "tools/exports/check_lerobot.py"), *args], capture_output=True, text=True, timeout=600
+    )
     assert r.returncode == 0, r.stdout + r.stderr[-4000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 

@@ -24,7 +24,7 @@ from core.messages import (
     encode,
     max_payload_bytes,
 )
-from tools.fuzz import templates
+from tools.adversarial.fuzz import templates
 
 EXAMPLES = [
     LeaderJoints(q=[0.1, -1.0, 1.2, -1.5, -1.57, 0.0], header=Header(seq=3, t_ns=40_000_000, tick=2)),

@@ -1,4 +1,4 @@
-"""The lab profile as configuration (core/network.py, tools/keys.py): who may do what, where each
+"""The lab profile as configuration (core/network.py, tools/lab/keys.py): who may do what, where each
 session connects, what a bad [hosts] table is told, what the certificates say."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from cryptography.x509.oid import NameOID
 
 from core.config import ConfigError, load_config
 from core.network import Identity, acl, identities, permissions, router_zenoh_config, session_zenoh_config
-from tools.keys import init
+from tools.lab.keys import init
 
 BASE = """
 [rig]

@@ -22,7 +22,7 @@ from core.messages import CameraFrame, FollowerState, PoseCommand
 from core.recording import decoded, read_recording
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
-from tools.fuzz import FAR_TICK, Fuzzer
+from tools.adversarial.fuzz import FAR_TICK, Fuzzer
 
 OFFSET = np.array([0.0, 0.03, 0.01])  # where the constructed policy sends the arm, from the demo's start
 

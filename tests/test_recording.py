@@ -8,7 +8,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from core.messages import Episode, Header, LeaderJoints, encode
-from tools.inspect_mcap import inspect_report
+from tools.cli.inspect_mcap import inspect_report
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -287,7 +287,7 @@ def test_the_lab_profile_is_refused_and_its_real_arm_never_commanded():
     and a replay does not borrow an actor's identity: refused, without widening the ACL."""
     from core.config import load_config
     from core.network import Identity, permissions
-    from tools.replay import check_commands, check_network, command_keys
+    from tools.cli.replay import check_commands, check_network, command_keys
 
     lab = load_config(ROOT / "deploy" / "lab.toml", paths=False)
     with pytest.raises(ValueError, match="mtls"):

@@ -10,8 +10,8 @@ import pytest
 from rig import ROOT
 
 from core.paper import PAPER_SPEEDS, paper_dtw
-from tools.paper_table import claims
-from tools.sweep import grid_points, parse_grid, summarise
+from tools.studies.paper import claims
+from tools.studies.sweep import grid_points, parse_grid, summarise
 
 
 def test_grid_is_checked_by_name_and_expanded():

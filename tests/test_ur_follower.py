@@ -1,5 +1,5 @@
 """The follower actor on the real UR path: `backend = "ur_rtde"`, the real ur_rtde 1.6.5 client, the
-UR controller emulator (tools/ur_emulator.py) as the robot. Faults the controller reports reach the
+UR controller emulator (tools/emulators/ur.py) as the robot. Faults the controller reports reach the
 follower's status and are driven from outside, as a lab would meet them: a protective stop, the
 program stopped, a stall, the connection dropped, the controller gone.
 """
@@ -20,8 +20,8 @@ from ur_emu import start_emulator  # noqa: E402
 
 from actors.runtime import free_local_port  # noqa: E402
 from core.sim.env import FtNoise  # noqa: E402
-from tools.chaos import log_events  # noqa: E402
-from tools.ur_emulator import DT  # noqa: E402
+from tools.adversarial.chaos import log_events  # noqa: E402
+from tools.emulators.ur import DT  # noqa: E402
 
 CMD_SERVOJ = 11
 

@@ -18,7 +18,7 @@ from test_hostile import ENV, ROOT, Outsider, actor_process, config  # noqa: F40
 
 from actors.runtime import free_local_port, wait_listening, zenoh_config
 from core.config import ZenohConfig, load_config
-from tools.chaos import log_events
+from tools.adversarial.chaos import log_events
 
 FOLLOWER = '[actors.follower]\nkind = "follower"\nsource = "pose"\ncamera_rate_hz = 10\ncamera_width = 64\ncamera_height = 48\n'
 # The protocol's name (the spec's); the SDK's server of 0.30 answers to its own name only.
@@ -135,7 +135,7 @@ def test_view_declares_subscribers_only(tmp_path):
     """Read-only: the view declares no publisher, queryable or token, and puts nothing."""
     import foxglove
 
-    from tools.view import View, viewer_identity
+    from tools.view.live import View, viewer_identity
 
     port = free_local_port()
     cfg = load_config(config(tmp_path, "test/viewro", port, "realtime", FOLLOWER), paths=False)

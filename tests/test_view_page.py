@@ -29,8 +29,8 @@ from actors.runtime import free_local_port, wait_listening, zenoh_config
 from core.config import ZenohConfig
 from core.keys import RigKeys
 from core.messages import Episode, FollowerState, Header, encode
-from tools.chaos import log_events
-from tools.view_page import PageFeed
+from tools.adversarial.chaos import log_events
+from tools.view.page import PageFeed
 
 CHROMIUM = Path("/usr/bin/chromium")
 STATUS_RGB = {"ok": (0x2E, 0x7D, 0x32), "holding": (0xEF, 0x8F, 0x00)}  # the page's COLORS

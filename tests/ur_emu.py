@@ -1,11 +1,11 @@
-"""Shared by the tests that run the UR controller emulator (tools/ur_emulator.py): one emulator in
+"""Shared by the tests that run the UR controller emulator (tools/emulators/ur.py): one emulator in
 a child process on a free loopback address of its own, or a skip that says why."""
 
 from __future__ import annotations
 
 import pytest
 
-from tools.ur_emulator import EmulatorProcess, free_loopback_host
+from tools.emulators.ur import EmulatorProcess, free_loopback_host
 
 
 def free_host() -> str:

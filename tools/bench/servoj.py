@@ -1,6 +1,6 @@
 """`hasten bench servoj`: does the servoJ loop through the UR controller emulator hold 500 Hz?
 
-The real ur_rtde 1.6.5 client against `tools/ur_emulator.py` (the simulated UR5e behind RTDE, in a
+The real ur_rtde 1.6.5 client against `tools/emulators/ur.py` (the simulated UR5e behind RTDE, in a
 child process on its own 127.x.y.z address), three things side by side, interleaved over repeats
 (the order alternates, so drift and the neighbours' load fall on all alike):
 
@@ -338,7 +338,7 @@ def bench_servoj(duration_s: float = 5.0, repeats: int = 5) -> dict:
     except ImportError as exc:
         raise RuntimeError("bench servoj needs the ur-rtde package: pip install 'hasten[ur]'") from exc
     from core.sim.env import FtNoise
-    from tools.ur_emulator import EmulatorProcess, free_loopback_host
+    from tools.emulators.ur import EmulatorProcess, free_loopback_host
 
     host = free_loopback_host()
     if host is None:

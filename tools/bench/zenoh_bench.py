@@ -553,7 +553,7 @@ def bench_security(duration_s: float = SECURITY_DURATION_S, repeats: int = 3, la
     Repeats run interleaved (open, mtls, mtls auditing connections only), so the noise falls on all alike; the
     figures are the medians over `repeats`, with mtls/open."""
     from core.config import load_config
-    from tools.keys import init as keys_init
+    from tools.lab.keys import init as keys_init
 
     profiles = SECURITY_PROFILES
     runs: dict[str, list[dict]] = {p: [] for p in profiles}

@@ -4,7 +4,7 @@ It subscribes to the rig's data keys over Zenoh (the config's network profile; w
 viewer identity of `[zenoh] viewers`, which the ACL lets subscribe to data keys and nothing else)
 and serves them as Foxglove's well-known schemas over the Foxglove WebSocket protocol, through the
 foxglove-sdk's own server (`foxglove.start_server`). Open Foxglove, "Open connection", the URL it
-logs. The conversion is the export's (tools/export_foxglove.py), so a live view and an exported
+logs. The conversion is the export's (tools/exports/foxglove.py), so a live view and an exported
 recording have the same channels:
 
 - `/<ns>/follower/tf`, `.../tcp`, `.../reference`, `.../joints`, `.../force`, `.../torque`,
@@ -23,7 +23,7 @@ server advertises no client capabilities (no client publishing, no services, no 
 With `--page` (off by default: it is a second listening port and a JPEG encoding of camera frames
 that a Foxglove user does not need), it also serves a self-contained browser page on
 `http://<bind>:<page-port>/` (default 8080) for people without Foxglove: the camera, the TCP path
-against the reference, the force, the follower status and episode markers, live (tools/view_page.py;
+against the reference, the force, the follower status and episode markers, live (tools/view/page.py;
 it is handed the same validated messages, and is read-only too: GET only, nothing reaches Zenoh).
 
 Logs on stderr, one JSON line each: `serving` (its URL, and the page's as `page`) once the servers
@@ -55,7 +55,7 @@ from core.messages import (
     max_payload_bytes,
 )
 from core.network import Identity
-from tools.export_foxglove import (
+from tools.exports.foxglove import (
     FollowerConverter,
     _Channels,
     _ts,
@@ -99,7 +99,7 @@ class View:
         self, config: LaunchConfig, session: Any, context: Any, rate_hz: float = DEFAULT_RATE_HZ, sink: Any = None
     ) -> None:
         self.sink_errors = 0
-        self.sink = sink  # also handed every valid message as (key, msg): the page's feed (tools/view_page.py)
+        self.sink = sink  # also handed every valid message as (key, msg): the page's feed (tools/view/page.py)
         self.ns = config.rig.namespace
         self.keys = RigKeys(self.ns)
         self.channels = _Channels(context)
@@ -226,11 +226,11 @@ def run_view(
     rate_hz: float = DEFAULT_RATE_HZ,
     page_port: int | None = None,
 ) -> int:
-    """Serve until SIGINT or SIGTERM; with `page_port`, the browser page too (tools/view_page.py),
+    """Serve until SIGINT or SIGTERM; with `page_port`, the browser page too (tools/view/page.py),
     on the same address as the WebSocket server."""
     import foxglove
 
-    from tools.view_page import PageFeed, PageServer
+    from tools.view.page import PageFeed, PageServer
 
     ident = viewer_identity(config, viewer)
     stop = threading.Event()

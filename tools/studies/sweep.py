@@ -74,8 +74,8 @@ def _seed_dir(point_dir: Path, seed: int, task: str) -> tuple[Path, bool]:
 def run_point(index: int, params: dict[str, float], args: dict) -> dict:
     """One grid point (in its own process): for each seed, a demonstration and its refinement at
     the top speed through the actors; returns the point's result (also written to result.json)."""
-    from tools.cli_common import stdout_to_stderr
-    from tools.rig_runs import record_and_refine, use_profile
+    from tools.cli.common import stdout_to_stderr
+    from tools.cli.rig_runs import record_and_refine, use_profile
 
     point_dir = Path(args["out"]) / f"point-{index:03d}"
     point_dir.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,7 @@ profile "ideal" by default), started at the sim follower's power-on pose. `actua
 sim sensor's wrench rotated into base axes (TCP = flange, as the backend expects), less the offset
 taken by `zero_ftsensor()`; `actual_TCP_pose` is the flange pose of the project's kinematics.
 
-    python -m tools.ur_emulator --host 127.0.0.1       # serves until Ctrl-C
+    python -m tools.emulators.ur --host 127.0.0.1       # serves until Ctrl-C
 """
 
 from __future__ import annotations

@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 from core.tasks import format_offset
-from tools.il import _bar, eval_table_md, evaluate
-from tools.rig_runs import ROOT_DEPLOY, record_and_refine, run_rig
+from tools.cli.il import _bar, eval_table_md, evaluate
+from tools.cli.rig_runs import ROOT_DEPLOY, record_and_refine, run_rig
 
 PEG_ROLLOUTS = 30
 ERASE_ROLLOUTS_PER_PATTERN = 20
@@ -75,7 +75,7 @@ def _refined(references: Path, method: str, speed: int = 0) -> bool:
 
 def _learn(args: argparse.Namespace, task: str, method: str, mcaps: list[Path], task_dir: Path) -> dict:
     """One method's rollouts -> `dataset_<method>` -> ACT `policy_<method>` -> `eval_<method>.json`."""
-    from tools.dataset import build_dataset
+    from tools.cli.dataset import build_dataset
 
     ds = build_dataset(mcaps, method=method)
     ds.save(task_dir / f"dataset_{method}")

@@ -32,7 +32,7 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.messages import FollowerState
 from core.recording import decoded, read_recording
-from tools.chaos import (
+from tools.adversarial.chaos import (
     ChaosRig,
     episode_report,
     final_counts,
@@ -42,8 +42,8 @@ from tools.chaos import (
     start_launch,
     wait_for_event,
 )
-from tools.dataset import build_dataset
-from tools.fuzz import Fuzzer
+from tools.adversarial.fuzz import Fuzzer
+from tools.cli.dataset import build_dataset
 
 TYPES = {
     "leader/joints": "leader_joints",

@@ -1,13 +1,13 @@
 """The browser page of `hasten view --page`: a live view of a running rig for people without Foxglove.
 
 `hasten view --config CFG --page [--page-port 8080]` serves, next to the Foxglove WebSocket server,
-a small self-contained page (tools/view_page.html: inline JS drawing on <canvas>es, nothing loaded
+a small self-contained page (tools/view/page.html: inline JS drawing on <canvas>es, nothing loaded
 from elsewhere) at `http://<bind>:<page-port>/`. It shows, live: the camera image, the TCP path
 against the reference (top view x-y and z over the last 10 s), the force (|F| and its components
 over the last 10 s), the follower status in colour, its rejected count, and episode markers.
 
 How the data gets there: `PageFeed` is handed every message the view has already decoded and
-validated (tools/view.py, the same bytes-are-hostile checks as the Foxglove channels) and turns it
+validated (tools/view/live.py, the same bytes-are-hostile checks as the Foxglove channels) and turns it
 into small JSON events, pushed to each open page as server-sent events on `GET /events`:
 
 - `state`: the newest follower state at most `STATE_RATE_HZ` (20) times a second, plus every status
@@ -46,7 +46,7 @@ STATE_RATE_HZ = 20.0
 CAMERA_RATE_HZ = 4.0
 QUEUE_EVENTS = 256  # per page: past this its oldest events go
 KEEPALIVE_S = 5.0
-PAGE_FILE = Path(__file__).with_name("view_page.html")
+PAGE_FILE = Path(__file__).with_name("page.html")
 
 
 def _t(header) -> float:

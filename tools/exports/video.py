@@ -34,7 +34,7 @@ import numpy as np
 
 from core.messages import CameraFrame
 from core.recording import decoded, read_recording
-from tools.cli_common import print_json
+from tools.cli.common import print_json
 
 CAMERA_INFIX = "/follower/camera/"
 REGULAR_TOLERANCE = 0.25  # each frame interval within 25 % of the median one

@@ -1,4 +1,4 @@
-"""The separate virtualenv in which LeRobot's own code checks hasten's exports (`tools/check_lerobot.py`).
+"""The separate virtualenv in which LeRobot's own code checks hasten's exports (`tools/exports/check_lerobot.py`).
 
 LeRobot 0.4.4 pins torch < 2.11 and torchvision < 0.26; hasten pins torch 2.13.0 (the CPU build). The two
 cannot share a venv, so the checks run in `.venv-lerobot/` beside hasten's: torch 2.13.0 (the CPU build),
@@ -7,7 +7,7 @@ was checked here. torchvision 0.28.0 is installed for its pure-Python models and
 ResNet-18, FrozenBatchNorm2d); its compiled ops are built for another torch and are not loaded
 (`check_lerobot.import_torchvision`).
 
-    python -m tools.lerobot_env [--venv DIR]      # makes it once (about 40 s from the package index), prints its python
+    python -m tools.exports.lerobot_env [--venv DIR]      # makes it once (about 40 s from the package index), prints its python
 
 The tests call `ensure()`: CI makes the venv on its first run and checks the export with LeRobot's loader.
 """
@@ -21,7 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_VENV = ROOT / ".venv-lerobot"
 
 # Installed with their dependencies (torch first: the local CPU wheel, never a CUDA build from the index).

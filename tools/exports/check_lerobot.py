@@ -1,10 +1,10 @@
 """Check a dataset written by hasten (`hasten dataset --format lerobot`, the dataset writer actor) with
 LeRobot's own code: its `LeRobotDataset` loader, and (`--train-act`) its ACT policy trained on it.
 
-Runs in the separate LeRobot venv (`python -m tools.lerobot_env` makes it; hasten's venv has no lerobot):
+Runs in the separate LeRobot venv (`python -m tools.exports.lerobot_env` makes it; hasten's venv has no lerobot):
 
-    .venv-lerobot/bin/python tools/check_lerobot.py DIR [--episodes N] [--frames N]
-    .venv-lerobot/bin/python tools/check_lerobot.py DIR --train-act [--steps N] [--held-out K]
+    .venv-lerobot/bin/python tools/exports/check_lerobot.py DIR [--episodes N] [--frames N]
+    .venv-lerobot/bin/python tools/exports/check_lerobot.py DIR --train-act [--steps N] [--held-out K]
 
 torchvision: the venv's torchvision (0.28.0) has compiled ops built for another torch, and importing it
 fails on them; everything LeRobot uses of it is pure Python (ResNet-18, FrozenBatchNorm2d,

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from core.config import FollowerParams, PolicyParams
-from tools.cli_common import given, offset_arg, positive_int, print_json
+from tools.cli.common import given, offset_arg, positive_int, print_json
 
 RECIPE_NAMES = ("default", "short", "tiny")  # core/act/train.py RECIPES (torch: not imported for --help)
 EXTRA_TICKS = 10  # an evaluation rollout runs the training episodes' length plus this many ticks
@@ -24,7 +24,7 @@ def _bar(done: int, total: int, text: str) -> None:
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    from tools.dataset import build_dataset, save_dataset
+    from tools.cli.dataset import build_dataset, save_dataset
 
     ticks: list = []
     ds = build_dataset([Path(p) for p in args.sessions], camera=args.camera, method=args.method, speed=args.speed, ticks=ticks)

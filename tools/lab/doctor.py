@@ -1055,7 +1055,7 @@ def main(config_path: str, host: str | None, as_json: bool) -> int:
     import sys
 
     from core.config import ConfigError
-    from tools.cli_common import print_json, stdout_to_stderr
+    from tools.cli.common import print_json, stdout_to_stderr
 
     try:
         with stdout_to_stderr(as_json):  # what the SDKs print (dynamixel_sdk, ur_rtde's child process)

@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from tools.cli_common import print_json
+from tools.cli.common import print_json
 
 JSON_HELP = "print exactly one JSON object on stdout (its keys: docs/cli.md); progress goes to stderr"
 
@@ -31,7 +31,7 @@ could not be written, 2 bad arguments."""
 
 
 def add_parser(subparsers, json_help: str = JSON_HELP) -> argparse.ArgumentParser:
-    """`hasten recover` on `subparsers` (the `add_subparsers()` of tools/cli.py's parser)."""
+    """`hasten recover` on `subparsers` (the `add_subparsers()` of tools/cli/main.py's parser)."""
     p = subparsers.add_parser(
         "recover",
         help="a complete, indexed MCAP from a truncated one (one part of a recording at a time)",
@@ -91,7 +91,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m tools.recover FILE ...`: the same command, standalone."""
+    """`python -m tools.cli.recover FILE ...`: the same command, standalone."""
     parser = argparse.ArgumentParser(prog="hasten")
     add_parser(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["recover", *(sys.argv[1:] if argv is None else argv)])

@@ -1,7 +1,7 @@
 """Where IRLC's remaining tracking error sits: per-axis pointwise error after each iteration, and the
 error and contact force along the final execution next to the demonstration's force.
 
-    python -m tools.refine_residual --task flat-erase --speed 10 --iters 27 [--noise 0]
+    python -m tools.studies.refine_residual --task flat-erase --speed 10 --iters 27 [--noise 0]
 
 Used to find out why I2RLC and IRLC end on the same floor in the simulator (README, refinement).
 """

@@ -12,7 +12,7 @@ OBSERVER session measures the effects: it reads the follower's state, its `actor
 
 Configs are a `zenoh.Config`, a dict (as for `zenoh.Config.from_json5`) or JSON5 text.
 
-CLI: `python -m tools.attacks --namespace NS --connect ENDPOINT [--attacker-config JSON5FILE]
+CLI: `python -m tools.adversarial.attacks --namespace NS --connect ENDPOINT [--attacker-config JSON5FILE]
 [--observer-config JSON5FILE] [--attacks a,b] [--n N] [--json]` (without a config file a role is a
 client of ENDPOINT; a file without connect endpoints gets ENDPOINT).
 
@@ -825,7 +825,7 @@ def _role_config(path: str | None, endpoint: str | None) -> zenoh.Config | dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m tools.attacks", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.adversarial.attacks", description=__doc__.split("\n\n")[0])
     ap.add_argument("--namespace", required=True, help="the rig's [rig] namespace, e.g. hasten/rig1")
     ap.add_argument("--connect", help="the router's endpoint, e.g. tcp/127.0.0.1:7491")
     ap.add_argument("--attacker-config", help="JSON5 zenoh config of the attacker's session")

@@ -9,7 +9,7 @@ position (action[t+1]) predicted from frame t, mean absolute error of its transl
 `eval_every`-th frame; beside it the do-nothing policy (hold the current pose). An offline figure: it
 says each model learned the commands, not that a rollout succeeds (`hasten eval` rolls hasten's out).
 
-LeRobot's side runs in its own venv (`tools/lerobot_env.py`), through `tools/check_lerobot.py --train-act`.
+LeRobot's side runs in its own venv (`tools/exports/lerobot_env.py`), through `tools/exports/check_lerobot.py --train-act`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from core.act.model import ActConfig
 from core.act.policy import Observation, Policy
 from core.act.train import Recipe, train
 from core.lerobot import read_lerobot
-from tools.lerobot_env import ROOT, ensure
+from tools.exports.lerobot_env import ROOT, ensure
 
 
 def hasten_act(root: Path, steps: int, batch: int, lr: float, chunk: int, held_out: int, eval_every: int, seed: int) -> dict:
@@ -64,7 +64,7 @@ def hasten_act(root: Path, steps: int, batch: int, lr: float, chunk: int, held_o
 
 def lerobot_act(root: Path, steps: int, batch: int, lr: float, chunk: int, held_out: int, eval_every: int, seed: int) -> dict:
     py = ensure()
-    cmd = [str(py), str(ROOT / "tools/check_lerobot.py"), str(root), "--train-act", "--steps", str(steps)]
+    cmd = [str(py), str(ROOT / "tools/exports/check_lerobot.py"), str(root), "--train-act", "--steps", str(steps)]
     cmd += ["--batch", str(batch), "--lr", str(lr), "--chunk", str(chunk), "--held-out", str(held_out)]
     cmd += ["--eval-every", str(eval_every), "--seed", str(seed)]
     r = subprocess.run(cmd, capture_output=True, text=True)

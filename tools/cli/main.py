@@ -9,7 +9,7 @@ from pathlib import Path
 
 from core.config import ACTOR_KINDS, RigConfig, SchedulerParams
 from core.tasks import TASKS
-from tools.cli_common import (
+from tools.cli.common import (
     LazyDefault,
     add_profile_options,
     bound_arg,
@@ -25,7 +25,7 @@ from tools.cli_common import (
     speeds_text,
     stdout_to_stderr,
 )
-from tools.il import RECIPE_NAMES, add_parsers, cmd_bench_act
+from tools.cli.il import RECIPE_NAMES, add_parsers, cmd_bench_act
 
 # `hasten --help` and `hasten <command> --help` import nothing heavy (no MuJoCo, pinocchio, torch,
 # Zenoh): every command imports what it needs in its function (tests/test_layering.py checks).
@@ -37,7 +37,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     profile = profile_from_args(args)
     if args.task == "all" or args.speeds is not None or args.seeds > 1:
-        from tools.playback_table import playback_table, table_md
+        from tools.studies.playback_table import playback_table, table_md
 
         tasks = list(TASKS) if args.task == "all" else [args.task]
         result = playback_table(tasks, args.speeds or [args.speed], profile, args.seeds, quiet=args.json)
@@ -119,7 +119,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
 def cmd_bench_robustness(args: argparse.Namespace) -> int:
     import tempfile
 
-    from tools.bench.robustness import main as bench_robustness
+    from tools.studies.robustness import main as bench_robustness
 
     names = {"messages": "--messages", "rate": "--rate", "seeds": "--seeds", "rollout_seeds": "--rollout-seeds"}
     names["recorder_kills"] = "--recorder-kills"
@@ -136,7 +136,7 @@ def cmd_bench_robustness(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_step(args: argparse.Namespace) -> int:
-    from tools.bench.step import bench_step, print_table
+    from tools.studies.step import bench_step, print_table
 
     result = bench_step()
     print_json(result) if args.json else print_table(result)
@@ -144,7 +144,7 @@ def cmd_bench_step(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_peg_plant(args: argparse.Namespace) -> int:
-    from tools.bench.peg_plant import bench_peg_plant, peg_plant_table
+    from tools.studies.peg_plant import bench_peg_plant, peg_plant_table
 
     result = bench_peg_plant()
     print_json(result) if args.json else print(peg_plant_table(result))
@@ -152,7 +152,7 @@ def cmd_bench_peg_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_hold(args: argparse.Namespace) -> int:
-    from tools.bench.hold import bench_hold, hold_table
+    from tools.studies.hold import bench_hold, hold_table
 
     result = bench_hold()
     print_json(result) if args.json else print(hold_table(result))
@@ -169,7 +169,7 @@ def cmd_bench_servoj(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_methods(args: argparse.Namespace) -> int:
-    from tools.bench.methods import ablations_table, bench_ablations, bench_methods, methods_table
+    from tools.studies.methods import ablations_table, bench_ablations, bench_methods, methods_table
 
     tasks = {"tasks": (args.task,)} if args.task else {}
     bounds = {"bounds": (args.bound,)} if args.bound else {}
@@ -183,7 +183,7 @@ def cmd_bench_methods(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_act_lerobot(args: argparse.Namespace) -> int:
-    from tools.bench.act_lerobot import act_lerobot_table, bench_act_lerobot
+    from tools.studies.act_lerobot import act_lerobot_table, bench_act_lerobot
 
     with stdout_to_stderr(args.json):
         result = bench_act_lerobot(args.dataset, **given(args, "steps", "batch", "held_out"))
@@ -278,7 +278,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if recorders:
         path = Path(recorders[0].params.path) if recorders[0].params.path else session_path(config.rig.out_dir, session)
     if args.json:
-        from tools.inspect_mcap import inspect_report
+        from tools.cli.inspect_mcap import inspect_report
 
         written = path is not None and path.exists()
         summary = {"session": session, "exit_code": code, "recording": str(path) if path else None, "written": written}
@@ -295,7 +295,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """The main job: a teleoperated demonstration in the simulator, refined with playback, IRLC and
     I2RLC through the actors, for one task or all three; with --with-policy also the IL pipeline."""
     from actors.supervisor import new_session_id
-    from tools.rig_runs import record_and_refine, use_profile
+    from tools.cli.rig_runs import record_and_refine, use_profile
 
     profile = profile_from_args(args)  # checked here, before any actor starts
     use_profile(args.profile, args.plant)
@@ -303,7 +303,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(out_dir) / new_session_id(out_dir)
     tasks = list(TASKS) if args.task == "all" else [args.task]
     if args.with_policy and "flat-erase" in tasks:
-        from tools.il_pipeline import ERASE_SPEED
+        from tools.cli.il_pipeline import ERASE_SPEED
 
         if ERASE_SPEED not in args.speeds:
             raise ValueError(
@@ -335,7 +335,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         if summary["exit_code"] == 0:
             print(f"recorded and refined: {out}/")
             if args.with_policy:
-                from tools.il_pipeline import with_policy
+                from tools.cli.il_pipeline import with_policy
 
                 summary["exit_code"], summary["policy"] = with_policy(args, out, tasks)
                 if (out / "il_tables.md").exists():
@@ -400,9 +400,9 @@ def cmd_reset(args: argparse.Namespace) -> int:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
-    """A read-only live view of a running rig over Foxglove's WebSocket protocol (tools/view.py)."""
+    """A read-only live view of a running rig over Foxglove's WebSocket protocol (tools/view/live.py)."""
     from core.config import load_config
-    from tools.view import run_view
+    from tools.view.live import run_view
 
     config = load_config(args.config, paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
@@ -414,15 +414,15 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 def cmd_doctor(args: argparse.Namespace) -> int:
     """Before a session on hardware: robot, controller, F/T, joints, leader bus, calibration, Zenoh, clocks."""
-    from tools.doctor import main as doctor_main
+    from tools.lab.doctor import main as doctor_main
 
     return doctor_main(args.config, args.host, args.json)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """A recording republished onto Zenoh with its timing (tools/replay.py: what is sent, what never)."""
+    """A recording republished onto Zenoh with its timing (tools/cli/replay.py: what is sent, what never)."""
     from core.config import load_config
-    from tools.replay import replay, report_text
+    from tools.cli.replay import replay, report_text
 
     config = load_config(args.config, paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
@@ -441,7 +441,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from tools.inspect_mcap import inspect_report
+    from tools.cli.inspect_mcap import inspect_report
 
     path = Path(args.file)
     if not path.exists():
@@ -596,7 +596,7 @@ def build_parser() -> argparse.ArgumentParser:
     doctor.add_argument("--json", action="store_true", help=JSON_HELP)
     doctor.set_defaults(func=cmd_doctor)
 
-    from tools.keys import add_parser as add_keys_parser
+    from tools.lab.keys import add_parser as add_keys_parser
 
     add_keys_parser(sub)
 
@@ -618,16 +618,16 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("--json", action="store_true", help=JSON_HELP)
     insp.set_defaults(func=cmd_inspect)
 
-    from tools.recover import add_parser as add_recover_parser
+    from tools.cli.recover import add_parser as add_recover_parser
 
     add_recover_parser(sub, JSON_HELP)
 
-    from tools.export_foxglove import add_parser as add_export_foxglove_parser
+    from tools.exports.foxglove import add_parser as add_export_foxglove_parser
 
     export = sub.add_parser("export", help="a session MCAP in another tool's format (hasten export foxglove)")
     export_sub = export.add_subparsers(dest="export", required=True)
     add_export_foxglove_parser(export_sub, JSON_HELP)
-    from tools.export_video import add_parser as add_export_video_parser  # PyAV loads only when a video is written
+    from tools.exports.video import add_parser as add_export_video_parser  # PyAV loads only when a video is written
 
     add_export_video_parser(export_sub, JSON_HELP)
 
@@ -715,12 +715,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["sweep"]:  # its own parser (tools/sweep.py): grid points run in worker processes
-        from tools.sweep import main as sweep_main
+    if argv[:1] == ["sweep"]:  # its own parser (tools/studies/sweep.py): grid points run in worker processes
+        from tools.studies.sweep import main as sweep_main
 
         return sweep_main(argv[1:])
-    if argv[:1] == ["paper"]:  # a run's results beside the paper's (tools/paper_table.py)
-        from tools.paper_table import main as paper_main
+    if argv[:1] == ["paper"]:  # a run's results beside the paper's (tools/studies/paper.py)
+        from tools.studies.paper import main as paper_main
 
         return paper_main(argv[1:])
     args = resolve_lazy(build_parser().parse_args(argv))

@@ -10,7 +10,7 @@ when the host goes quiet.
 The operator's hand is whoever calls `set_position`: the tests move the emulated joints and read
 back what the host commanded.
 
-    python -m tools.dxl_emulator --ids 1 2 3 4 5 6      # prints the pty path, serves until Ctrl-C
+    python -m tools.emulators.dynamixel --ids 1 2 3 4 5 6      # prints the pty path, serves until Ctrl-C
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from pathlib import Path
 from core.config import SchedulerParams
 from core.tasks import format_offset
 
-ROOT_DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+ROOT_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 
 # The simulated plant every rig of this process runs on (`use_profile`): --set items for rig.profile

@@ -52,7 +52,7 @@ import numpy as np
 
 from core.messages import STOPPED_STATUS, CameraFrame, Episode, FollowerState, LeaderJoints, PoseCommand
 from core.recording import REJECTED_TOPIC, decoded, read_recording
-from tools.cli_common import print_json
+from tools.cli.common import print_json
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 BASE_FRAME = "base"

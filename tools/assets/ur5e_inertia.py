@@ -3,7 +3,7 @@
 UR gives each link's centre of mass c_i and inertia tensor I_i in DH frame i (the frame at the end
 of link i). The MJCF body of link i is DH frame i-1 rotated by joint i, so in body coordinates
     pos = (a_i, 0, d_i) + Rx(alpha_i) c_i,   I_body = Rx(alpha_i) I_i Rx(alpha_i)^T.
-Run `python -m tools.ur5e_inertia` to print the <inertial> attributes used in the MJCF.
+Run `python -m tools.assets.ur5e_inertia` to print the <inertial> attributes used in the MJCF.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from core.recording import read_recording
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass
