@@ -288,7 +288,7 @@ class FollowerController:
         (holding it pushed the tool on by millimetres in the wiping tasks). In free space all of it
         is the sensor's offset, kept. A contact whose normal is far from the tool axis (the curved
         board's slopes) loses its tangential part too, and the tool settles by up to
-        ~N sin(slope) / K (measured: `hasten bench hold`)."""
+        ~N sin(slope) / K (measured: `hasten study hold`)."""
         here = self.kin.fk(q)
         rot = here.rotation
         w = self.to_tcp.base(w_sensor, rot)

@@ -98,6 +98,8 @@ def test_every_reporting_command_has_json():
     parser = build_parser()
     reporting = [["sim"], ["demo"], ["refine"], ["launch", "x.toml"], ["inspect", "f"], ["dataset", "s", "--out", "d"]]
     reporting += [["train", "d", "--out", "p"], ["eval", "p.pt"]]
-    reporting += [["bench", b] for b in ("sim", "refine", "zenoh", "robustness", "act")]
+    reporting += [["bench", b] for b in ("sim", "refine", "zenoh", "servoj", "act")]
+    reporting += [["study", b] for b in ("step", "peg-plant", "hold", "methods", "robustness")]
+    reporting += [["study", "act-lerobot", "d"], ["study", "paper", "r"], ["study", "sweep", "--grid", "seed=0", "--out", "o"]]
     for argv in reporting:
         assert parser.parse_args([*argv, "--json"]).json is True, argv

@@ -10,7 +10,7 @@
   into that file. Commands that name one of these configs load it, with their `--set` / `--task`
   overrides and their `--host`.
 - The guide names every follower status (core/messages.py FOLLOWER_STATUS) and every doctor check
-  (the names tools/lab/doctor.py gives its `Check`s), each in a table row of its own.
+  (the names tools/lab/doctor/ gives its `Check`s), each in a table row of its own.
 - The lab refinement config it asks for (deploy/lab-refine.toml) is deploy/lab.toml (with the
   guide's keys merged) with the scheduler as the follower's source, and the lab's generated ACL lets
   that scheduler move the real arm to a playback's start; the numbers it quotes from the code (the
@@ -36,7 +36,8 @@ import pytest
 
 from core.config import load_config, parse_config
 from core.messages import FOLLOWER_STATUS
-from tools.cli.main import _overrides, build_parser
+from tools.cli.main import build_parser
+from tools.cli.rig import config_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "bring-up.md"
@@ -124,7 +125,6 @@ def _check_flags_exact(parser: argparse.ArgumentParser, argv: list[str], what: s
 
 
 def _parse_hasten(argv: list[str]) -> argparse.Namespace:
-    assert argv and argv[0] not in ("sweep", "paper"), f"hasten {argv[:1]}: its own parser; extend this test to check it"
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
@@ -328,7 +328,7 @@ def test_commands_load_the_configs_they_name(tmp_path):
         for name in _config_paths(ns):
             path = written.get(name) or ROOT / name
             assert path.is_file(), f"hasten {shlex.join(argv)}: {name} is neither in the repository nor defined in the guide"
-            config = load_config(path, _overrides(ns), paths=False)
+            config = load_config(path, config_overrides(ns), paths=False)
             host = getattr(ns, "host", None)
             if host:
                 if config.hosts:
@@ -349,14 +349,15 @@ def test_commands_load_the_configs_they_name(tmp_path):
 
 # --- names --------------------------------------------------------------------------------------------
 def _doctor_checks() -> set[str]:
-    """The name of every Check tools/lab/doctor.py makes: the first argument of each `Check(...)`."""
-    tree = ast.parse((ROOT / "tools" / "lab" / "doctor.py").read_text())
+    """The name of every Check the doctor makes (every module of tools/lab/doctor/): the first argument
+    of each `Check(...)`."""
     names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Check" and node.args:
-            first = node.args[0]
-            if isinstance(first, ast.Constant) and isinstance(first.value, str):
-                names.add(first.value)
+    for path in sorted((ROOT / "tools" / "lab" / "doctor").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Check" and node.args:
+                first = node.args[0]
+                if isinstance(first, ast.Constant) and isinstance(first.value, str):
+                    names.add(first.value)
     return names
 
 

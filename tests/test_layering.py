@@ -116,8 +116,8 @@ def test_no_import_cycles():
 
 
 def test_the_cycle_check_sees_function_level_imports():
-    assert "tools.cli.il_pipeline" in GRAPH["tools.cli.main"]  # imported inside cmd_demo
-    assert "tools.cli.main" not in GRAPH["tools.cli.il_pipeline"]
+    assert "tools.cli.il_pipeline" in GRAPH["tools.cli.sim"]  # imported inside cmd_demo
+    assert "tools.cli.sim" not in GRAPH["tools.cli.il_pipeline"]
 
 
 HEAVY = ("mujoco", "torch", "pinocchio", "zenoh")
@@ -134,7 +134,9 @@ HELP_ARGVS = [
     ["eval"],
     ["bench"],
     ["doctor"],
-    *(["bench", b] for b in ("sim", "refine", "zenoh", "robustness", "act", "servoj", "hold")),
+    *(["bench", b] for b in ("sim", "refine", "zenoh", "act", "servoj")),
+    ["study"],
+    *(["study", b] for b in ("step", "peg-plant", "hold", "methods", "act-lerobot", "robustness", "sweep", "paper")),
 ]
 
 

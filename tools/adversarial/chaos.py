@@ -6,7 +6,7 @@ from the supervisor's `spawned` log lines, so a restarted actor is found again);
 restarts them by their restart policy. `episode_report(mcap)` says whether the recording's
 episodes are whole: none unfinished, none overlapping, how many were aborted and run again.
 `ChaosRig` writes the small lockstep rig (peg-in-hole, recorder + follower + scheduler) they run.
-Used by the kill and fuzz tests and by `hasten bench robustness`.
+Used by the kill and fuzz tests and by `hasten study robustness`.
 """
 
 from __future__ import annotations

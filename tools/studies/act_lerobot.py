@@ -1,4 +1,4 @@
-"""`hasten bench act-lerobot DATASET`: LeRobot's own ACT and hasten's ACT trained on one LeRobot v3 dataset
+"""`hasten study act-lerobot DATASET`: LeRobot's own ACT and hasten's ACT trained on one LeRobot v3 dataset
 that hasten wrote, side by side in one run: same training episodes, steps, batch size, learning rate,
 chunk and transformer size; the backbones differ (LeRobot: torchvision's ResNet-18, untrained, 11 M
 parameters; hasten: its small CNN) and so do the inputs (LeRobot's ACT reads `observation.state` and the

@@ -1,4 +1,4 @@
-"""`hasten bench hold`: how far the tool travels after the reference stream stops (the follower's
+"""`hasten study hold`: how far the tool travels after the reference stream stops (the follower's
 watchdog hold), holding in place against holding the last gated target, side by side.
 
 In-process (the follower's control tick on the simulated arm, as the actor runs it): each task's

@@ -1,4 +1,4 @@
-"""`hasten bench methods`: the four refinement methods on several demonstrations of each task, in-process
+"""`hasten study methods`: the four refinement methods on several demonstrations of each task, in-process
 on the simulator (the rig profile), with today's 30 mm sphere and with the task-shaped bound, side by side.
 
 Each (task, demonstration d, bound) is one `hasten refine` run (core.refine.compare_methods) on plant seed d

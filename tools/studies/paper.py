@@ -1,4 +1,4 @@
-"""`hasten paper RUN_DIR`: a refinement run's results beside the paper's, and its claims tested.
+"""`hasten study paper RUN_DIR`: a refinement run's results beside the paper's, and its claims tested.
 
 Reads `RUN_DIR/<task>/results.json` (what `hasten demo` writes) for each task present and prints,
 per task, the DTW per method and speed with the paper's row under ours, the RMS contact force,
@@ -95,15 +95,16 @@ def report(run_dir: Path) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="hasten paper", description=__doc__.split("\n\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="a hasten demo output folder (runs/<id>)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    a = p.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
     try:
         r = report(Path(a.run))
     except ValueError as exc:
-        print(f"hasten paper: {exc}", file=sys.stderr)
+        print(f"hasten study paper: {exc}", file=sys.stderr)
         return 2
     if a.json:
         print(json.dumps(r))
@@ -116,6 +117,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"- {name}: {'holds' if c['holds'] else 'does not hold'} ({detail})")
         print()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="hasten study paper", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""`hasten bench peg-plant`: the peg's plant without any refinement method (its calibration check).
+"""`hasten study peg-plant`: the peg's plant without any refinement method (its calibration check).
 
 The peg demonstration (rig profile, the simulated operator's demonstration 0, plant seed 0) replayed as
 it is, at 1x, 3x and 10x, in the demonstration's own sitting and in six new ones (the sensor zeroed

@@ -1,4 +1,4 @@
-"""`hasten bench robustness`: the rig under hostile traffic and kill -9, measured.
+"""`hasten study robustness`: the rig under hostile traffic and kill -9, measured.
 
 fuzz  A realtime teleoperation (simulated operator -> leader -> follower, recorder on) while a
       fuzzer sends random and mutated messages on every input key of every actor and bad requests
@@ -316,7 +316,7 @@ def bench_recorder_kills_realtime(kills: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="hasten bench robustness")
+    ap = argparse.ArgumentParser(prog="hasten study robustness")
     ap.add_argument("--messages", type=int, default=100_000, help="fuzzed messages in the realtime run")
     ap.add_argument("--rate", type=float, default=8000.0, help="flood rate asked for, messages/s")
     ap.add_argument("--seeds", type=int, default=6, help="refinements killed at random moments")

@@ -1,4 +1,4 @@
-"""`hasten bench step`: the whole rig's free-space step response, per profile.
+"""`hasten study step`: the whole rig's free-space step response, per profile.
 
 The peg scene's arm 6 cm above the hole (nothing touches), the reference stepped 10 mm along x at
 t = 0 and held, through the follower's control tick (gate, filter, FDCC, servo model, physics).

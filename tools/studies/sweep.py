@@ -1,4 +1,4 @@
-"""`hasten sweep`: where does incremental speed pay off? IRLC against I2RLC over a grid of plant parameters.
+"""`hasten study sweep`: where does incremental speed pay off? IRLC against I2RLC over a grid of plant parameters.
 
 Each grid point is a whole rig run through the actors: a simulated demonstration recorded
 (sim-teleop.toml) and refined at the top speed (sim-refine.toml: playback, IRLC from scratch at that
@@ -210,8 +210,7 @@ def progress(done: int, total: int, note: str) -> None:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="hasten sweep", description=__doc__.split("\n\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=TASKS, default="flat-erase")
     p.add_argument(
         "--grid", action="append", required=True, metavar="NAME=V1,V2,...", help="a profile parameter and its values (one or two)"
@@ -225,7 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shard", default="0/1", metavar="K/N", help="run points K, K+N, ... (several machines, one out folder)")
     p.add_argument("--out", required=True, help="the sweep's folder (resumable)")
     p.add_argument("--json", action="store_true", help="print sweep.json's object on stdout at the end")
-    a = p.parse_args(argv)
+
+
+def run(a: argparse.Namespace) -> int:
     try:
         grid = parse_grid(a.grid)
         get_profile(a.profile)
@@ -233,10 +234,10 @@ def main(argv: list[str] | None = None) -> int:
         if not 0 <= k < n:
             raise ValueError
     except ValueError as exc:
-        print(f"hasten sweep: {exc or f'--shard {a.shard!r}: expected K/N with 0 <= K < N'}", file=sys.stderr)
+        print(f"hasten study sweep: {exc or f'--shard {a.shard!r}: expected K/N with 0 <= K < N'}", file=sys.stderr)
         return 2
     if a.speed < 2 or a.seeds < 1 or a.parallel < 1 or a.iters < 1:
-        print("hasten sweep: --speed >= 2, --seeds, --parallel and --iters >= 1", file=sys.stderr)
+        print("hasten study sweep: --speed >= 2, --seeds, --parallel and --iters >= 1", file=sys.stderr)
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -275,6 +276,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(f"{len(sweep['points'])}/{len(points)} points in {out}/sweep.json, heat map {out}/sweep.png")
     return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="hasten study sweep", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,124 @@
+"""`hasten bench`: performance benchmarks (rates, latencies, costs), medians and ratios measured side by side in one run.
+
+Studies whose output is a results table (method comparisons, plant checks, sweeps) are `hasten study` (tools/cli/study.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from tools.cli.common import given, positive_int, print_json, stdout_to_stderr
+from tools.cli.il import cmd_bench_act
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from tools.bench.sim import bench_sim, print_table
+
+    result = bench_sim(**given(args, "repeats"))
+    if args.json:
+        print_json(result)
+    else:
+        print_table(result)
+    return 0
+
+
+def cmd_bench_servoj(args: argparse.Namespace) -> int:
+    from tools.bench.servoj import bench_servoj, servoj_table
+
+    with stdout_to_stderr(args.json):
+        result = bench_servoj(**given(args, "duration_s", "repeats"))
+    print_json(result) if args.json else print(servoj_table(result), end="")
+    return 0
+
+
+def cmd_bench_refine(args: argparse.Namespace) -> int:
+    import inspect
+
+    from tools.bench.refine import bench_refine
+
+    repeats = args.repeats or inspect.signature(bench_refine).parameters["repeats"].default
+    r = bench_refine(repeats=repeats)
+    if args.json:
+        print_json(r)
+    else:
+        print(
+            f"I2RLC schedule (flat-erase, 2..10x, I=3): {r['schedule_wall_s']:.2f} s wall"
+            f" for {r['schedule_sim_s']:.1f} s simulated = {r['realtime_factor']:.1f}x real time (in-process)"
+        )
+        print(f"DTW of two 3,000-sample trajectories: {r['dtw_3000_ms']:.1f} ms (median of {max(repeats, 3)})")
+    return 0
+
+
+def cmd_bench_zenoh(args: argparse.Namespace) -> int:
+    from tools.bench.zenoh_bench import SECURITY_DURATION_S, bench_security, bench_zenoh, security_table
+
+    if args.security:  # only the open / mtls comparison
+        result = bench_security(duration_s=SECURITY_DURATION_S if args.duration is None else args.duration, repeats=args.repeats)
+        print(json.dumps(result) if args.json else security_table(result))
+        return 0
+    duration = 60.0 if args.duration is None else args.duration
+    result = bench_zenoh(duration_s=duration, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        lat, loop = result["latency_us"], result["loop_period_us"]
+        print(f"leader -> follower latency   p50 {lat['p50']:.0f} us   p99 {lat['p99']:.0f} us  (median of {args.repeats} runs)")
+        print(
+            f"follower 500 Hz loop period  p50 {loop['p50']:.0f} us   p99 {loop['p99']:.0f} us   p99.9 {loop['p999']:.0f} us"
+            f"   missed deadlines {result['missed_deadlines']} of {result['loop_ticks']} over {duration:.0f} s"
+        )
+        st = result["stalled_recorder"]
+        print(
+            f"  recorder stopped 2 s         p50 {st['loop_period_us']['p50']:.0f} us   p99 {st['loop_period_us']['p99']:.0f} us"
+            f"   p99.9 {st['loop_period_us']['p999']:.0f} us   during the stall: max {st['stall_max_us']:.0f} us,"
+            f" missed {st['stall_missed']} of {st['stall_steps']}"
+        )
+        print(
+            f"lockstep rig                 {result['lockstep_realtime_factor']:.1f}x real time recorded,"
+            f" {result['lockstep_realtime_factor_unrecorded']:.1f}x unrecorded (peg-in-hole, no camera)"
+        )
+        print(
+            f"recorder                     {result['recorder_msgs_per_s']:.0f} msgs/s, lost {result['recorder_lost']},"
+            f" CPU {100 * result['recorder_cpu_share']:.0f} % of a core"
+        )
+        sec = result["security"]
+        print(f"cost of security (open vs mtls through the host router, {sec['duration_s']:.0f} s loops, interleaved):")
+        print(security_table(sec))
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
+    bench = sub.add_parser("bench", help="performance benchmarks: rates, latencies, costs (studies: hasten study)")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    # Repeats and sizes left out are the benchmark functions' own defaults.
+    bench_sim_p = bench_sub.add_parser("sim", help="MuJoCo vs MuJoCo + FDCC + sensing, per scene")
+    bench_sim_p.add_argument("--json", action="store_true", help=json_help)
+    bench_sim_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
+    bench_sim_p.set_defaults(func=cmd_bench)
+    bench_servoj_p = bench_sub.add_parser(
+        "servoj", help="servoJ at 500 Hz through the UR emulator: bare ur_rtde loop vs the follower's loop, controller side"
+    )
+    bench_servoj_p.add_argument("--json", action="store_true", help=json_help)
+    bench_servoj_p.add_argument("--duration", dest="duration_s", type=float, help="seconds per loop run (default 5)")
+    bench_servoj_p.add_argument("--repeats", type=positive_int, help="runs of each loop, interleaved (default 5)")
+    bench_servoj_p.set_defaults(func=cmd_bench_servoj)
+    bench_refine_p = bench_sub.add_parser("refine", help="I2RLC schedule wall vs simulated time, DTW cost")
+    bench_refine_p.add_argument("--json", action="store_true", help=json_help)
+    bench_refine_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
+    bench_refine_p.set_defaults(func=cmd_bench_refine)
+    bench_zenoh_p = bench_sub.add_parser(
+        "zenoh", help="latency, loop jitter, lockstep speed, recorder throughput, cost of security (open vs mtls)"
+    )
+    bench_zenoh_p.add_argument("--json", action="store_true", help=json_help)
+    bench_zenoh_p.add_argument(
+        "--duration", type=float, help="seconds of follower loop to measure (default 60; per run with --security: 10)"
+    )
+    bench_zenoh_p.add_argument("--repeats", type=positive_int, default=3)
+    bench_zenoh_p.add_argument(
+        "--security", action="store_true", help="only the cost of security: open vs mtls through the host router, interleaved"
+    )
+    bench_zenoh_p.set_defaults(func=cmd_bench_zenoh)
+    bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
+    bench_act_p.add_argument("--json", action="store_true", help=json_help)
+    bench_act_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
+    bench_act_p.set_defaults(func=cmd_bench_act)

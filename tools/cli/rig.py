@@ -1,0 +1,186 @@
+"""The commands that run a rig: `hasten launch`, `actor`, `router`, `reset`, `view`, `doctor`, `keys`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from core.config import ACTOR_KINDS
+from core.tasks import TASKS
+from tools.cli.common import print_json, stdout_to_stderr
+
+
+def config_overrides(args: argparse.Namespace) -> dict:
+    from core.config import parse_set
+
+    out = parse_set(getattr(args, "set", None) or [])
+    if getattr(args, "task", None):
+        out["rig.task"] = args.task
+    return out
+
+
+def _passthrough(args: argparse.Namespace) -> list[str]:
+    """The overrides again, as arguments for the actor processes."""
+    extra = ["--task", args.task] if getattr(args, "task", None) else []
+    for item in getattr(args, "set", None) or []:
+        extra += ["--set", item]
+    return extra
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from actors.recorder import session_path
+    from actors.supervisor import Supervisor, new_session_id
+    from core.config import load_config
+
+    config = load_config(args.config, config_overrides(args), host=args.host)
+    session = args.session or new_session_id(config.rig.out_dir)
+    with stdout_to_stderr(args.json):  # the actors' own output
+        code = Supervisor(config, args.host, session, _passthrough(args)).run()
+    recorders = [a for a in config.actors_on(args.host) if a.kind == "recorder"]
+    path = None
+    if recorders:
+        path = Path(recorders[0].params.path) if recorders[0].params.path else session_path(config.rig.out_dir, session)
+    if args.json:
+        from tools.cli.inspect_mcap import inspect_report
+
+        written = path is not None and path.exists()
+        summary = {"session": session, "exit_code": code, "recording": str(path) if path else None, "written": written}
+        summary["inspect"] = inspect_report(path) if written else None
+        print_json(summary)
+    elif path is not None:
+        print(f"session {session}: {path}" + ("" if path.exists() else " (not written)"))
+        if path.exists() and not args.quiet:
+            from tools.cli.recording import cmd_inspect
+
+            cmd_inspect(argparse.Namespace(file=str(path), json=False))
+    return code
+
+
+def cmd_actor(args: argparse.Namespace) -> int:
+    import importlib
+
+    from core.config import check_paths, load_config
+
+    config = load_config(args.config, config_overrides(args), paths=False)
+    if args.name not in config.actors:
+        raise ValueError(f"{args.config}: no actor named {args.name!r} (have: {', '.join(config.actors)})")
+    check_paths(config, [args.name])  # the files it reads must exist here, where it runs
+    module, cls = ACTOR_KINDS[config.actors[args.name].kind].entry.split(":")
+    actor = getattr(importlib.import_module(module), cls)(args.name, config, args.session or "", args.launch or "")
+    return actor.main()
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from actors.router import run_router
+    from core.config import load_config
+
+    config = load_config(args.config, host=args.host, paths=False)
+    if args.host not in config.hosts:
+        raise ValueError(f"{args.config}: no host named {args.host!r} in [hosts] (have: {', '.join(config.hosts) or 'none'})")
+    from core.config import check_key_files
+
+    check_key_files(config, args.host)
+    return run_router(config, args.host)
+
+
+def cmd_reset(args: argparse.Namespace) -> int:
+    """An operator clears the follower's protective stop, with the operator's own credentials."""
+    import msgpack
+
+    from actors.runtime import open_session
+    from core.config import load_config
+    from core.keys import RigKeys
+    from core.network import Identity
+
+    config = load_config(args.config, paths=False)
+    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
+    session = open_session(config, Identity("operator", args.operator), host)
+    try:
+        replies = list(session.get(RigKeys(config.rig.namespace).rpc("follower", "reset"), timeout=args.timeout))
+    finally:
+        session.close()
+    if not replies:
+        print("no reply: the follower is not running, or this identity may not reset (see the router's log)")
+        return 1
+    if replies[0].ok is None:
+        print(f"refused: {msgpack.unpackb(replies[0].err.payload.to_bytes())}")
+        return 1
+    reply = msgpack.unpackb(replies[0].ok.payload.to_bytes())
+    print("protective stop cleared" if reply.get("cleared") else "no protective stop was active: nothing changed")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """A read-only live view of a running rig over Foxglove's WebSocket protocol (tools/view/live.py)."""
+    from core.config import load_config
+    from tools.view.live import run_view
+
+    config = load_config(args.config, paths=False)
+    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
+    page_port = args.page_port if args.page else None
+    return run_view(
+        config, host=host, ws_host=args.bind, port=args.port, viewer=args.viewer, rate_hz=args.rate, page_port=page_port
+    )
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Before a session on hardware: robot, controller, F/T, joints, leader bus, calibration, Zenoh, clocks."""
+    from tools.lab.doctor import main as doctor_main
+
+    return doctor_main(args.config, args.host, args.json)
+
+
+def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
+    launch = sub.add_parser("launch", help="start the actors a supervisor config assigns to this host")
+    launch.add_argument("config")
+    launch.add_argument("--host", help="only the actors with this host (default: all)")
+    launch.add_argument("--task", choices=TASKS, help="override rig.task")
+    launch.add_argument("--session", help="session id (default: a timestamp)")
+    launch.add_argument("--quiet", action="store_true", help="do not print the recording's summary at the end")
+    launch.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", help='override a config value (TOML), e.g. rig.task="peg-in-hole"'
+    )
+    launch.add_argument("--json", action="store_true", help=json_help + " (a summary when the rig stops)")
+    launch.set_defaults(func=cmd_launch)
+
+    actor = sub.add_parser("actor", help="run one actor of a config in this process")
+    actor.add_argument("name")
+    actor.add_argument("--config", required=True)
+    actor.add_argument("--task", choices=TASKS, help="override rig.task")
+    actor.add_argument("--session", help="session id (recorder: runs/<id>/session.mcap)")
+    actor.add_argument("--launch", help="the supervisor run this actor belongs to (a restarted recorder continues its recording)")
+    actor.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config value (TOML)")
+    actor.set_defaults(func=cmd_actor)
+
+    router = sub.add_parser("router", help="run one host's Zenoh router of a config with [hosts] (the supervisor does)")
+    router.add_argument("--config", required=True)
+    router.add_argument("--host", required=True)
+    router.set_defaults(func=cmd_router)
+
+    reset = sub.add_parser("reset", help="clear the follower's protective stop, as a named operator")
+    reset.add_argument("--config", required=True)
+    reset.add_argument("--as", dest="operator", required=True, metavar="OPERATOR", help="one of [zenoh] operators")
+    reset.add_argument("--host", help="the host this runs on (its router is used; default: the only host)")
+    reset.add_argument("--timeout", type=float, default=5.0)
+    reset.set_defaults(func=cmd_reset)
+
+    view = sub.add_parser("view", help="a read-only live view of a running rig for Foxglove (its WebSocket protocol)")
+    view.add_argument("--config", required=True)
+    view.add_argument("--host", help="the host this runs on, on a rig with [hosts] (its router is used; default: the only host)")
+    view.add_argument("--port", type=int, default=8765, help="the WebSocket port (default 8765)")
+    view.add_argument("--bind", default="127.0.0.1", help="the address the WebSocket server listens on (default 127.0.0.1)")
+    view.add_argument("--as", dest="viewer", metavar="VIEWER", help="one of [zenoh] viewers (mtls; default: the only one)")
+    view.add_argument("--rate", type=float, default=50.0, help="most follower transforms/poses per second (default 50)")
+    view.add_argument("--page", action="store_true", help="also serve a live browser page, for people without Foxglove")
+    view.add_argument("--page-port", type=int, default=8080, help="the page's HTTP port, on --bind (default 8080)")
+    view.set_defaults(func=cmd_view)
+
+    doctor = sub.add_parser("doctor", help="before a session on hardware: what this machine reaches, and what is wrong")
+    doctor.add_argument("--config", required=True)
+    doctor.add_argument("--host", help="the host this runs on: its actors and its router (default: every actor, every host)")
+    doctor.add_argument("--json", action="store_true", help=json_help)
+    doctor.set_defaults(func=cmd_doctor)
+
+    from tools.lab.keys import add_parser as add_keys_parser
+
+    add_keys_parser(sub)

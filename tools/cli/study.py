@@ -1,0 +1,135 @@
+"""`hasten study`: measurements whose output is a results table: the method comparison, the plant's
+method-free checks, the hold, LeRobot's ACT beside hasten's, robustness, sweeps of the plant, a run
+beside the paper."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from core.tasks import TASKS
+from tools.cli.common import given, methods_arg, positive_int, print_json, speed_arg, speeds_arg, stdout_to_stderr
+
+
+def cmd_study_robustness(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from tools.studies.robustness import main as bench_robustness
+
+    names = {"messages": "--messages", "rate": "--rate", "seeds": "--seeds", "rollout_seeds": "--rollout-seeds"}
+    names["recorder_kills"] = "--recorder-kills"
+    argv = [x for key, value in given(args, *names).items() for x in (names[key], str(value))]
+    argv += ["--only", args.only] if args.only else []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(args.out) if args.out else Path(tmp) / "robustness.json"
+        argv += ["--json", str(out)]
+        with stdout_to_stderr(args.json):  # its per-part results and progress
+            code = bench_robustness(argv)
+        if args.json:
+            print_json(json.loads(out.read_text()) if out.exists() else {"exit_code": code})
+    return code
+
+
+def cmd_study_step(args: argparse.Namespace) -> int:
+    from tools.studies.step import bench_step, print_table
+
+    result = bench_step()
+    print_json(result) if args.json else print_table(result)
+    return 0
+
+
+def cmd_study_peg_plant(args: argparse.Namespace) -> int:
+    from tools.studies.peg_plant import bench_peg_plant, peg_plant_table
+
+    result = bench_peg_plant()
+    print_json(result) if args.json else print(peg_plant_table(result))
+    return 0
+
+
+def cmd_study_hold(args: argparse.Namespace) -> int:
+    from tools.studies.hold import bench_hold, hold_table
+
+    result = bench_hold()
+    print_json(result) if args.json else print(hold_table(result))
+    return 0
+
+
+def cmd_study_methods(args: argparse.Namespace) -> int:
+    from tools.studies.methods import ablations_table, bench_ablations, bench_methods, methods_table
+
+    tasks = {"tasks": (args.task,)} if args.task else {}
+    bounds = {"bounds": (args.bound,)} if args.bound else {}
+    with stdout_to_stderr(args.json):
+        if args.ablations:
+            result = bench_ablations(**tasks, **given(args, "demos", "heldout"))
+        else:
+            result = bench_methods(**tasks, **given(args, "demos", "heldout", "speeds", "methods", "at"), **bounds)
+    print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
+    return 0
+
+
+def cmd_study_act_lerobot(args: argparse.Namespace) -> int:
+    from tools.studies.act_lerobot import act_lerobot_table, bench_act_lerobot
+
+    with stdout_to_stderr(args.json):
+        result = bench_act_lerobot(args.dataset, **given(args, "steps", "batch", "held_out"))
+    print_json(result) if args.json else print(act_lerobot_table(result))
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
+    study = sub.add_parser("study", help="studies whose output is a results table (method comparison, plant checks, sweeps)")
+    study_sub = study.add_subparsers(dest="study", required=True)
+    bench_step_p = study_sub.add_parser("step", help="free-space step response of the whole rig, per profile")
+    bench_step_p.add_argument("--json", action="store_true", help=json_help)
+    bench_step_p.set_defaults(func=cmd_study_step)
+    bench_peg_p = study_sub.add_parser(
+        "peg-plant", help="the peg's demonstration replayed in new sittings and shifted: the mount's give vs rigid"
+    )
+    bench_peg_p.add_argument("--json", action="store_true", help=json_help)
+    bench_peg_p.set_defaults(func=cmd_study_peg_plant)
+    bench_hold_p = study_sub.add_parser("hold", help="tool travel after the stream stops: hold in place vs the last target")
+    bench_hold_p.add_argument("--json", action="store_true", help=json_help)
+    bench_hold_p.set_defaults(func=cmd_study_hold)
+    bench_methods_p = study_sub.add_parser(
+        "methods", help="playback, IRLC, I2RLC, LIRLC on several demonstrations, sphere vs task bound (in-process)"
+    )
+    bench_methods_p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
+    bench_methods_p.add_argument("--demos", type=positive_int, help="demonstrations per task (default 3)")
+    bench_methods_p.add_argument("--heldout", type=positive_int, help="fresh-noise replays per final (default 3)")
+    bench_methods_p.add_argument("--speeds", type=speeds_arg, help="refined speeds (default 2-10), e.g. 2-10,12,15")
+    bench_methods_p.add_argument("--methods", type=methods_arg, help="(default: all four)")
+    bench_methods_p.add_argument("--bound", choices=("sphere", "task"), help="one bound (default: both)")
+    bench_methods_p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")
+    bench_methods_p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
+    bench_methods_p.add_argument("--json", action="store_true", help=json_help)
+    bench_methods_p.set_defaults(func=cmd_study_methods)
+    bench_actlr_p = study_sub.add_parser(
+        "act-lerobot", help="LeRobot's own ACT vs hasten's ACT on one LeRobot dataset hasten wrote (held-out error)"
+    )
+    bench_actlr_p.add_argument("dataset", help="a LeRobot v3 dataset folder (hasten dataset --format lerobot)")
+    bench_actlr_p.add_argument("--steps", type=positive_int, help="training steps of each (default 2000)")
+    bench_actlr_p.add_argument("--batch", type=positive_int, help="(default 8)")
+    bench_actlr_p.add_argument("--held-out", type=positive_int, help="last K episodes scored, not trained on (default 6)")
+    bench_actlr_p.add_argument("--json", action="store_true", help=json_help)
+    bench_actlr_p.set_defaults(func=cmd_study_act_lerobot)
+    rob = study_sub.add_parser("robustness", help="fuzz every key (100k messages), kill -9 at random moments, data lost per kill")
+    rob.add_argument("--messages", type=positive_int, help="fuzzed messages in the realtime runs (default 100000)")
+    rob.add_argument("--rate", type=float, help="flood rate asked for, messages/s")
+    rob.add_argument("--seeds", type=positive_int, help="refinements killed at random moments")
+    rob.add_argument("--rollout-seeds", type=positive_int)
+    rob.add_argument("--recorder-kills", type=positive_int)
+    rob.add_argument("--only", choices=("fuzz", "kills"))
+    rob.add_argument("--out", type=Path, help="also write the results to this file")
+    rob.add_argument("--json", action="store_true", help=json_help)
+    rob.set_defaults(func=cmd_study_robustness)
+
+    from tools.studies import paper, sweep  # light imports: their parsers only
+
+    sweep_p = study_sub.add_parser("sweep", help="IRLC vs I2RLC over a grid of plant parameters, through the actors")
+    sweep.add_arguments(sweep_p)
+    sweep_p.set_defaults(func=sweep.run)
+    paper_p = study_sub.add_parser("paper", help="a hasten demo run's tables beside the paper's, its claims tested")
+    paper.add_arguments(paper_p)
+    paper_p.set_defaults(func=paper.run)
