@@ -23,9 +23,9 @@ from ur_emu import free_host  # noqa: E402
 from actors.runtime import free_local_port, wait_listening  # noqa: E402
 from core.config import load_config  # noqa: E402
 from core.sim.env import FtNoise  # noqa: E402
-from tools.lab import doctor  # noqa: E402
 from tools.emulators.dynamixel import ADDR_CURRENT_LIMIT, ADDR_HW_ERROR, leader_bus  # noqa: E402
 from tools.emulators.ur import EmulatorProcess  # noqa: E402
+from tools.lab import doctor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = {
@@ -258,7 +258,7 @@ def test_a_controller_that_stops_answering_is_cut_off(tmp_path, rig, monkeypatch
 
     serve(29999, True)
     serve(30004, False)
-    monkeypatch.setattr(doctor, "UR_SESSION_TIMEOUT_S", 3.0)
+    monkeypatch.setattr(doctor.ur, "UR_SESSION_TIMEOUT_S", 3.0)  # where ur_session reads it
     try:
         checks = follower_checks(write_config(tmp_path / "hung.toml", host, "/dev/hasten-no-tty", rig["port"]))
     finally:
