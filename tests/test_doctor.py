@@ -1,4 +1,4 @@
-"""`hasten doctor` against the emulators: the UR controller (tools/emulators/ur.py, through the real
+"""`hasten doctor` against the emulators: the UR controller (tools/emulators/ur/, through the real
 ur_rtde client), the Dynamixel bus (tools/emulators/dynamixel.py, through the real dynamixel_sdk) and a real
 Zenoh router (`hasten router`), loopback only."""
 

@@ -1,4 +1,4 @@
-"""The real ur_rtde client (SDU's `ur-rtde`) against the UR controller emulator (tools/emulators/ur.py).
+"""The real ur_rtde client (SDU's `ur-rtde`) against the UR controller emulator (tools/emulators/ur/).
 
 Each emulator gets its own loopback address (tests/ur_emu.py).
 The emulator runs in a child process: ur_rtde's bindings hold the GIL in their blocking calls.

@@ -1,5 +1,5 @@
 """The follower actor on the real UR path: `backend = "ur_rtde"`, the real ur_rtde 1.6.5 client, the
-UR controller emulator (tools/emulators/ur.py) as the robot. Faults the controller reports reach the
+UR controller emulator (tools/emulators/ur/) as the robot. Faults the controller reports reach the
 follower's status and are driven from outside, as a lab would meet them: a protective stop, the
 program stopped, a stall, the connection dropped, the controller gone.
 """

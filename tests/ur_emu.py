@@ -1,4 +1,4 @@
-"""Shared by the tests that run the UR controller emulator (tools/emulators/ur.py): one emulator in
+"""Shared by the tests that run the UR controller emulator (tools/emulators/ur/): one emulator in
 a child process on a free loopback address of its own, or a skip that says why."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """`hasten bench servoj`: does the servoJ loop through the UR controller emulator hold 500 Hz?
 
-The real ur_rtde 1.6.5 client against `tools/emulators/ur.py` (the simulated UR5e behind RTDE, in a
+The real ur_rtde 1.6.5 client against `tools/emulators/ur/` (the simulated UR5e behind RTDE, in a
 child process on its own 127.x.y.z address), three things side by side, interleaved over repeats
 (the order alternates, so drift and the neighbours' load fall on all alike):
 

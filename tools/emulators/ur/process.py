@@ -1,0 +1,166 @@
+"""Running the emulator: on a free loopback address of its own, in a child process driven through a
+pipe (`EmulatorProcess`), or from the command line (`python -m tools.emulators.ur`)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import threading
+import time
+
+from tools.emulators.ur.dashboard import DASHBOARD_PORT
+from tools.emulators.ur.emulator import UrEmulator
+from tools.emulators.ur.rtde import RTDE_PORT
+from tools.emulators.ur.script import SCRIPT_PORT
+
+
+def ports_free(host: str) -> bool:
+    """Whether the controller's three ports can be bound on `host`."""
+    for port in (RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+        except OSError:
+            return False
+        finally:
+            s.close()
+    return True
+
+
+def free_loopback_host() -> str | None:
+    """A loopback address whose UR ports are free (None: none found). ur_rtde 1.6 connects to the
+    standard ports with no port argument, so each emulator gets its own 127.x.y.z (all of 127/8 is
+    the loopback on Linux)."""
+    import random
+
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    for _ in range(20):
+        host = f"127.{rng.randint(1, 254)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        if ports_free(host):
+            return host
+    return "127.0.0.1" if ports_free("127.0.0.1") else None
+
+
+def realtime_priority() -> bool:
+    """Run this process ahead of the others, if allowed. A real controller is a machine of its own
+    with a real-time kernel; an emulator sharing a loaded laptop or CI box with the rig it serves
+    would otherwise stall for tens of ms (measured: 200 ms, 107 ticks dropped, in a teleop run on
+    2 cores), which the follower rightly treats as a lost connection."""
+    try:
+        os.nice(-10)
+    except OSError:
+        return False
+    return True
+
+
+def _child(conn, kwargs: dict) -> None:
+    realtime_priority()
+    emu = UrEmulator(**kwargs)
+    try:
+        emu.start()
+    except OSError as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ok", None))
+    try:
+        while True:
+            msg = conn.recv()
+            if msg is None:
+                break
+            name, args = msg
+            try:
+                attr = getattr(emu, name)
+                conn.send(("ok", attr(*args) if callable(attr) else attr))
+            except Exception as exc:  # the caller gets it back
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        emu.stop()
+
+
+class EmulatorProcess:
+    """A `UrEmulator` in a child process, driven through a pipe: `emu.q()`, `emu.protective_stop()`,
+    `emu.get("late_ticks")`. ur_rtde's Python bindings hold the GIL inside their blocking calls
+    (the control interface's constructor, servoJ's wait for the script), so an emulator in the
+    client's own process would never get to answer: it must run in another process."""
+
+    def __init__(self, **kwargs) -> None:
+        self.kwargs = kwargs
+        self.host = kwargs.get("host", "127.0.0.1")
+        self._proc = None
+        self._conn = None
+        self._call_lock = threading.Lock()
+
+    def start(self, timeout_s: float = 60.0) -> EmulatorProcess:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_child, args=(child, self.kwargs), daemon=True, name="ur-emulator")
+        self._proc.start()
+        if not self._conn.poll(timeout_s):
+            self.stop()
+            raise RuntimeError("the UR emulator did not start in time")
+        status, detail = self._conn.recv()
+        if status != "ok":
+            self.stop()
+            raise OSError(detail)
+        return self
+
+    def call(self, name: str, *args):
+        with self._call_lock:
+            self._conn.send((name, args))
+            status, value = self._conn.recv()
+        if status != "ok":
+            raise RuntimeError(value)
+        return value
+
+    def get(self, name: str):
+        return self.call(name)
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return lambda *args: self.call(name, *args)
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        try:
+            if self._proc.is_alive():
+                self._conn.send(None)
+        except OSError:
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._proc = None
+
+    def __enter__(self) -> EmulatorProcess:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.emulators.ur",
+        description="A UR e-Series controller emulator whose robot is the project's simulated UR5e.",
+    )
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--task", default="flat-erase")
+    ap.add_argument("--profile", default="ideal")
+    ap.add_argument("--verbose", action="store_true")
+    args = ap.parse_args(argv)
+    realtime_priority()
+    with UrEmulator(args.host, task=args.task, profile=args.profile, verbose=args.verbose) as emu:
+        print(f"UR emulator on {args.host}: RTDE {RTDE_PORT}, dashboard {DASHBOARD_PORT}, script {SCRIPT_PORT}", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+        print(f"ticks {emu.tick}, late {emu.late_ticks}, dropped {emu.dropped_ticks}")
