@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from actors.runtime import Actor
 from core.config import FollowerParams
-from core.follower import FAULT_GRAVITY, FollowerController, MoveTo
+from core.follower import FAULT_GRAVITY, MoveTo, controller_for
 from core.messages import (
     CameraFrame,
     FollowerState,
@@ -45,8 +45,7 @@ from core.messages import (
     encode,
 )
 from core.safety import StreamOrder
-from core.sim.env import FtNoise, SimArm
-from core.sim.plant import arm_for, filter_for, gains_for, power_on_q, zeroes_each_session
+from core.sim.env import SimArm
 from core.timing import CycleTimer, first_step, step_t_ns
 
 REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
@@ -115,24 +114,16 @@ class FollowerActor(Actor):
     def run(self) -> int:
         params: FollowerParams = self.config.actors[self.name].params
         rig = self.config.rig
-        gains = wrench_filter = None  # the real arm: the paper's gains and the Butterworth filter
-        zero_each_session = False
         if params.backend == "sim":
-            profile = rig.rig_profile()
-            noise = FtNoise(force_std_n=params.ft_noise_n, torque_std_nm=params.ft_noise_n * 0.05, seed=profile.seed)
-            arm = arm_for(rig.task, rig.offset, profile, noise)
-            scene = arm.scene
-            gains, wrench_filter = gains_for(profile), filter_for(profile)
-            zero_each_session = zeroes_each_session(profile)
-            self.log("profile", name=profile.name)
-            self._sim = arm
-            tcp = scene.tcp_offset
-            arm.reset(power_on_q(scene))  # as a follower built in-process starts (SimFollower)
-        else:
-            from actors.backends.ur_rtde import UrRtdeArm, ur_tool_offset
+            from actors.backends.sim import open_sim_arm
 
-            tcp = ur_tool_offset(params.tcp_z_m)
-            arm = UrRtdeArm(params.robot_ip, rate_hz=params.rate_hz)
+            arm = open_sim_arm(rig)
+            self.log("plant", profile=arm.profile.name, parameters=arm.plant_parameters())
+            self._sim = arm
+        else:
+            from actors.backends.ur_rtde import UrRtdeArm
+
+            arm = UrRtdeArm(params.robot_ip, rate_hz=params.rate_hz, tcp_z_m=params.tcp_z_m)
             self._sim = None
         self.real = self._sim is None
         self._move: MoveTo | None = None  # a real arm's scene reset in progress
@@ -142,16 +133,7 @@ class FollowerActor(Actor):
         self.params = params
         self.arm = arm
         self.lockstep = rig.clock == "lockstep"
-        self.controller = FollowerController(
-            arm,
-            tcp,
-            params.safety,
-            0.0 if self.lockstep else time.monotonic(),
-            gains=gains,
-            rate_hz=params.rate_hz,
-            wrench_filter=wrench_filter,
-            zero_each_session=zero_each_session,
-        )
+        self.controller = controller_for(arm, params.safety, 0.0 if self.lockstep else time.monotonic(), rate_hz=params.rate_hz)
         self.ref_tick = 0
         # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0).
         self.expected_tick: int | None = 0 if self.lockstep else None

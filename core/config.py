@@ -141,7 +141,6 @@ class FollowerParams:
     start_tolerance_rad: float = 0.1
     reconnect_s: float = 3.0  # ur_rtde: data that stops on a live connection is waited for this long, then the actor exits
     reset_lift_m: float = 0.06  # ur_rtde: a scene reset lifts the tool this far before moving over the start (peg: 40 mm deep)
-    ft_noise_n: float = 1.0
     safety: SafetyLimits = field(default_factory=_safety_limits)
 
 
@@ -369,7 +368,6 @@ def _check_follower(p: FollowerParams, rig: RigConfig, where: str) -> None:
     for key in ("camera_width", "camera_height"):
         if getattr(p, key) < 1:
             raise ConfigError(f"{where}.{key}: must be >= 1, got {getattr(p, key)}")
-    _non_negative(p.ft_noise_n, f"{where}.ft_noise_n")
     if p.backend == "ur_rtde" and not p.robot_ip:
         raise ConfigError(f"{where}.robot_ip: missing (the ur_rtde backend connects to the robot's address)")
     if p.start_q and len(p.start_q) != 6:

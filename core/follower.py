@@ -43,11 +43,26 @@ FAULT_GRAVITY = {"disconnected": 0, "script_stopped": 0, "protective_stop": 1, "
 HOLD_FORCE_MAX_N = 10.0  # the watchdog hold keeps at most this force (K^-1 F: 33 mm at 300 N/m)
 
 
+@dataclass(frozen=True)
+class ControllerSettings:
+    """What the control tick must know of the arm behind it, and only the arm's backend knows: the
+    flange -> TCP offset, FDCC's gains (the solver's settings included), the F/T filter (a fresh
+    one per controller: it keeps state) and whether each sensor session is zeroed as OMRON's node does."""
+
+    tcp_offset: pin.SE3
+    gains: FdccGains
+    wrench_filter: WrenchFilter | OmronFtFilter
+    zero_each_session: bool = False
+
+
 class ArmBackend(Protocol):
     def q(self) -> np.ndarray: ...
     def wrench(self) -> np.ndarray: ...  # environment on tool, sensor (flange) frame
     def command(self, q: np.ndarray) -> None: ...
     def step(self) -> None: ...
+    def controller_settings(self, gains: FdccGains | None = None, rate_hz: float = CONTROL_RATE_HZ) -> ControllerSettings:
+        """This arm's settings; `gains` replaces the paper's gains (a simulated arm keeps its profile's solver settings)."""
+        ...
 
 
 class SimBackend(ArmBackend, Protocol):
@@ -72,6 +87,29 @@ class StepState:
     ref_position: np.ndarray
     ref_rotvec: np.ndarray
     status: str
+
+
+def controller_for(
+    arm: ArmBackend,
+    limits: SafetyLimits | None = None,
+    now_s: float = 0.0,
+    rate_hz: float = CONTROL_RATE_HZ,
+    gains: FdccGains | None = None,
+) -> FollowerController:
+    """The one way every path (the follower actor, in-process playback, the policy evaluation, the
+    benchmarks) builds the control tick of an arm: with the settings its backend gives
+    (`ArmBackend.controller_settings`: a simulated arm's come from its rig profile)."""
+    s = arm.controller_settings(gains, rate_hz)
+    return FollowerController(
+        arm,
+        s.tcp_offset,
+        limits or SafetyLimits(),
+        now_s,
+        gains=s.gains,
+        rate_hz=rate_hz,
+        wrench_filter=s.wrench_filter,
+        zero_each_session=s.zero_each_session,
+    )
 
 
 class FollowerController:

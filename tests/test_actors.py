@@ -35,6 +35,10 @@ clock = "{clock}"
 task = "peg-in-hole"
 out_dir = "{tmp_path / "runs"}"
 
+[rig.plant.ft]  # a quieter sensor than the profile's
+noise_force_std_n = 0.5
+noise_torque_std_nm = 0.025
+
 [zenoh]
 mode = "peer"
 embedded_router = "tcp/127.0.0.1:{port}"
@@ -49,7 +53,6 @@ kind = "recorder"
 [actors.follower]
 kind = "follower"
 backend = "sim"
-ft_noise_n = 0.5
 restart = "on-failure"
 backoff_s = 0.2
 

@@ -14,6 +14,7 @@ from core.se3 import PoseTrajectory
 from core.sim.demos import REF_RATE_HZ, min_jerk, tool_down_rotation
 from core.sim.env import FtNoise, SimArm
 from core.sim.playback import SimFollower
+from core.sim.profile import IDEAL
 from core.sim.scenes import HOLDER_SPRING_N_PER_M, build_scene
 
 KC = FdccGains().stiffness[0]
@@ -25,7 +26,7 @@ def hold(position: np.ndarray, seconds: float) -> PoseTrajectory:
 
 
 def follower(task: str, force_limit_n: float = SafetyLimits.force_limit_n) -> SimFollower:
-    return SimFollower(SimArm(build_scene(task), FtNoise(0.0, 0.0)), limits=SafetyLimits(force_limit_n=force_limit_n))
+    return SimFollower(SimArm(build_scene(task), IDEAL, FtNoise(0.0, 0.0)), limits=SafetyLimits(force_limit_n=force_limit_n))
 
 
 def free_space_start(fol: SimFollower) -> np.ndarray:
@@ -76,7 +77,7 @@ def test_static_stiffness_matches_kc(direction):
 def test_stiffness_is_in_the_tcp_frame():
     """Kc is given in the compliance (TCP) frame; the tool points down, so TCP x is world y."""
     gains = FdccGains(stiffness=(600.0, 300.0, 300.0, 100.0, 100.0, 100.0))
-    fol = SimFollower(SimArm(build_scene("peg-in-hole"), FtNoise(0.0, 0.0)), gains=gains)
+    fol = SimFollower(SimArm(build_scene("peg-in-hole"), IDEAL, FtNoise(0.0, 0.0)), gains=gains)
     tcp_x_in_world = fol.controller.kin.fk(HOME_Q).rotation[:, 0]
     assert abs(tcp_x_in_world[1]) == pytest.approx(1.0, abs=1e-3)
     start = free_space_start(fol)

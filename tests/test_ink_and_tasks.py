@@ -6,6 +6,7 @@ import pytest
 from core.sim.demos import demo_reference
 from core.sim.env import SimArm
 from core.sim.ink import InkGrid, blue_mask, erased_fraction_from_images
+from core.sim.profile import IDEAL
 from core.sim.runs import run_speed
 from core.sim.scenes import build_scene
 
@@ -13,7 +14,7 @@ from core.sim.scenes import build_scene
 @pytest.mark.parametrize("task", ["flat-erase", "curved-erase"])
 def test_image_erased_rate_agrees_with_the_ink_model(task):
     scene = build_scene(task)
-    arm = SimArm(scene)
+    arm = SimArm(scene, IDEAL)
     arm.reset(np.zeros(6))  # the arm is hidden in the board camera anyway
     before = arm.render("board_top", show_robot=False)
     assert blue_mask(before).sum() > 500  # the camera sees the line
@@ -86,7 +87,7 @@ def test_sensor_noise_is_drawn_per_run_and_reproducible():
     """Noise repeated exactly across runs would be a disturbance iterative learning can learn away."""
     from core.robot import HOME_Q
 
-    arm = SimArm(build_scene("peg-in-hole"))
+    arm = SimArm(build_scene("peg-in-hole"), IDEAL)
 
     def readings(run: int) -> np.ndarray:
         arm.reset(HOME_Q, noise_run=run)

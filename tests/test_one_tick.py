@@ -30,7 +30,7 @@ from core.sim.demos import demo_reference
 from core.sim.env import FtNoise, SimArm
 from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
-from core.sim.profile import RIG
+from core.sim.profile import IDEAL, RIG
 from core.sim.scenes import build_scene
 
 TASK = "flat-erase"
@@ -50,7 +50,7 @@ def follower_actor(tmp_path_factory):
     cfg.write_text(
         f'[rig]\nnamespace = "{NS}"\nclock = "lockstep"\ntask = "{TASK}"\nout_dir = "{d / "runs"}"\n'
         f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
-        '[actors.follower]\nkind = "follower"\nsource = "pose"\nft_noise_n = 1.0\n'
+        '[actors.follower]\nkind = "follower"\nsource = "pose"\n'
     )  # the default rig profile (servo model, 10 iterations, sensor bias of session 0, Preston ink)
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     proc = subprocess.Popen(
@@ -103,7 +103,7 @@ def test_in_process_and_through_the_actors_are_bit_identical(follower_actor):
     session, keys = follower_actor
     ref = reference()
     through = play_through_actor(session, keys, ref, first_tick=1000)
-    # A fresh in-process follower on the same profile, with the actor's sensor noise (ft_noise_n = 1 N, 0.05 Nm).
+    # A fresh in-process follower on the same profile, with the profile's sensor noise (1 N, 0.05 Nm), as the actor has it.
     local = SimFollower(arm_for(TASK, (0.0, 0.0), RIG, FtNoise(1.0, 0.05))).execute(ref)
     assert len(through.measured) == len(local.measured) == len(ref)
     assert np.array_equal(through.measured.positions, local.measured.positions)
@@ -125,7 +125,7 @@ def test_a_reference_outside_the_workspace_box_is_refused_in_process():
     z = np.r_[np.full(50, top - 0.02), np.full(50, top + 0.01), np.full(50, top - 0.02)]
     positions = np.c_[np.full_like(z, scene.center[0]), np.full_like(z, scene.center[1]), z]
     ref = PoseTrajectory(positions, np.repeat(rot[None], len(z), 0))
-    fol = SimFollower(SimArm(scene), limits=limits)
+    fol = SimFollower(SimArm(scene, IDEAL), limits=limits)
     ex = fol.execute(ref)
     assert not ex.protective_stop
     # The arm held 2 cm under the ceiling: it never went towards the refused references.

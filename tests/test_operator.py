@@ -268,9 +268,10 @@ def test_operator_parameters_are_validated():
 def test_an_operators_demo_still_does_the_task_in_the_simulator(scenes, task):
     from core.sim.env import SimArm
     from core.sim.playback import SimFollower
+    from core.sim.profile import IDEAL
 
     scene = build_scene(task)  # its own ink
-    arm = SimArm(scene)
+    arm = SimArm(scene, IDEAL)
     try:
         ref = demo_reference(scene, Operator(seed=5))
         ex = SimFollower(arm).execute(ref)

@@ -35,7 +35,7 @@ QUIET = {
 # --- servo -------------------------------------------------------------------------------------
 def test_servo_delay_and_lag_measured_from_a_joint_step():
     prof = get_profile("rig", QUIET)
-    arm = SimArm(build_scene("peg-in-hole"), FtNoise(0.0, 0.0), prof)
+    arm = SimArm(build_scene("peg-in-hole"), prof, FtNoise(0.0, 0.0))
     arm.reset(HOME_Q)
     q0 = arm.q()
     target = q0.copy()
@@ -51,7 +51,7 @@ def test_servo_delay_and_lag_measured_from_a_joint_step():
     assert first_motion == round(prof.servo.total_delay_s / CONTROL_DT)  # 2 periods: 4 ms
     # delay + first-order lag reach 63 % at delay + tau = 34 ms (the stiff actuator adds ~1 ms)
     assert t63 == pytest.approx(prof.servo.total_delay_s + prof.servo.lag_s, abs=0.004)
-    ideal = SimArm(build_scene("peg-in-hole"), FtNoise(0.0, 0.0), IDEAL)
+    ideal = SimArm(build_scene("peg-in-hole"), IDEAL, FtNoise(0.0, 0.0))
     ideal.reset(HOME_Q)
     ideal.command(target)
     ideal.step()
@@ -228,7 +228,7 @@ def test_profile_overrides_are_validated_by_name():
 
 def test_the_ideal_profile_is_the_arm_as_it_was():
     scene = build_scene("flat-erase")
-    a, b = SimArm(scene), SimArm(build_scene("flat-erase"), profile=IDEAL)
+    a, b = SimArm(scene, IDEAL), SimArm(build_scene("flat-erase"), profile=IDEAL)
     for arm in (a, b):
         arm.reset(HOME_Q)
         for _ in range(50):

@@ -22,6 +22,8 @@ import time
 import numpy as np
 import pinocchio as pin
 
+from core.fdcc import FdccGains, WrenchFilter
+from core.follower import ControllerSettings
 from core.robot import Kinematics
 from core.timing import CONTROL_RATE_HZ
 
@@ -54,7 +56,7 @@ def flange_wrench_from_base(wrench_base: np.ndarray, rot_base_flange: np.ndarray
 class UrRtdeArm:
     """The `ArmBackend` of core/follower.py for a real UR e-Series arm."""
 
-    def __init__(self, robot_ip: str, rate_hz: float = CONTROL_RATE_HZ) -> None:
+    def __init__(self, robot_ip: str, rate_hz: float = CONTROL_RATE_HZ, tcp_z_m: float = 0.08) -> None:
         if not robot_ip:
             raise ValueError("follower backend ur_rtde needs robot_ip (e.g. 192.168.1.10)")
         try:
@@ -64,6 +66,7 @@ class UrRtdeArm:
             raise RuntimeError("the ur_rtde backend needs the ur-rtde package: pip install 'hasten[ur]'") from exc
         self._rtde_control, self._rtde_receive = rtde_control, rtde_receive
         self.robot_ip, self.rate_hz = robot_ip, rate_hz
+        self.tcp_offset = ur_tool_offset(tcp_z_m)
         self.dt = 1.0 / rate_hz
         self.control = self.receive = None
         self.abandoned = False  # set by the follower once the link failed: nothing more is sent on it
@@ -85,6 +88,11 @@ class UrRtdeArm:
             )
         self.ft_bias = np.zeros(6)
         self.ft_bias = self._mean_wrench(TARE_S)
+
+    def controller_settings(self, gains: FdccGains | None = None, rate_hz: float = CONTROL_RATE_HZ) -> ControllerSettings:
+        """The real arm's control tick: the paper's gains (or `gains`), the 10 Hz Butterworth at the
+        loop's rate, and no zeroing of our own (the controller's zeroFtSensor and the tare at start)."""
+        return ControllerSettings(self.tcp_offset, gains or FdccGains(), WrenchFilter(rate_hz=rate_hz), zero_each_session=False)
 
     def _mean_wrench(self, duration_s: float) -> np.ndarray:
         """The sensor's reading (flange axes) averaged over the data packages of `duration_s`."""

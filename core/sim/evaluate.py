@@ -23,17 +23,16 @@ import numpy as np
 import pinocchio as pin
 
 from core.act.policy import Observation, PolicyRunner
-from core.follower import FollowerController, start_playback, wire_rotation
+from core.follower import controller_for, start_playback, wire_rotation
 from core.metrics import dtw, rms_force
 from core.refine import sensor_session
 from core.robot import HOME_Q, Kinematics
 from core.safety import SafetyLimits
 from core.sim.demos import demo_reference
-from core.sim.env import INSERTED_MIN_DEPTH_M, SimArm
+from core.sim.env import INSERTED_MIN_DEPTH_M
 from core.sim.ink import erased_fraction_from_images
-from core.sim.plant import arm_for, filter_for, gains_for, zeroes_each_session
+from core.sim.plant import arm_for, operator_for
 from core.sim.profile import RigProfile, get_profile
-from core.sim.scenes import build_scene
 from core.timing import ticks_to_s
 
 START_JITTER_M = 0.002
@@ -65,7 +64,8 @@ def run_policy_rollout(
     image_camera: str = "front",
     limits: SafetyLimits | None = None,
     episode_ticks: int = 0,
-    profile: RigProfile | str | None = "ideal",
+    *,
+    profile: RigProfile | str,
 ) -> RolloutResult:
     """One closed-loop rollout of the policy on the plant of `profile` (its servos, solver, sensor
     session and ink law); each rollout is zeroed in the evaluation's own sensor session."""
@@ -79,15 +79,7 @@ def run_policy_rollout(
     start = pin.SE3(start.rotation, start.translation + np.array([start_offset[0] + jitter[0], start_offset[1] + jitter[1], 0.0]))
     q0 = Kinematics(scene.tcp_offset).ik(start, HOME_Q)
     arm.reset(q0, noise_run=rollout_seed, session=sensor_session("policy", 0))
-    controller = FollowerController(
-        arm,
-        scene.tcp_offset,
-        limits or SafetyLimits(),
-        0.0,
-        gains=gains_for(profile),
-        wrench_filter=filter_for(profile),
-        zero_each_session=zeroes_each_session(profile),
-    )
+    controller = controller_for(arm, limits or SafetyLimits())
     h, w = runner.policy.config.image_size
     erasing = scene.ink is not None
     before = arm.render("board_top", show_robot=False) if erasing else None
@@ -137,13 +129,17 @@ def run_policy_rollout(
     return result
 
 
-def demo_time_to_insert(scene_offset: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float | None]:
-    """(duration of the human-speed demonstration, time at which its peg was first 20 mm in)."""
-    scene = build_scene("peg-in-hole", scene_offset)
-    arm = SimArm(scene)
-    controller = FollowerController(arm, scene.tcp_offset, SafetyLimits(), 0.0)
-    ref = demo_reference(scene)
-    start_playback(controller, ref)
+def demo_time_to_insert(profile: RigProfile | str, scene_offset: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float | None]:
+    """(duration of the human-speed demonstration, time at which its peg was first 20 mm in), on the
+    plant of `profile`: its demonstration (the scripted path, or its simulated person's first) played
+    at 1x in the demonstration's sensor session."""
+    from core.refine import DEMO_SESSION
+
+    profile = get_profile(profile)
+    arm = arm_for("peg-in-hole", scene_offset, profile)
+    controller = controller_for(arm)
+    ref = demo_reference(arm.scene, operator_for(profile, 0))
+    start_playback(controller, ref, session=DEMO_SESSION)
     t_in = None
     for k in range(len(ref)):
         controller.run_tick(k, ref.positions[k], wire_rotation(ref.rotations[k]))
@@ -152,6 +148,14 @@ def demo_time_to_insert(scene_offset: tuple[float, float] = (0.0, 0.0)) -> tuple
             break
     arm.close()
     return ref.duration_s, t_in
+
+
+def demo_duration_s(task: str, profile: RigProfile | str) -> float:
+    """How long the task's demonstration on `profile` lasts (the scripted path, or its simulated person's first)."""
+    from core.sim.plant import scene_for
+
+    profile = get_profile(profile)
+    return demo_reference(scene_for(task, (0.0, 0.0), profile), operator_for(profile, 0)).duration_s
 
 
 def summarise(task: str, per_position: dict[str, list[RolloutResult]], demo_duration_s: float, demo_time_s: float | None) -> dict:

@@ -1,18 +1,16 @@
-"""A rig profile made into the simulated follower's parts: scene, arm, FDCC settings, F/T filter.
+"""A rig profile made into the simulated follower's parts: scene, arm, power-on pose, operator.
 
-Every path that builds a simulated follower (the follower actor, `hasten sim/refine/eval`, the
-benchmarks) goes through these, so one profile gives one plant everywhere.
+Every path that builds a simulated follower (the follower actor, the UR emulator's robot, `hasten
+sim/refine/eval`, the studies and benchmarks) goes through `arm_for`, and its control tick through
+`core.follower.controller_for` (the arm's `controller_settings`: the profile's solver, F/T filter and
+zeroing), so one profile gives one plant everywhere.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pinocchio as pin
 
-from core.fdcc import FdccGains, WrenchFilter
-from core.ft_filter import OmronFtFilter
 from core.sim.env import FtNoise, SimArm
 from core.sim.ink import InkArc
 from core.sim.profile import RigProfile
@@ -27,7 +25,7 @@ def scene_for(task: str, offset: tuple[float, float], profile: RigProfile, arc: 
 def arm_for(
     task: str, offset: tuple[float, float], profile: RigProfile, noise: FtNoise | None = None, arc: InkArc | None = None
 ) -> SimArm:
-    return SimArm(scene_for(task, offset, profile, arc), noise, profile)
+    return SimArm(scene_for(task, offset, profile, arc), profile, noise)
 
 
 POWER_ON_HEIGHT_M = 0.06  # a simulated follower starts above the task centre, tool down
@@ -40,20 +38,6 @@ def power_on_q(scene: Scene) -> np.ndarray:
 
     start = pin.SE3(tool_down_rotation(), scene.center + np.array([0.0, 0.0, POWER_ON_HEIGHT_M]))
     return Kinematics(scene.tcp_offset).ik(start, HOME_Q)
-
-
-def gains_for(profile: RigProfile, gains: FdccGains | None = None) -> FdccGains:
-    """The paper's gains (or `gains`) with the profile's solver settings."""
-    s = profile.solver
-    return replace(gains or FdccGains(), iterations=s.iterations, first_pose=s.first_pose, ee_mass_at=s.ee_mass_at)
-
-
-def filter_for(profile: RigProfile) -> WrenchFilter | OmronFtFilter:
-    return OmronFtFilter() if profile.ft.filter == "omron" else WrenchFilter()
-
-
-def zeroes_each_session(profile: RigProfile) -> bool:
-    return profile.ft.zeroing == "omron"
 
 
 def operator_for(profile: RigProfile, demo_index: int = 0):

@@ -13,12 +13,12 @@ As an executor of `core.refine`, it puts each refinement run in its own sensor s
 from __future__ import annotations
 
 from core.fdcc import FdccGains
-from core.follower import Execution, FollowerController, execute, start_playback
+from core.follower import Execution, controller_for, execute, start_playback
 from core.refine import SessionClock, replay_of, sensor_session
 from core.safety import SafetyLimits
 from core.se3 import PoseTrajectory
 from core.sim.env import SimArm
-from core.sim.plant import filter_for, gains_for, power_on_q, zeroes_each_session
+from core.sim.plant import power_on_q
 
 
 class SimFollower:
@@ -29,15 +29,7 @@ class SimFollower:
         self.arm = arm
         if arm.session is None:
             arm.reset(power_on_q(arm.scene))
-        self.controller = FollowerController(
-            arm,
-            arm.scene.tcp_offset,
-            limits or SafetyLimits(),
-            0.0,
-            gains=gains_for(arm.profile, gains),
-            wrench_filter=filter_for(arm.profile),
-            zero_each_session=zeroes_each_session(arm.profile),
-        )
+        self.controller = controller_for(arm, limits or SafetyLimits(), gains=gains)
         self.session: int | None = None  # the sensor session of the next playbacks (None: the current)
         self.replay = 0  # the noise realisation of the next playbacks (core.refine.replay_of)
         self.clock = SessionClock(arm.profile.ft.reset_duration_s)

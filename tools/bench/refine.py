@@ -16,12 +16,13 @@ from core.refine import Demonstration, i2rlc
 from core.sim.demos import demo_reference
 from core.sim.env import SimArm
 from core.sim.playback import SimFollower
+from core.sim.profile import IDEAL
 from core.sim.scenes import build_scene
 
 
 def bench_refine(task: str = "flat-erase", repeats: int = 3) -> dict:
     scene = build_scene(task)
-    follower = SimFollower(SimArm(scene))
+    follower = SimFollower(SimArm(scene, IDEAL))  # the ideal plant: the cost of the schedule itself
     ref = demo_reference(scene)
     demo = Demonstration(reference=ref, measured=follower.execute(ref).measured)
     walls, sim_s = [], 0.0

@@ -168,7 +168,7 @@ def add_profile_options(p: argparse.ArgumentParser) -> None:
         "--profile",
         choices=list(PROFILES),
         default=DEFAULT_PROFILE,
-        help="simulated plant (default %(default)s; README: Rig profiles)",
+        help="simulated plant (default %(default)s; docs/simulated-rig.md)",
     )
     p.add_argument(
         "--plant",

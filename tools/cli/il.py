@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from core.config import FollowerParams, PolicyParams
-from tools.cli.common import given, offset_arg, positive_int, print_json
+from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
+from tools.cli.common import add_profile_options, given, offset_arg, positive_int, print_json, profile_from_args
 
 RECIPE_NAMES = ("default", "short", "tiny")  # core/act/train.py RECIPES (torch: not imported for --help)
 EXTRA_TICKS = 10  # an evaluation rollout runs the training episodes' length plus this many ticks
@@ -96,13 +97,20 @@ def evaluate(
     seed: int = 0,
     quiet: bool = False,
     extra_ticks: int = EXTRA_TICKS,
-    profile: str = "rig",
+    profile: RigProfile | str = DEFAULT_PROFILE,
 ) -> dict:
     """`offsets`: (dx, dy) in metres, of the start pose (peg-in-hole) or of the board and its line
     (flat-erase); None: the paper's (peg: the trained start and 3 cm either side in y; erasing: the
     seven line patterns)."""
     from core.act.policy import Policy, PolicyRunner
-    from core.sim.evaluate import ERASE_PATTERNS, ERASE_SEEN, demo_time_to_insert, run_policy_rollout, summarise
+    from core.sim.evaluate import (
+        ERASE_PATTERNS,
+        ERASE_SEEN,
+        demo_duration_s,
+        demo_time_to_insert,
+        run_policy_rollout,
+        summarise,
+    )
 
     policy = Policy.load(checkpoint)
     runner = PolicyRunner(policy, mode=mode, m=m)
@@ -137,11 +145,11 @@ def evaluate(
             if not quiet:
                 what = f"inserted {res.success}" if res.success is not None else f"erased {res.erased_fraction:.2f}"
                 _bar(done, total, f"{key}: {what}")
-    demo_s, demo_in = demo_time_to_insert() if task == "peg-in-hole" else (26.0, None)
+    demo_s, demo_in = demo_time_to_insert(profile) if task == "peg-in-hole" else (demo_duration_s(task, profile), None)
     report = summarise(task, results, demo_s, demo_in)
     report["episode_ticks"] = policy.episode_ticks
     report["rollout_ticks"] = ticks
-    report["profile"] = profile
+    report["profile"] = get_profile(profile).name
     return report
 
 
@@ -196,7 +204,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         args.seed,
         quiet=args.json,
         extra_ticks=args.extra_ticks,
-        profile=args.profile,
+        profile=profile_from_args(args),
     )
     if args.json:
         print_json(report)
@@ -312,7 +320,7 @@ def add_parsers(sub, json_help: str) -> None:
         "--m", type=float, default=PolicyParams.ensemble_m, help="temporal ensembling coefficient (default %(default)s)"
     )
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--profile", choices=["rig", "ideal"], default="rig", help="the simulated plant (default %(default)s)")
+    add_profile_options(ev)
     ev.add_argument(
         "--extra-ticks",
         type=int,

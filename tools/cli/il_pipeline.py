@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 from core.tasks import format_offset
+from tools.cli.common import profile_from_args
 from tools.cli.il import _bar, eval_table_md, evaluate
 from tools.cli.rig_runs import ROOT_DEPLOY, record_and_refine, run_rig
 
@@ -64,7 +65,7 @@ def _rollouts(
 
 def _refined(references: Path, method: str, speed: int = 0) -> bool:
     """Whether `references` holds `method`'s final at `speed` (0: any)."""
-    from core.refine import load_reference
+    from actors.refine_files import load_reference
 
     try:
         load_reference(references, method, speed)
@@ -81,7 +82,9 @@ def _learn(args: argparse.Namespace, task: str, method: str, mcaps: list[Path], 
     ds.save(task_dir / f"dataset_{method}")
     print(f"[{task} {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
     _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
-    rep = evaluate(task_dir / f"policy_{method}" / "policy.pt", task, None, args.eval_rollouts, profile=args.profile)
+    rep = evaluate(
+        task_dir / f"policy_{method}" / "policy.pt", task, None, args.eval_rollouts, profile=profile_from_args(args)
+    )  # --plant too
     (task_dir / f"eval_{method}.json").write_text(json.dumps(rep, indent=1))
     return rep
 

@@ -16,6 +16,7 @@ Zenoh): every command imports what it needs in its function (tests/test_layering
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from tools.cli import bench, il, recording, rig, sim, study
@@ -33,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Offscreen rendering without a display: MuJoCo picks its GL backend at its first import (an explicit MUJOCO_GL wins).
+    os.environ.setdefault("MUJOCO_GL", "egl")
     args = resolve_lazy(build_parser().parse_args(sys.argv[1:] if argv is None else argv))
     try:
         return args.func(args)

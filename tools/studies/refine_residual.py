@@ -16,6 +16,7 @@ from core.refine import Demonstration, irlc
 from core.sim.demos import demo_reference
 from core.sim.env import FtNoise, SimArm
 from core.sim.playback import SimFollower
+from core.sim.profile import IDEAL
 from core.sim.scenes import TASKS, build_scene
 
 
@@ -30,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
 
     scene = build_scene(args.task)
-    follower = SimFollower(SimArm(scene, FtNoise(args.noise, 0.05 * args.noise)))
+    follower = SimFollower(SimArm(scene, IDEAL, FtNoise(args.noise, 0.05 * args.noise)))
     ref = demo_reference(scene)
     demo_run = follower.execute(ref)
     demo = Demonstration(ref, demo_run.measured)
