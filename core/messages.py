@@ -26,11 +26,10 @@ import msgpack
 from core.timing import CONTROL_PERIOD_NS as STEP_PERIOD_NS
 from core.timing import ends_tick
 
+# The one version on the wire, checked by `decode`. docs/wire-format.md numbers its own revisions
+# (each added fields or values that older recordings read the same); no message carries that number.
 SCHEMA_VERSION = 1
 ENCODING = "application/msgpack"
-# docs/wire-format.md; 2 added follower_steps, 3 the arm controller's fault statuses, 4 fractional
-# episode speeds (older recordings read the same)
-WIRE_FORMAT_VERSION = 4
 
 # Tracking, holding (no valid stream), or stopped: the follower's own protective stop (its force
 # limit), or a fault the arm's controller reports (a real UR: its protective stop, an emergency stop,

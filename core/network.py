@@ -30,7 +30,6 @@ if TYPE_CHECKING:
 
 SECURITY_PROFILES = ("open", "mtls")
 ROLES = ("actor", "router", "operator", "viewer")
-DEFAULT_ROUTER_PORT = 7447
 
 
 @dataclass(frozen=True)

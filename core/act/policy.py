@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import torch
 
 from core.act.data import Stats, pose_features, pose_from_features
@@ -65,11 +64,6 @@ class Policy:
         wrench = torch.as_tensor(np.asarray(obs.wrench, float)[None], dtype=torch.float32, device=self.dev)
         pred, _, _ = self.model(img, self.norm.norm(pose, self.norm.pose), self.norm.norm(wrench, self.norm.wrench))
         return self.norm.unnorm_action(pred[0]).cpu().numpy().astype(float)
-
-    def to_pose(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(position, rotation vector in the base frame) of one action, as a pose command carries it."""
-        p, r = pose_from_features(action, self.stats.rotation_origin)
-        return p, pin.log3(r)
 
 
 class PolicyRunner:
