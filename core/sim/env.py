@@ -17,15 +17,18 @@ the rig profile (core/sim/profile.py):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 
+from core.fdcc import FdccGains, WrenchFilter
+from core.follower import ControllerSettings
+from core.ft_filter import OmronFtFilter
 from core.robot import JOINT_NAMES
-from core.sim.profile import IDEAL, RigProfile
+from core.sim.profile import RigProfile, flatten
 from core.sim.scenes import ARM_GROUP, CAMERA_SIZE, TOOL_GROUP, Scene
-from core.timing import CONTROL_DT  # one step() is one control period
+from core.timing import CONTROL_DT, CONTROL_RATE_HZ  # one step() is one control period
 
 PHYSICS_STEPS_PER_CONTROL = 1
 
@@ -52,13 +55,14 @@ WIPE_EVERY_TICKS = 4
 class SimArm:
     """A task scene with its arm, stepped at the control rate."""
 
-    def __init__(self, scene: Scene, noise: FtNoise | None = None, profile: RigProfile | None = None) -> None:
-        """`profile` (default ideal) sets servos, sensor errors and ink law; `noise` overrides the
-        profile's white sensor noise (and its seed)."""
+    def __init__(self, scene: Scene, profile: RigProfile, noise: FtNoise | None = None) -> None:
+        """`profile` sets servos, solver, sensor noise and errors, filter, zeroing and ink law (there is
+        no default: every caller names its plant); `noise` replaces the profile's white sensor noise
+        and its seed (unit tests of one effect)."""
         self.scene = scene
         self.model = scene.model
         self.data = mujoco.MjData(self.model)
-        self.profile = profile = profile or IDEAL
+        self.profile = profile
         ft = profile.ft
         self.noise = noise or FtNoise(ft.noise_force_std_n, ft.noise_torque_std_nm, profile.seed)
         self._rng = np.random.default_rng(self.noise.seed)
@@ -107,6 +111,28 @@ class SimArm:
         self._preston = ink.removal == "preston"
         self._pad_area = ink.pad_length_m * ink.pad_width_m
         self._last_wipe_uv: tuple[float, float] | None = None
+
+    def controller_settings(self, gains: FdccGains | None = None, rate_hz: float = CONTROL_RATE_HZ) -> ControllerSettings:
+        """The control tick's settings for this arm, from its profile: the solver's settings on the
+        paper's gains (or `gains`), the F/T filter, OMRON's zeroing or none."""
+        p = self.profile
+        s = p.solver
+        base = gains or FdccGains()
+        return ControllerSettings(
+            tcp_offset=self.scene.tcp_offset,
+            gains=replace(base, iterations=s.iterations, first_pose=s.first_pose, ee_mass_at=s.ee_mass_at),
+            wrench_filter=OmronFtFilter() if p.ft.filter == "omron" else WrenchFilter(rate_hz=rate_hz),
+            zero_each_session=p.ft.zeroing == "omron",
+        )
+
+    def plant_parameters(self) -> dict[str, object]:
+        """Every profile parameter as this arm uses it (`section.field` -> value; the sensor's white
+        noise and seed as drawn, which `noise` may have replaced): what a follower reports of its plant."""
+        out = flatten(self.profile)
+        out["ft.noise_force_std_n"] = self.noise.force_std_n
+        out["ft.noise_torque_std_nm"] = self.noise.torque_std_nm
+        out["seed"] = self.noise.seed
+        return out
 
     # --- sessions --------------------------------------------------------------------------------
     def start_session(self, session: int) -> None:
