@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from tools.emulators.ur.controller import CONTROLLER_VERSION, DT, Controller
 from tools.emulators.ur.dashboard import DASHBOARD_PORT, Dashboard
 from tools.emulators.ur.rtde import INPUT_TYPES, RTDE_PORT, RtdeServer
@@ -37,8 +38,7 @@ class UrEmulator:
         self,
         host: str = "127.0.0.1",
         task: str = "flat-erase",
-        profile: str = "ideal",
-        noise=None,
+        profile: RigProfile | str = DEFAULT_PROFILE,
         rtde_port: int = RTDE_PORT,
         dashboard_port: int = DASHBOARD_PORT,
         script_port: int = SCRIPT_PORT,
@@ -53,7 +53,7 @@ class UrEmulator:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._servers: list[socket.socket] = []
-        self.controller = Controller(task, profile, noise, INPUT_TYPES, self._log)
+        self.controller = Controller(task, get_profile(profile), INPUT_TYPES, self._log)
         self.script = ControlScript(self.controller, self._stop, self._log)
         self.rtde = RtdeServer(self.controller, controller_version, self._stop, self._log)
         self.dashboard = Dashboard(self.controller, self.script, controller_version, remote_control)
@@ -148,9 +148,6 @@ class UrEmulator:
         """What `actual_TCP_force` reports now (the last tick's value)."""
         with self.controller.lock:
             return np.array(self.controller.state["actual_TCP_force"])
-
-    def script_state(self) -> int:
-        return self.script.state()
 
     def push_tool(self, force_world: np.ndarray | None, torque_world: np.ndarray | None = None) -> None:
         """An external force (and torque) on the tool, world axes, until called with None."""

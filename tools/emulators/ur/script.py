@@ -53,10 +53,6 @@ class ControlScript:
         self.servoj_times: deque[float] = deque(maxlen=RATE_HZ * 600)
         self.sockets: list[socket.socket] = []  # open script-port connections
 
-    def state(self) -> int:
-        """What the script signals on its output register (ready, done)."""
-        return int(self.controller.outputs[f"output_int_register_{self.reg_offset_int}"])
-
     # --- registers, at the script's offsets ------------------------------------------------------
     def _in_int(self, i: int) -> int:
         return int(self.controller.inputs[f"input_int_register_{i + self.reg_offset_int}"])
