@@ -18,11 +18,10 @@ import pytest
 pytest.importorskip("rtde_control", reason="ur-rtde is not installed (pip install ur-rtde==1.6.5)")
 
 import ur_emu  # noqa: E402
-from ur_emu import free_host  # noqa: E402
+from ur_emu import NOISELESS, free_host  # noqa: E402
 
 from actors.runtime import free_local_port, wait_listening  # noqa: E402
 from core.config import load_config  # noqa: E402
-from core.sim.env import FtNoise  # noqa: E402
 from tools.emulators.dynamixel import ADDR_CURRENT_LIMIT, ADDR_HW_ERROR, leader_bus  # noqa: E402
 from tools.emulators.ur import EmulatorProcess  # noqa: E402
 from tools.lab import doctor  # noqa: E402
@@ -57,7 +56,7 @@ def write_config(
 
 
 def start_emulator(**kwargs) -> EmulatorProcess:
-    return ur_emu.start_emulator(noise=FtNoise(0.0, 0.0), **kwargs)
+    return ur_emu.start_emulator(profile=NOISELESS, **kwargs)
 
 
 def start_router(cfg: Path, host: str, port: int, log: Path) -> subprocess.Popen:

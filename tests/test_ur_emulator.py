@@ -14,14 +14,12 @@ import pytest
 rtde_control = pytest.importorskip("rtde_control", reason="ur-rtde is not installed (pip install ur-rtde==1.6.5)")
 rtde_receive = pytest.importorskip("rtde_receive", reason="ur-rtde is not installed (pip install ur-rtde==1.6.5)")
 
-from ur_emu import start_emulator  # noqa: E402
-
-from core.sim.env import FtNoise  # noqa: E402
+from ur_emu import NOISELESS, start_emulator  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def emu():
-    proc = start_emulator(noise=FtNoise(0.0, 0.0))
+    proc = start_emulator(profile=NOISELESS)
     yield proc
     proc.stop()
 

@@ -16,10 +16,9 @@ import pytest
 pytest.importorskip("rtde_control", reason="ur-rtde is not installed (pip install ur-rtde==1.6.5)")
 
 from test_hostile import Outsider, actor_process, config, pose_cmd  # noqa: E402, F401 - actor_process: a fixture
-from ur_emu import start_emulator  # noqa: E402
+from ur_emu import NOISELESS, start_emulator  # noqa: E402
 
 from actors.runtime import free_local_port  # noqa: E402
-from core.sim.env import FtNoise  # noqa: E402
 from tools.adversarial.chaos import log_events  # noqa: E402
 from tools.emulators.ur import DT  # noqa: E402
 
@@ -28,7 +27,7 @@ CMD_SERVOJ = 11
 
 @pytest.fixture
 def emu():
-    proc = start_emulator(noise=FtNoise(0.0, 0.0))
+    proc = start_emulator(profile=NOISELESS)
     yield proc
     proc.stop()
 

@@ -27,7 +27,6 @@ from actors.runtime import free_local_port  # noqa: E402
 from core.messages import FollowerState, PoseCommand  # noqa: E402
 from core.metrics import dtw  # noqa: E402
 from core.recording import decoded, read_recording  # noqa: E402
-from core.sim.env import FtNoise  # noqa: E402
 
 NS = "lab/ur"
 # The refinement's speed: at 4x the playback's error (2-3 mm) stands well above what the wall clock
@@ -65,7 +64,7 @@ def paths(mcap: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
 
 @pytest.fixture
 def emu():
-    proc = start_emulator(noise=FtNoise(1.0, 0.05))  # the sim follower's F/T noise (ft_noise_n 1 N)
+    proc = start_emulator(profile="ideal")  # the sim backend's plant below (rig.profile = "ideal")
     yield proc
     proc.stop()
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import pytest
 
+from core.sim.profile import get_profile
 from tools.emulators.ur import EmulatorProcess, free_loopback_host
+
+# The emulated robot of most tests: the ideal plant with a noise-free F/T sensor.
+NOISELESS = get_profile("ideal", {"ft.noise_force_std_n": 0.0, "ft.noise_torque_std_nm": 0.0})
 
 
 def free_host() -> str:
@@ -16,7 +20,7 @@ def free_host() -> str:
 
 
 def start_emulator(**kwargs) -> EmulatorProcess:
-    """A started emulator (kwargs: UrEmulator's, e.g. noise=FtNoise(0, 0)); stop() it when done."""
+    """A started emulator (kwargs: UrEmulator's, e.g. profile=get_profile("ideal")); stop() it when done."""
     host = free_host()
     proc = EmulatorProcess(host=host, **kwargs)
     try:

@@ -337,7 +337,7 @@ def bench_servoj(duration_s: float = 5.0, repeats: int = 5) -> dict:
         import rtde_receive  # noqa: F401
     except ImportError as exc:
         raise RuntimeError("bench servoj needs the ur-rtde package: pip install 'hasten[ur]'") from exc
-    from core.sim.env import FtNoise
+    from core.sim.profile import get_profile
     from tools.emulators.ur import EmulatorProcess, free_loopback_host
 
     host = free_loopback_host()
@@ -348,7 +348,8 @@ def bench_servoj(duration_s: float = 5.0, repeats: int = 5) -> dict:
     runs: dict[str, list[dict]] = {"bare": [], "follower": [], "idle": []}
     _log(f"starting the UR emulator on {host}")
     t_setup = time.perf_counter()
-    with EmulatorProcess(host=host, noise=FtNoise(0.0, 0.0)) as proc:
+    noiseless = get_profile("ideal", {"ft.noise_force_std_n": 0.0, "ft.noise_torque_std_nm": 0.0})
+    with EmulatorProcess(host=host, profile=noiseless) as proc:
         emu = _Emulator(proc)
         setup_s = time.perf_counter() - t_setup
         for rep in range(repeats):

@@ -21,8 +21,9 @@ port argument, so tests run each emulator on its own 127.x.y.z address at the st
 - Robot and safety status bits, runtime state (2 = playing), and fault injection: protective stop,
   emergency stop, the program stopped, connections dropped, one late package.
 
-The robot: `SimArm` of core/sim (the scene, servo model and F/T sensor of the sim backend, rig
-profile "ideal" by default), started at the sim follower's power-on pose. `actual_TCP_force` is the
+The robot: `SimArm` of core/sim (the scene, servo model and F/T sensor of the sim backend, every
+parameter from the rig profile it is given: `profile=`, `--profile`/`--plant`; the default profile
+otherwise), started at the sim follower's power-on pose. `actual_TCP_force` is the
 sim sensor's wrench rotated into base axes (TCP = flange, as the backend expects), less the offset
 taken by `zero_ftsensor()`; `actual_TCP_pose` is the flange pose of the project's kinematics.
 

@@ -11,8 +11,13 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from core.sim.profile import RigProfile
+
 
 RATE_HZ = 500
 DT = 1.0 / RATE_HZ
@@ -30,13 +35,12 @@ JOINT_MODE_RUNNING = 253
 class Controller:
     """The simulated robot and the controller's state (see the module docstring)."""
 
-    def __init__(self, task: str, profile: str, noise, input_names: Iterable[str], log: Callable[[str], None]) -> None:
+    def __init__(self, task: str, profile: RigProfile, input_names: Iterable[str], log: Callable[[str], None]) -> None:
         from core.robot import Kinematics
         from core.sim.plant import arm_for, power_on_q
-        from core.sim.profile import get_profile
 
         self._log = log
-        self.sim = arm_for(task, (0.0, 0.0), get_profile(profile), noise)
+        self.sim = arm_for(task, (0.0, 0.0), profile)  # every plant parameter from the profile
         self.q0 = power_on_q(self.sim.scene)
         self.sim.reset(self.q0)
         self.kin = Kinematics()

@@ -9,6 +9,7 @@ import socket
 import threading
 import time
 
+from core.sim.profile import DEFAULT_PROFILE
 from tools.emulators.ur.dashboard import DASHBOARD_PORT
 from tools.emulators.ur.emulator import UrEmulator
 from tools.emulators.ur.rtde import RTDE_PORT
@@ -152,11 +153,16 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--task", default="flat-erase")
-    ap.add_argument("--profile", default="ideal")
+    ap.add_argument("--profile", default=DEFAULT_PROFILE, help="the simulated robot's plant (default %(default)s)")
+    ap.add_argument("--plant", action="append", default=[], metavar="KEY=VALUE", help="override a profile parameter (repeatable)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args(argv)
     realtime_priority()
-    with UrEmulator(args.host, task=args.task, profile=args.profile, verbose=args.verbose) as emu:
+    from core.config import parse_set
+    from core.sim.profile import get_profile
+
+    profile = get_profile(args.profile, parse_set(args.plant))
+    with UrEmulator(args.host, task=args.task, profile=profile, verbose=args.verbose) as emu:
         print(f"UR emulator on {args.host}: RTDE {RTDE_PORT}, dashboard {DASHBOARD_PORT}, script {SCRIPT_PORT}", flush=True)
         try:
             while True:
