@@ -2,14 +2,14 @@
 driving the follower over Zenoh.
 
 It loads the demo episode from a session MCAP (reference = FK of the leader's joints, measured =
-the follower's TCP at the end of each tick), then runs core/refine.py's comparison with an
+the follower's TCP at the end of each tick), then runs core.refine's comparison with an
 `execute` that, for each playback: resets the scene through the follower's `@rpc/reset_scene`
 (fresh ink, peg back, arm at the reference's first pose), marks an episode for the recorder,
 streams the reference tick by tick (lockstep: each tick waits for the follower's last state of
 it), and stops that playback at a protective stop. Every execution is checkpointed, so a
 restarted scheduler resumes with the same results. Writes results.json and table.md.
 
-Killed at any moment, it gives the same results: its run journal (core/journal.py) keeps the tick
+Killed at any moment, it gives the same results: its run journal (actors/journal.py) keeps the tick
 and episode counters and the episode in progress, so a restarted scheduler continues the clock,
 aborts the episode it left unfinished and runs it again. A playback during which the follower or
 the recorder went away (liveliness), or that the recorder did not record completely (`@rpc/sync`
@@ -30,10 +30,11 @@ import numpy as np
 import pinocchio as pin
 import zenoh
 
+from actors.journal import RunJournal
+from actors.refine_files import CheckpointedExecute, load_reference, write_refinement
 from actors.runtime import Actor, RpcError, StartupRefused, follower_tcp
 from core.config import SchedulerParams
 from core.follower import Execution
-from core.journal import RunJournal
 from core.messages import (
     STOPPED_STATUS,
     Episode,
@@ -47,13 +48,11 @@ from core.messages import (
 )
 from core.recording import decoded, read_recording
 from core.refine import (
-    CheckpointedExecute,
     Demonstration,
     RefinementConfig,
     SessionClock,
     compare_methods,
     i2rlc_stages,
-    load_reference,
     matched_irlc_iterations,
     replay_of,
     sensor_session,
@@ -342,11 +341,8 @@ class SchedulerActor(Actor):
             )
 
         result = compare_methods(execute, demo, config, rig.task, progress=progress)
-        from core.plots import write_plots  # matplotlib loads only when a refinement ends
-
-        plots = write_plots(result.results, demo.measured, result.finals, out)
-        result.write(out)
-        self.log("done", out=str(out), replayed_from_checkpoint=execute.replayed, plots=[p.name for p in plots])
+        files = write_refinement(result, out)
+        self.log("done", out=str(out), replayed_from_checkpoint=execute.replayed, files=[p.name for p in files])
         print(result.table_md, flush=True)
         return 0
 

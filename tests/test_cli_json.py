@@ -31,7 +31,7 @@ def hasten_json(*args: str, timeout: float = 300) -> dict:
 
 @pytest.fixture(scope="module")
 def rollouts(tmp_path_factory) -> tuple[Path, dict]:
-    from core.refine import save_references
+    from actors.refine_files import save_references
     from core.sim.demos import demo_reference
     from core.sim.scenes import build_scene
 

@@ -8,9 +8,9 @@ import pinocchio as pin
 import pytest
 from rig import ROOT, launch_to_end
 
+from actors.refine_files import save_references
 from actors.runtime import free_local_port
 from core.act.data import pose_features
-from core.refine import save_references
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 from tools.cli.dataset import build_dataset

@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.writer import Writer
 
+from actors.journal import RunJournal
 from core.inbox import Inbox
-from core.journal import RunJournal
 from core.messages import Episode, FollowerState, Header, PoseCommand, encode
 from core.recording import next_part_path, part_paths, read_recording, session_metadata
 from core.safety import FeedbackGuard, FeedbackLimits

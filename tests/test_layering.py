@@ -115,6 +115,43 @@ def test_no_import_cycles():
     assert not cycles, cycles
 
 
+# File I/O, as the AST shows it: open(), Path methods that touch the disk, numpy/torch/os file calls.
+FILE_ATTRS = {"write_text", "read_text", "write_bytes", "read_bytes", "mkdir", "unlink", "savefig", "touch", "rename", "rmdir"}
+FILE_ATTRS |= {"iterdir", "glob", "rglob", "exists", "stat"}
+FILE_CALLS = {("np", "save"), ("np", "savez"), ("np", "savez_compressed"), ("np", "load"), ("os", "replace"), ("os", "remove")}
+FILE_CALLS |= {("torch", "save"), ("torch", "load"), ("shutil", "rmtree"), ("json", "dump"), ("json", "load")}
+FILE_CALLS |= {("tomllib", "load")}
+# core/ modules that still read or write files (datasets, recordings, checkpoints, the config): this
+# set may only shrink. Refinement, rollouts, sessions and the journal do none (actors/refine_files.py,
+# actors/journal.py hold their files).
+CORE_FILE_IO = {"core.act.data", "core.act.policy", "core.act.train", "core.config", "core.lerobot", "core.mcap_recover"}
+CORE_FILE_IO |= {"core.recording"}
+
+
+def file_io_of(module: str) -> set[str]:
+    tree = ast.parse(MODULES[module].read_text())
+    found = set()
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        if isinstance(f, ast.Name) and f.id == "open":
+            found.add("open()")
+        elif isinstance(f, ast.Attribute) and f.attr in FILE_ATTRS:
+            found.add(f".{f.attr}()")
+        elif isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and (f.value.id, f.attr) in FILE_CALLS:
+            found.add(f"{f.value.id}.{f.attr}()")
+    return found
+
+
+def test_core_does_no_file_io_outside_the_modules_known_to():
+    doing = {m: sorted(file_io_of(m)) for m in MODULES if _within(m, "core")}
+    doing = {m: calls for m, calls in doing.items() if calls}
+    bad = {m: calls for m, calls in doing.items() if m not in CORE_FILE_IO}
+    assert not bad, f"core/ must do no file I/O (put it in actors/ or tools/): {bad}"
+    assert not file_io_of("core.refine.comparison") and "open()" in file_io_of("core.recording")  # the check sees calls
+
+
 def test_the_cycle_check_sees_function_level_imports():
     assert "tools.cli.il_pipeline" in GRAPH["tools.cli.sim"]  # imported inside cmd_demo
     assert "tools.cli.sim" not in GRAPH["tools.cli.il_pipeline"]

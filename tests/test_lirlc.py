@@ -264,7 +264,7 @@ def test_lirlc_schedule_keeps_the_speeds_asked_for_past_10x():
 def test_the_il_pipeline_sees_which_finals_a_refinement_wrote(tmp_path):
     """`hasten demo --with-policy` trains on LIRLC's data where LIRLC ran, and refines it to 6x for the
     erasing IL where its schedule has no 6x final."""
-    from core.refine import save_references
+    from actors.refine_files import save_references
     from tools.cli.il_pipeline import _refined
 
     path = save_references(tmp_path / "references.npz", {("i2rlc", 6): line(), ("lirlc", 10): line()})

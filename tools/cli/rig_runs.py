@@ -75,4 +75,7 @@ def record_and_refine(
         code = run_rig(config_path, sets, out, label or task)
         if code != 0:
             return code
+    from tools.cli.plots import write_plots  # matplotlib loads only when a refinement has ended
+
+    write_plots(task_dir)
     return 0

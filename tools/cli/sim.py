@@ -60,6 +60,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     """In-process refinement on the simulator: the fast path for experiments (no Zenoh)."""
     import sys as _sys
 
+    from actors.refine_files import write_refinement
     from core.refine import Demonstration, RefinementConfig, compare_methods, task_bound
     from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
@@ -91,7 +92,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
             )
 
         result = compare_methods(follower, demo, config_for(task), task, progress=progress)  # follower.label: sessions
-        result.write(out / task)
+        write_refinement(result, out / task)
         summary[task] = result.results
         if not args.json:
             print(result.table_md)

@@ -1,0 +1,164 @@
+"""A refinement's files: references.npz (the final reference of each method and speed), results.json
+and table.md (`write_refinement`), and the checkpoint every execution is saved to as it completes
+(`CheckpointedExecute`). The file side of core.refine, which does no file I/O itself; the scheduler,
+the rollouts actor and the CLI read and write refinements through here."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from core.refine import Execute, ExecutionLike, Iteration, RefinementResult, SessionClock, as_speed, replay_of, sensor_session
+from core.se3 import PoseTrajectory
+
+
+def write_refinement(result: RefinementResult, out: str | Path) -> list[Path]:
+    """results.json, references.npz (final reference per method and speed), table.md and finals.npz
+    (what each final measured: what plots are drawn from): the one way a refinement is saved (the
+    CLI and the scheduler both call it)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    refs = save_references(out / "references.npz", {key: it.reference for key, it in result.finals.items()})
+    (out / "results.json").write_text(json.dumps(result.results, indent=1))
+    (out / "table.md").write_text(result.table_md)
+    finals = save_finals(out / FINALS, result.finals)
+    return [out / "results.json", refs, out / "table.md", finals]
+
+
+FINALS = "finals.npz"
+
+
+def save_finals(path: Path, finals: dict[tuple[str, int], Iteration]) -> Path:
+    """Each final's measured positions, forces, desired positions and (DTW mm, RMS force N):
+    `{method}.{speed}.{p,f,d,s}`."""
+    arrays = {}
+    for (method, speed), it in finals.items():
+        arrays[f"{method}.{speed}.s"] = np.array([it.dtw_mm, it.rms_force_n])
+        arrays[f"{method}.{speed}.p"] = it.measured.positions
+        arrays[f"{method}.{speed}.f"] = np.zeros((0, 3)) if it.forces is None else np.asarray(it.forces)
+        if it.desired is not None:
+            arrays[f"{method}.{speed}.d"] = it.desired.positions
+    _save_npz(path, arrays)
+    return path
+
+
+def load_finals(path: str | Path) -> dict[tuple[str, int | float], dict[str, np.ndarray]]:
+    """`save_finals`' file: {(method, speed): {"p": measured, "f": forces, "d": desired, "s": (DTW, RMS force)}}."""
+    finals: dict[tuple[str, int | float], dict[str, np.ndarray]] = {}
+    with np.load(path) as data:
+        for name in data.files:
+            method, rest = name.split(".", 1)
+            speed, part = rest.rsplit(".", 1)
+            finals.setdefault((method, as_speed(float(speed))), {})[part] = data[name]
+    return finals
+
+
+def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Atomically: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+class CheckpointedExecute:
+    """Wraps an `execute` so that every execution is saved (atomically) to an .npz file as it
+    completes; a restarted run replays the saved executions instead of running them again, so it
+    resumes where it stopped with the same results. An execution is keyed by its reference and its
+    sensor session (the same reference in another session is another run: another sensor bias).
+    `on_label` receives core.refine's label of each playback (method, speed, iteration)."""
+
+    def __init__(
+        self,
+        execute: Execute,
+        path: str | Path,
+        on_label: Callable[[str, int, int], None] | None = None,
+        reset_duration_s: float = 5.0,
+    ) -> None:
+        self.execute = execute
+        self.on_label = on_label
+        self.session: int | None = None  # of the next playback, from its label
+        self.replay = 0  # its noise realisation (replay_of)
+        self.session_time_s = 0.0  # of the playback being executed (replayed ones advance it too)
+        self.clock = SessionClock(reset_duration_s)
+        self.path = Path(path)
+        self.cache: dict[str, dict[str, np.ndarray]] = {}
+        self.replayed = 0
+        if self.path.exists():
+            with np.load(self.path) as data:
+                for name in data.files:
+                    key, _, part = name.partition(".")
+                    self.cache.setdefault(key, {})[part] = data[name]
+
+    def label(self, method: str, speed: int, iteration: int) -> None:
+        self.session = sensor_session(method, speed, iteration)
+        self.replay = replay_of(method, iteration)
+        if self.on_label is not None:
+            self.on_label(method, speed, iteration)
+
+    @staticmethod
+    def key(reference: PoseTrajectory, session: int | None = None, replay: int = 0) -> str:
+        return reference.digest()[:20] + ("" if session is None else f"-s{session}") + (f"-r{replay}" if replay else "")
+
+    def __call__(self, reference: PoseTrajectory) -> ExecutionLike:
+        k = self.key(reference, self.session, self.replay)
+        self.session_time_s = self.clock.start(self.session or 0, reference.duration_s, reference.digest(), self.replay)
+        if k in self.cache:
+            self.replayed += 1
+            c = self.cache[k]
+            outcome = json.loads(bytes(c["o"]).decode()) if "o" in c else None
+            return _Replayed(PoseTrajectory(c["p"], c["r"], reference.rate_hz), c["f"], bool(c["stop"]), outcome)
+        ex = self.execute(reference)
+        self.cache[k] = {
+            "p": ex.measured.positions,
+            "r": ex.measured.rotations,
+            "f": np.asarray(ex.forces),
+            "stop": np.array(ex.protective_stop),
+            "o": np.frombuffer(json.dumps(getattr(ex, "outcome", None)).encode(), dtype=np.uint8),
+        }
+        self._save()
+        return ex
+
+    def _save(self) -> None:
+        _save_npz(self.path, {f"{k}.{part}": v for k, parts in self.cache.items() for part, v in parts.items()})
+
+
+@dataclass
+class _Replayed:
+    measured: PoseTrajectory
+    forces: np.ndarray
+    protective_stop: bool
+    outcome: dict | None = None
+
+
+def save_references(path: str | Path, references: dict[tuple[str, int], PoseTrajectory]) -> Path:
+    """The final reference of each (method, speed), so that rollouts and policies can use them."""
+    path = Path(path)
+    arrays = {}
+    for (method, speed), ref in references.items():
+        arrays[f"{method}.{speed}.p"] = ref.positions
+        arrays[f"{method}.{speed}.r"] = ref.rotations
+    _save_npz(path, arrays)
+    return path
+
+
+def load_reference(path: str | Path, method: str, speed: float = 0) -> tuple[PoseTrajectory, int | float]:
+    """(reference, speed) of `method` from `save_references`' file; speed 0 = the highest there."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no refined references; run the refinement first (hasten demo / hasten refine)")
+    with np.load(path) as data:
+        keys = [(n.split(".", 1)[0], n.split(".", 1)[1].rsplit(".", 1)[0]) for n in data.files]  # method.speed.part
+        speeds = sorted({as_speed(float(sp)) for m, sp in keys if m == method})
+        if not speeds:
+            methods = sorted({m for m, _ in keys})
+            raise ValueError(f"{path}: no {method!r} reference (methods there: {', '.join(methods)})")
+        speed = as_speed(speed) if speed else speeds[-1]
+        if speed not in speeds:
+            raise ValueError(f"{path}: no {method} reference at {speed}x (speeds there: {speeds})")
+        return PoseTrajectory(data[f"{method}.{speed}.p"], data[f"{method}.{speed}.r"]), speed

@@ -1,0 +1,303 @@
+"""The method comparison a refinement run is: `compare_methods` over a `RefinementConfig`, the
+held-out replays, and the results (results.json's shape, `results_table_md`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from core.refine.bounds import Bound, TaskBound
+from core.refine.methods import (
+    Demonstration,
+    Execute,
+    Iteration,
+    LeadConfig,
+    _play,
+    as_speed,
+    i2rlc,
+    i2rlc_stages,
+    irlc,
+    lirlc,
+    matched_irlc_iterations,
+    playback,
+)
+from core.refine.sessions import HELDOUT, NEW_SITTING
+
+METHODS = ("playback", "irlc", "i2rlc", "lirlc")
+
+
+@dataclass
+class RefinementConfig:
+    speeds: list[int] = field(default_factory=lambda: list(range(2, 11)))
+    iterations: int = 3  # I
+    gain: float = 0.4  # l
+    # Largest deviation of a refined reference from the demonstration's (m, rad); None: unbounded,
+    # as in the paper.
+    bound: Bound = (0.03, 0.3)
+    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")  # which to run (an IL dataset needs only one)
+    lead: LeadConfig = field(default_factory=LeadConfig)  # the lirlc method's schedule and parts
+    heldout: int = 3  # K: fresh noise realisations each final reference is replayed under (0: none)
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {list(self.methods)}")
+        if self.heldout < 0:
+            raise ValueError(f"heldout must be >= 0 replays, got {self.heldout}")
+        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
+            raise ValueError(f"speeds must be increasing numbers > 1 (e.g. 2, 2.5, 3), got {self.speeds}")
+        self.speeds = [as_speed(n) for n in self.speeds]
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not 0.0 < self.gain <= 1.0:
+            raise ValueError(f"gain must be in (0, 1], got {self.gain}")
+
+    @property
+    def lead_schedule(self) -> LeadConfig:
+        """lirlc's settings for this refinement: its schedule up to the top of `speeds`."""
+        return self.lead.up_to(max(self.speeds), self.speeds)
+
+
+@dataclass
+class RefinementResult:
+    """What `compare_methods` gives: `results` (the results.json shape: final-iteration DTW and RMS
+    force per speed, outcomes, learning curves, protective stops) and the final iteration of each
+    (method, speed), whose references the rollouts and policies use. Saved as files by
+    `actors.refine_files.write_refinement` (the one way, for the CLI and the scheduler alike)."""
+
+    results: dict
+    finals: dict[tuple[str, int], Iteration]
+
+    @property
+    def table_md(self) -> str:
+        return results_table_md(self.results)
+
+
+def compare_methods(
+    execute: Execute,
+    demo: Demonstration,
+    config: RefinementConfig,
+    task: str,
+    progress: Callable[[Iteration], None] | None = None,
+) -> RefinementResult:
+    """Playback, IRLC (matched budget, from scratch at each speed), I2RLC and lirlc over
+    `config.speeds` (lirlc over its own `config.lead.speeds`); then every method's final reference
+    at every speed replayed under `config.heldout` fresh noise realisations in its own sitting, and
+    at the top speed as often in new sittings (the sensor zeroed again)."""
+    speeds = config.speeds
+    finals: dict[tuple[str, int], Iteration] = {}
+
+    def report(it: Iteration) -> None:
+        if not it.method.endswith((HELDOUT, NEW_SITTING)):
+            finals[(it.method, it.speed)] = it  # the last one seen per method and speed is the final
+        if progress is not None:
+            progress(it)
+
+    def new_entry() -> dict:
+        return {"dtw_mm": {}, "rms_force_n": {}, "curve_dtw_mm": {}, "protective_stops": [], "playbacks": 0}
+
+    methods: dict[str, dict] = {"playback": {"dtw_mm": {}, "rms_force_n": {}, "playbacks": 0}}
+    methods |= {m: new_entry() for m in ("irlc", "i2rlc")}
+    if "lirlc" in config.methods:  # (results.json of the paper's three methods keeps its shape)
+        methods["lirlc"] = new_entry()
+
+    def outcome(method: str, it: Iteration) -> None:
+        for key, value in (it.outcome or {}).items():
+            methods[method].setdefault(key, {})[str(it.speed)] = value
+
+    def every_playback(method: str, it: Iteration) -> None:
+        """What must hold at every playback, not only the finals: the largest force, and where a peg
+        was not inserted (`not_inserted`: [{speed, iteration}], empty when every one was)."""
+        m = methods[method]
+        peak = float(np.linalg.norm(it.forces, axis=1).max()) if it.forces is not None and len(it.forces) else 0.0
+        m["max_peak_force_n"] = round(max(m.get("max_peak_force_n", 0.0), peak), 3)
+        if it.outcome is not None and "inserted" in it.outcome:
+            m.setdefault("not_inserted", [])
+            if not it.outcome["inserted"]:
+                m["not_inserted"].append({"speed": it.speed, "iteration": it.iteration})
+
+    for it in playback(execute, demo, speeds) if "playback" in config.methods else ():
+        report(it)
+        methods["playback"]["playbacks"] += 1
+        methods["playback"]["dtw_mm"][str(it.speed)] = it.dtw_mm
+        methods["playback"]["rms_force_n"][str(it.speed)] = it.rms_force_n
+        outcome("playback", it)
+    incremental = {
+        "i2rlc": (
+            lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds)),
+            config.iterations,
+        ),
+        "lirlc": (lambda: lirlc(execute, demo, config.lead_schedule, config.bound), config.lead.iterations),
+    }
+    for name, (run, last_iteration) in incremental.items():
+        if name not in config.methods:
+            continue
+        curve: list[float] = []
+        m = methods[name]
+        for it in run():
+            report(it)
+            every_playback(name, it)
+            m["playbacks"] += 1
+            curve.append(it.dtw_mm)
+            if it.iteration == last_iteration and (name == "lirlc" or it.speed in speeds):
+                m["dtw_mm"][str(it.speed)] = it.dtw_mm
+                m["rms_force_n"][str(it.speed)] = it.rms_force_n
+                m["curve_dtw_mm"][str(it.speed)] = list(curve)
+                outcome(name, it)
+            if it.protective_stop:
+                m["protective_stops"].append({"speed": it.speed, "iteration": it.iteration, "update": it.update})
+        if m["dtw_mm"]:
+            top = max(as_speed(float(n)) for n in m["dtw_mm"])
+            m["playbacks_to_top_speed"] = finals[(name, top)].update  # executions of the method up to its final at the top
+    for n in speeds if "irlc" in config.methods else ():
+        last = None
+        irlc_curve = []
+        for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations, speeds), config.gain, config.bound):
+            report(it)
+            every_playback("irlc", it)
+            methods["irlc"]["playbacks"] += 1
+            irlc_curve.append(it.dtw_mm)
+            last = it
+        m = methods["irlc"]
+        if last is not None and last.protective_stop:
+            m["protective_stops"].append({"speed": n, "iteration": last.iteration, "update": last.update})
+            # As the paper does at its 10x peg run: report the last iteration before the stop.
+            valid = irlc_curve[:-1]
+            if valid:
+                m["dtw_mm"][str(n)] = valid[-1]
+        elif last is not None:
+            m["dtw_mm"][str(n)] = last.dtw_mm
+            m["rms_force_n"][str(n)] = last.rms_force_n
+            outcome("irlc", last)
+        m["curve_dtw_mm"][str(n)] = irlc_curve
+    if "irlc" in config.methods and methods["irlc"]["dtw_mm"]:
+        methods["irlc"]["playbacks_to_top_speed"] = matched_irlc_iterations(max(speeds), config.iterations, speeds)
+    if "playback" in config.methods:
+        methods["playback"]["playbacks_to_top_speed"] = 1
+    if config.heldout:
+        heldout(execute, demo, finals, methods, config.heldout, report)
+    results = {
+        "task": task,
+        "gain": config.gain,
+        "iterations": config.iterations,
+        "speeds": speeds,
+        "bound": _bound_json(config.bound),
+        "lead": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config.lead_schedule).items()},
+        "heldout_replays": config.heldout,
+        "methods_run": list(config.methods),
+        "methods": methods,
+    }
+    return RefinementResult(results, finals)
+
+
+def _bound_json(bound: Bound) -> dict | list | None:
+    if bound is None:
+        return None
+    if isinstance(bound, TaskBound):
+        return {"shape": "task", **asdict(bound)}
+    return list(bound)
+
+
+def heldout(
+    execute: Execute,
+    demo: Demonstration,
+    finals: dict[tuple[str, int], Iteration],
+    methods: dict[str, dict],
+    k: int,
+    report: Callable[[Iteration], None],
+) -> None:
+    """Each final reference (not a protective stop's) replayed `k` times with fresh noise in its
+    method's sitting: `heldout_dtw_mm` and `heldout_<outcome>` {speed: {mean, sd}}; at each method's
+    top speed also `k` times in new sittings: `heldout_new_sitting_dtw_mm`."""
+    by_method: dict[str, list[int]] = {}
+    for (method, n), it in finals.items():
+        if not it.protective_stop:
+            by_method.setdefault(method, []).append(n)
+    for method, ns in by_method.items():
+        m = methods[method]
+        plan = [(n, HELDOUT, "heldout") for n in sorted(ns)] + [(max(ns), NEW_SITTING, "heldout_new_sitting")]
+        for n, suffix, prefix in plan:
+            final = finals[(method, n)]
+            desired, _ = demo.at_speed(n)
+            runs = [_play(execute, method + suffix, n, r, r, final.reference, desired) for r in range(1, k + 1)]
+            for it in runs:
+                report(it)
+            m.setdefault(f"{prefix}_dtw_mm", {})[str(n)] = _mean_sd([it.dtw_mm for it in runs])
+            m.setdefault(f"{prefix}_protective_stops", {})[str(n)] = sum(it.protective_stop for it in runs)
+            if suffix == HELDOUT:
+                for key in runs[0].outcome or {}:
+                    values = [float(it.outcome[key]) for it in runs if it.outcome and key in it.outcome]
+                    m.setdefault(f"heldout_{key}", {})[str(n)] = _mean_sd(values)
+
+
+def _mean_sd(values: list[float]) -> dict:
+    a = np.asarray(values, float)
+    return {"mean": round(float(a.mean()), 4), "sd": round(float(a.std(ddof=1)) if len(a) > 1 else 0.0, 4)}
+
+
+LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC", "lirlc": "LIRLC"}
+
+
+def results_table_md(results: dict) -> str:
+    """One run's tables: held-out DTW (mean ± sd over fresh noise) first, then the paper's two (DTW of
+    the final execution per method and speed, RMS contact force), outcomes, playbacks to the top speed."""
+    m = results["methods"]
+    ran = [x for x in results.get("methods_run", ["playback", "irlc", "i2rlc"]) if x in m]
+    all_speeds = sorted({as_speed(float(n)) for x in ran for n in m[x].get("dtw_mm", {})} | set(results["speeds"]))
+    speeds = [n for n in all_speeds if n != 2] or all_speeds  # the paper's tables start at 3x
+    head = "| speed | " + " | ".join(f"{n}x" for n in speeds) + " |\n|---|" + "---|" * len(speeds)
+
+    def cells(name: str, values: dict, fmt: str = "{:.3f}") -> str:
+        stopped = {str(s["speed"]) for s in m[name].get("protective_stops", [])}
+        out = []
+        for n in speeds:
+            v = values.get(str(n))
+            if isinstance(v, dict):
+                out.append(f"{fmt.format(v['mean'])} ± {fmt.format(v['sd'])}")
+            elif v is not None:
+                out.append(fmt.format(v))
+            else:
+                out.append("stop" if str(n) in stopped else "-")
+        return f"| {LABELS.get(name, name)} | " + " | ".join(out) + " |"
+
+    task = results["task"]
+    lines: list[str] = []
+    k = results.get("heldout_replays", 0)
+    if k and any(m[x].get("heldout_dtw_mm") for x in ran):
+        lines += [f"## {task}: held-out DTW [mm], final reference replayed under {k} fresh noise realisations (mean ± sd)", ""]
+        lines += [head, *(cells(x, m[x].get("heldout_dtw_mm", {})) for x in ran), ""]
+    lines += [f"## {task}: DTW on XYZ of the final execution, mean per aligned pair [mm] (lower is better)", "", head]
+    lines += [*(cells(x, m[x]["dtw_mm"]) for x in ran), ""]
+    lines += [f"## {task}: RMS contact force at the final iteration [N]", "", head]
+    lines += [*(cells(x, m[x]["rms_force_n"]) for x in ran if x != "playback"), ""]
+    for key, title, fmt in (
+        ("erased_fraction", "erased fraction (ink model)", "{:.3f}"),
+        ("insertion_depth_mm", "insertion depth [mm]", "{:.1f}"),
+    ):
+        if not any(key in m[x] for x in ran):
+            continue
+        held = any(f"heldout_{key}" in m[x] for x in ran)
+        lines += [f"## {task}: {title} {'held out (mean ± sd)' if held else 'after the final iteration'}", "", head]
+        lines += [*(cells(x, m[x].get(f"heldout_{key}" if held else key, {}), fmt) for x in ran), ""]
+    to_top = [f"{LABELS.get(x, x)} {m[x]['playbacks_to_top_speed']}" for x in ran if "playbacks_to_top_speed" in m[x]]
+    if to_top:
+        lines.append("Playbacks to the top speed: " + ", ".join(to_top) + ".")
+    stops = [
+        f"{LABELS.get(name, name)} at {s['speed']}x, iteration {s['iteration']}"
+        for name in ran
+        for s in m[name].get("protective_stops", [])
+    ]
+    lines.append("Protective stops: " + (", ".join(stops) if stops else "none") + ".")
+    paper = [x for x in ran if x in ("irlc", "i2rlc")]
+    if paper:
+        lines.append(
+            f"{', '.join(LABELS[x] for x in paper)}: I = {results['iterations']} iterations per speed, gain l ="
+            f" {results['gain']}; IRLC gets I(n-1) iterations at speed n."
+        )
+    lead = results.get("lead")
+    if "lirlc" in ran and lead:
+        stages = ", ".join(f"{n:g}" for n in lead["speeds"])
+        lines.append(f"LIRLC: stages {stages}x, {lead['iterations']} iterations each, gain {lead['gain']}.")
+    return "\n".join(lines) + "\n"
