@@ -32,6 +32,7 @@ from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import IDEAL, RIG
 from core.sim.scenes import build_scene
+from tools.cli.rig_configs import derive_config
 
 TASK = "flat-erase"
 NS = "test/onetick"
@@ -46,12 +47,18 @@ def reference() -> PoseTrajectory:
 def follower_actor(tmp_path_factory):
     d = tmp_path_factory.mktemp("onetick")
     port = free_local_port()
-    cfg = d / "rig.toml"
-    cfg.write_text(
-        f'[rig]\nnamespace = "{NS}"\nclock = "lockstep"\ntask = "{TASK}"\nout_dir = "{d / "runs"}"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
-        '[actors.follower]\nkind = "follower"\nsource = "pose"\n'
-    )  # the default rig profile (servo model, 10 iterations, sensor bias of session 0, Preston ink)
+    # sim-refine's follower alone, on the default rig profile (servo model, 10 iterations, sensor bias
+    # of session 0, Preston ink)
+    cfg = derive_config(
+        "sim-refine",
+        d / "rig.toml",
+        namespace=NS,
+        port=port,
+        clock="lockstep",
+        out_dir=d / "runs",
+        actors=["follower"],
+        changes={"rig.task": TASK},
+    )
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "actor", "follower", "--config", str(cfg)],
