@@ -13,13 +13,14 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import zenoh
 
-from actors.runtime import REFUSED_EXIT, router_config, wait_listening, write_log_line
+from actors.runtime import REFUSED_EXIT, free_local_port, router_config, wait_listening, write_log_line
 from core.config import ACTOR_KINDS, ActorConfig, LaunchConfig
+from core.network import endpoint_port, endpoint_with_port
 
 
 @dataclass
@@ -91,6 +92,7 @@ class Supervisor:
         signal.signal(signal.SIGINT, self._on_signal)
         signal.signal(signal.SIGTERM, self._on_signal)
         router = None
+        self._pick_router_port()
         z = self.config.zenoh
         if z.embedded_router and (not z.router_host or self.host in (None, z.router_host)):
             try:
@@ -98,7 +100,8 @@ class Supervisor:
             except zenoh.ZError as exc:
                 raise SystemExit(
                     f"{self.config.path}: [zenoh] embedded_router = {z.embedded_router!r} could not listen ({exc}); "
-                    "is another rig with this config running? Stop it, or give this rig another endpoint"
+                    "is another rig with this config running? Stop it, or give this rig another port\n"
+                    "(--router-port N, or --router-port 0: a free one)"
                 ) from None
             self.log("router", endpoint=self.config.zenoh.embedded_router)
         exit_code = 0
@@ -117,6 +120,21 @@ class Supervisor:
             if self._log_file is not None:
                 self._log_file.close()
         return exit_code
+
+    def _pick_router_port(self) -> None:
+        """`embedded_router` on port 0 (`hasten launch --router-port 0`, `hasten demo`): a port free now, told
+        to every actor this supervisor starts, so that rigs of one config can share a machine."""
+        z = self.config.zenoh
+        if not z.embedded_router or endpoint_port(z.embedded_router) != 0:
+            return
+        if z.router_host:
+            raise SystemExit(
+                f"{self.config.path}: [zenoh] embedded_router on port 0 with router_host: the other hosts must know the port"
+            )
+        endpoint = endpoint_with_port(z.embedded_router, free_local_port())
+        self.config = replace(self.config, zenoh=replace(z, embedded_router=endpoint))
+        self.extra_args = [*self.extra_args, "--set", f'zenoh.embedded_router="{endpoint}"']
+        print(f"the rig's router: {endpoint} (hasten view/replay/reset --router-port {endpoint_port(endpoint)})", file=sys.stderr)
 
     # --- the host's router (rigs with [hosts]) ---------------------------------------------------
     def _spawn_router(self, wait_s: float = 15.0) -> None:

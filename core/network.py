@@ -19,6 +19,7 @@ go into a Zenoh configuration, never key material, so nothing here can leak a se
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -49,6 +50,23 @@ class Identity:
 
     def key_path(self, keys_dir: str | Path) -> Path:
         return Path(keys_dir) / self.role / f"{self.name}.key"
+
+
+_ENDPOINT_PORT = re.compile(r"^(?P<head>[a-z]+/.+):(?P<port>\d+)(?P<tail>[?#].*)?$")
+
+
+def endpoint_port(endpoint: str) -> int | None:
+    """The port of a Zenoh endpoint ('tcp/127.0.0.1:7491' -> 7491; None: not of that form)."""
+    m = _ENDPOINT_PORT.match(endpoint)
+    return int(m["port"]) if m else None
+
+
+def endpoint_with_port(endpoint: str, port: int) -> str:
+    """The same endpoint on another port ('tcp/127.0.0.1:7491', 0 -> 'tcp/127.0.0.1:0')."""
+    m = _ENDPOINT_PORT.match(endpoint)
+    if m is None:
+        raise ValueError(f"endpoint {endpoint!r}: expected PROTO/ADDRESS:PORT")
+    return f"{m['head']}:{int(port)}{m['tail'] or ''}"
 
 
 def ca_path(keys_dir: str | Path) -> Path:

@@ -7,6 +7,7 @@ actors (lockstep, 32x32 camera), `hasten dataset --json` turns them into trainin
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -99,9 +100,36 @@ def test_dataset_train_eval_json(rollouts, tmp_path):
     assert {"success_rate", "rms_force_n", "protective_stops"} <= set(ev["positions"]["+0.010"])
 
 
+def _occupy(port: int) -> socket.socket | None:
+    """A listener on 127.0.0.1:`port`, as another rig of the same config would hold it (None: already taken)."""
+    s = socket.socket()
+    try:
+        s.bind(("127.0.0.1", port))
+    except OSError:
+        s.close()
+        return None
+    s.listen()
+    return s
+
+
 def test_demo_json_is_a_summary_of_the_main_job(tmp_path):
+    """The demo also runs beside another rig of its configs: their routers' ports are taken for the
+    whole run, so each of its rigs must listen on a free port of its own (--router-port 0, the default)."""
+    from core.config import load_config
+    from core.network import endpoint_port
+
+    ports = [
+        endpoint_port(load_config(ROOT / "deploy" / f, paths=False).zenoh.embedded_router)
+        for f in ("sim-teleop.toml", "sim-refine.toml")
+    ]
+    held = [_occupy(port) for port in ports]
     out = tmp_path / "demo"
-    d = hasten_json("demo", "--task", "peg-in-hole", "--speeds", "2", "--iters", "1", "--out", str(out))
+    try:
+        d = hasten_json("demo", "--task", "peg-in-hole", "--speeds", "2", "--iters", "1", "--out", str(out))
+    finally:
+        for s in held:
+            if s is not None:
+                s.close()
     assert set(d) == {"out", "profile", "tasks", "policy", "il_tables", "exit_code"}
     assert d["profile"] == "rig"
     assert d["out"] == str(out) and d["exit_code"] == 0 and d["policy"] is None and d["il_tables"] is None

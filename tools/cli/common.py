@@ -160,6 +160,35 @@ def print_json(obj: Any) -> None:
     sys.stdout.flush()
 
 
+def add_router_port_option(p: argparse.ArgumentParser, starts_rig: bool, default: int | None = None) -> None:
+    """`--router-port N`: the port of the rig's own router (`[zenoh] embedded_router`). A command that
+    starts a rig listens there (0: a port free now, printed), so rigs of one config share a machine;
+    one that joins a running rig (view, replay, reset) connects there."""
+    given = "the config's" if default is None else "a free one" if default == 0 else str(default)
+    what = f"listen on (0: a free one, printed; default: {given})" if starts_rig else f"connect to (default: {given})"
+    p.add_argument("--router-port", type=int, default=default, metavar="N", help=f"the rig router's port to {what}")
+
+
+def router_port_set(config_path: str, port: int) -> str:
+    """The `--set` item that puts the config's embedded router on `port` (its address kept)."""
+    from core.config import load_config
+    from core.network import endpoint_with_port
+
+    endpoint = load_config(config_path, paths=False).zenoh.embedded_router
+    if not endpoint:
+        raise ValueError(
+            f"{config_path}: --router-port needs [zenoh] embedded_router (a rig with [hosts] sets router_port per host)"
+        )
+    return f'zenoh.embedded_router="{endpoint_with_port(endpoint, port)}"'
+
+
+def with_router_port(args: argparse.Namespace) -> argparse.Namespace:
+    """`args` with `--router-port` turned into a `--set` item (the actors a supervisor starts get it too)."""
+    if getattr(args, "router_port", None) is not None:
+        args.set = [*(getattr(args, "set", None) or []), router_port_set(args.config, args.router_port)]
+    return args
+
+
 def add_profile_options(p: argparse.ArgumentParser) -> None:
     """`--profile NAME` and `--plant KEY=VALUE` (the simulated plant, core/sim/profile.py)."""
     from core.sim.profile import DEFAULT_PROFILE, PROFILES

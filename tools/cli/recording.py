@@ -5,15 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tools.cli.common import print_json
+from tools.cli.common import add_router_port_option, print_json, with_router_port
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """A recording republished onto Zenoh with its timing (tools/cli/replay.py: what is sent, what never)."""
     from core.config import load_config
     from tools.cli.replay import replay, report_text
+    from tools.cli.rig import config_overrides
 
-    config = load_config(args.config, paths=False)
+    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     report = replay(
         config,
@@ -69,6 +70,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     rep.add_argument("--host", help="the host this runs on, on a rig with [hosts] (default: the only host)")
     rep.add_argument("--wait", type=float, default=5.0, help="seconds to wait for subscribers first (default 5)")
     rep.add_argument("--json", action="store_true", help=json_help)
+    add_router_port_option(rep, starts_rig=False)
     rep.set_defaults(func=cmd_replay)
 
     insp = sub.add_parser("inspect", help="channels, episodes and truncation of a session MCAP")

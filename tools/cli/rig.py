@@ -7,7 +7,7 @@ from pathlib import Path
 
 from core.config import ACTOR_KINDS
 from core.tasks import TASKS
-from tools.cli.common import print_json, stdout_to_stderr
+from tools.cli.common import add_router_port_option, print_json, stdout_to_stderr, with_router_port
 
 
 def config_overrides(args: argparse.Namespace) -> dict:
@@ -32,6 +32,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     from actors.supervisor import Supervisor, new_session_id
     from core.config import load_config
 
+    args = with_router_port(args)
     config = load_config(args.config, config_overrides(args), host=args.host)
     session = args.session or new_session_id(config.rig.out_dir)
     with stdout_to_stderr(args.json):  # the actors' own output
@@ -92,7 +93,7 @@ def cmd_reset(args: argparse.Namespace) -> int:
     from core.keys import RigKeys
     from core.network import Identity
 
-    config = load_config(args.config, paths=False)
+    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     session = open_session(config, Identity("operator", args.operator), host)
     try:
@@ -115,7 +116,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from core.config import load_config
     from tools.view.live import run_view
 
-    config = load_config(args.config, paths=False)
+    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     page_port = args.page_port if args.page else None
     return run_view(
@@ -141,6 +142,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         "--set", action="append", metavar="KEY=VALUE", help='override a config value (TOML), e.g. rig.task="peg-in-hole"'
     )
     launch.add_argument("--json", action="store_true", help=json_help + " (a summary when the rig stops)")
+    add_router_port_option(launch, starts_rig=True)
     launch.set_defaults(func=cmd_launch)
 
     actor = sub.add_parser("actor", help="run one actor of a config in this process")
@@ -162,6 +164,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     reset.add_argument("--as", dest="operator", required=True, metavar="OPERATOR", help="one of [zenoh] operators")
     reset.add_argument("--host", help="the host this runs on (its router is used; default: the only host)")
     reset.add_argument("--timeout", type=float, default=5.0)
+    add_router_port_option(reset, starts_rig=False)
     reset.set_defaults(func=cmd_reset)
 
     view = sub.add_parser("view", help="a read-only live view of a running rig for Foxglove (its WebSocket protocol)")
@@ -173,6 +176,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     view.add_argument("--rate", type=float, default=50.0, help="most follower transforms/poses per second (default 50)")
     view.add_argument("--page", action="store_true", help="also serve a live browser page, for people without Foxglove")
     view.add_argument("--page-port", type=int, default=8080, help="the page's HTTP port, on --bind (default 8080)")
+    add_router_port_option(view, starts_rig=False)
     view.set_defaults(func=cmd_view)
 
     doctor = sub.add_parser("doctor", help="before a session on hardware: what this machine reaches, and what is wrong")

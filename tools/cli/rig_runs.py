@@ -14,22 +14,29 @@ ROOT_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
 
 # The simulated plant every rig of this process runs on (`use_profile`): --set items for rig.profile
-# and rig.plant, put before each run's own overrides.
+# and rig.plant, put before each run's own overrides; and the port of each rig's router (0: a free
+# one, so that runs share a machine with other rigs of the same configs).
 _PROFILE_SETS: list[str] = []
+_ROUTER_PORT: list[int | None] = [0]
 
 
-def use_profile(name: str, plant: list[str], extra: list[str] = ()) -> None:
-    """Every later `run_rig` runs on rig profile `name` with `plant` overrides (KEY=VALUE, TOML), and
-    the `extra` --set items (a sweep point's namespace and router)."""
+def use_profile(name: str, plant: list[str], extra: list[str] = (), router_port: int | None = 0) -> None:
+    """Every later `run_rig` runs on rig profile `name` with `plant` overrides (KEY=VALUE, TOML), the
+    `extra` --set items (a sweep point's namespace) and its router on `router_port` (0: a free one;
+    None: the config's)."""
     _PROFILE_SETS[:] = [f'rig.profile="{name}"', *(f"rig.plant.{item}" for item in plant), *extra]
+    _ROUTER_PORT[0] = router_port
 
 
 def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
     """One supervisor run of a deploy config with overrides, its actors' logs under out/logs/."""
     from actors.supervisor import Supervisor
     from core.config import load_config, parse_set
+    from tools.cli.common import router_port_set
 
     sets = [*_PROFILE_SETS, *sets]
+    if _ROUTER_PORT[0] is not None:
+        sets.append(router_port_set(str(config_path), _ROUTER_PORT[0]))
     log = out / "logs" / f"{label.replace(' ', '-')}-{config_path.stem}.jsonl"
     print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
     config = load_config(config_path, parse_set(sets))

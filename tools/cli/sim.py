@@ -12,6 +12,7 @@ from core.tasks import TASKS
 from tools.cli.common import (
     LazyDefault,
     add_profile_options,
+    add_router_port_option,
     bound_arg,
     methods_arg,
     offset_arg,
@@ -108,7 +109,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from tools.cli.rig_runs import record_and_refine, use_profile
 
     profile = profile_from_args(args)  # checked here, before any actor starts
-    use_profile(args.profile, args.plant)
+    use_profile(args.profile, args.plant, router_port=args.router_port)
     out_dir = RigConfig.out_dir
     out = Path(args.out) if args.out else Path(out_dir) / new_session_id(out_dir)
     tasks = list(TASKS) if args.task == "all" else [args.task]
@@ -204,6 +205,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     demo.add_argument("--with-policy", action="store_true", help="then rollouts -> dataset -> ACT training -> evaluation")
     demo.add_argument("--recipe", choices=RECIPE_NAMES, default="short", help="--with-policy: training recipe")
     demo.add_argument("--eval-rollouts", type=positive_int, default=5, help="--with-policy: rollouts per position")
+    add_router_port_option(demo, starts_rig=True, default=0)
     demo.add_argument("--json", action="store_true", help=json_help)
     demo.set_defaults(func=cmd_demo)
 

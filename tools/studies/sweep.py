@@ -25,8 +25,6 @@ from pathlib import Path
 from core.sim.profile import get_profile
 from core.tasks import TASKS
 
-ROUTER_BASE_PORT = 7600  # point i's router listens on ROUTER_BASE_PORT + i (tcp, 127.0.0.1)
-
 
 def parse_grid(items: list[str]) -> list[tuple[str, list[float]]]:
     """`--grid ft.bias_force_std_n=0,1,2` (one or two of them) -> [(name, values)]; names checked."""
@@ -87,10 +85,7 @@ def run_point(index: int, params: dict[str, float], args: dict) -> dict:
         results_path = task_dir / "results.json"
         if not finished:
             plant = [f"{k}={_toml(v)}" for k, v in params.items()] + [f"seed={seed}", f"operator.seed={seed}"]
-            rig = [
-                f'rig.namespace="hasten/sweep/p{index}"',
-                f'zenoh.embedded_router="tcp/127.0.0.1:{ROUTER_BASE_PORT + index % 200}"',
-            ]
+            rig = [f'rig.namespace="hasten/sweep/p{index}"']  # each rig's router on a free port (run_rig)
             use_profile(args["profile"], plant, rig)
             demo_mcap = task_dir / "session.mcap"
             with stdout_to_stderr(args["json"]):  # the actors' tables; --json leaves one object on stdout
