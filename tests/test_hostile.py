@@ -38,18 +38,27 @@ from core.sim.scenes import build_scene
 from core.timing import STEPS_PER_TICK
 from tools.adversarial.chaos import log_events, start_launch, wait_for_event
 from tools.adversarial.fuzz import FAR_TICK, Fuzzer
+from tools.cli.rig_configs import derive_config
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")
 
 
-def config(tmp_path: Path, ns: str, port: int, clock: str, actors: str, task: str = "peg-in-hole") -> Path:
-    path = tmp_path / "rig.toml"
-    path.write_text(
-        f'[rig]\nnamespace = "{ns}"\nclock = "{clock}"\ntask = "{task}"\nout_dir = "{tmp_path / "runs"}"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n' + actors
+def config(
+    tmp_path: Path, ns: str, port: int, clock: str, actors: list[str], changes: dict | None = None, task: str = "peg-in-hole"
+) -> Path:
+    """sim-refine's `actors` (its pose-driven follower, its recorder) with `changes`, on this test's
+    namespace, router port and clock."""
+    return derive_config(
+        "sim-refine",
+        tmp_path / "rig.toml",
+        namespace=ns,
+        port=port,
+        clock=clock,
+        out_dir=tmp_path / "runs",
+        actors=actors,
+        changes={"rig.task": task, **(changes or {})},
     )
-    return path
 
 
 class Outsider:
@@ -148,7 +157,7 @@ def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_p
     """Once, its input ring silently overwrote commands under load and a flood from another session
     starved the 50 Hz stream; a 10 MB payload stalled the control loop while it was decoded."""
     port, ns = free_local_port(), "test/flood"
-    cfg = config(tmp_path, ns, port, "realtime", '[actors.follower]\nkind = "follower"\nsource = "pose"\n')
+    cfg = config(tmp_path, ns, port, "realtime", ["follower"])
     follower = actor_process(cfg, "follower", port)
     legit, intruder = Outsider(port, ns), Outsider(port, ns)
     try:
@@ -207,7 +216,7 @@ def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_p
 
 def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_process):
     port, ns = free_local_port(), "test/wire"
-    cfg = config(tmp_path, ns, port, "realtime", '[actors.follower]\nkind = "follower"\nsource = "pose"\n')
+    cfg = config(tmp_path, ns, port, "realtime", ["follower"])
     follower = actor_process(cfg, "follower", port)
     c = Outsider(port, ns)
     try:
@@ -246,8 +255,8 @@ def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_proc
 
 def test_reset_scene_does_not_clear_a_protective_stop(tmp_path, actor_process):
     port, ns = free_local_port(), "test/stopscene"
-    extra = '[actors.follower]\nkind = "follower"\nsource = "pose"\n[actors.follower.safety]\nforce_limit_n = 3.0\n'
-    actor_process(config(tmp_path, ns, port, "realtime", extra, task="flat-erase"), "follower", port)
+    safety = {"actors.follower.safety": {"force_limit_n": 3.0}}
+    actor_process(config(tmp_path, ns, port, "realtime", ["follower"], safety, task="flat-erase"), "follower", port)
     c = Outsider(port, ns)
     try:
         first = c.latest()
@@ -270,7 +279,7 @@ def test_lockstep_results_do_not_depend_on_the_follower_s_history(tmp_path, acto
     """Once, a scene reset started its inverse kinematics from the current joints (results moved
     5-14 % after a restart), and a rejected message still advanced the simulation and set the tick."""
     port, ns = free_local_port(), "test/history"
-    cfg = config(tmp_path, ns, port, "lockstep", '[actors.follower]\nkind = "follower"\nsource = "pose"\n')
+    cfg = config(tmp_path, ns, port, "lockstep", ["follower"])
     follower = actor_process(cfg, "follower", port)
     c = Outsider(port, ns)
     pub = c.session.declare_publisher(c.keys.follower_cmd_pose, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -325,22 +334,13 @@ def test_lockstep_results_do_not_depend_on_the_follower_s_history(tmp_path, acto
 # --- the recorder ---------------------------------------------------------------------------------
 
 
-RECORDER_RIG = """
-[supervisor]
-stop_timeout_s = 5.0
-[actors.recorder]
-kind = "recorder"
-backoff_s = 0.2
-[actors.follower]
-kind = "follower"
-source = "pose"
-"""
+RECORDER_RIG = {"supervisor.stop_timeout_s": 5.0, "actors.recorder.backoff_s": 0.2}  # and sim-refine's follower
 
 
 def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp_path):
     """Once, a restarted recorder opened its file from scratch: a 74 MB session became 0.22 MB."""
     port, ns = free_local_port(), "test/rec"
-    cfg = config(tmp_path, ns, port, "realtime", RECORDER_RIG)
+    cfg = config(tmp_path, ns, port, "realtime", ["recorder", "follower"], RECORDER_RIG)
     log = tmp_path / "launch.log"
     proc = start_launch(cfg, "s1", log)
     try:
@@ -385,7 +385,7 @@ def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp
 def test_nothing_a_process_sends_can_crash_or_corrupt_the_recorder(tmp_path, actor_process):
     """Once, one episode with t_ns = 1e30 overflowed the MCAP writer and killed the recorder."""
     port, ns = free_local_port(), "test/evil"
-    cfg = config(tmp_path, ns, port, "realtime", '[actors.recorder]\nkind = "recorder"\n')
+    cfg = config(tmp_path, ns, port, "realtime", ["recorder"])
     recorder = actor_process(cfg, "recorder", port)
     c = Outsider(port, ns)
     keys = c.keys
