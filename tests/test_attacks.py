@@ -16,6 +16,7 @@ import zenoh
 
 from actors.runtime import free_local_port, router_config
 from tools.adversarial.attacks import ALL, MOVED_MM, client_config, open_session, results_table_md, run_attacks
+from tools.cli.rig_configs import derive_config
 
 ROOT = Path(__file__).resolve().parents[1]
 NS = "test/attacks"
@@ -27,12 +28,21 @@ def open_rig(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("attacks")
     port = free_local_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    cfg = tmp / "rig.toml"
-    cfg.write_text(
-        f'[rig]\nprofile = "ideal"\nnamespace = "{NS}"\nclock = "realtime"\ntask = "peg-in-hole"\n'
-        f'out_dir = "{tmp / "runs"}"\n[zenoh]\nembedded_router = "{endpoint}"\n'
-        '[actors.follower]\nkind = "follower"\nsource = "pose"\n'
-        "camera_rate_hz = 10.0\ncamera_width = 64\ncamera_height = 48\n"
+    cfg = derive_config(
+        "sim-refine",
+        tmp / "rig.toml",
+        namespace=NS,
+        port=port,
+        clock="realtime",
+        out_dir=tmp / "runs",
+        actors=["follower"],
+        changes={
+            "rig.profile": "ideal",
+            "rig.task": "peg-in-hole",
+            "actors.follower.camera_rate_hz": 10.0,
+            "actors.follower.camera_width": 64,
+            "actors.follower.camera_height": 48,
+        },
     )
     router = zenoh.open(router_config(endpoint))
     log = open(tmp / "follower.log", "w")  # noqa: SIM115 - the child owns it
