@@ -1,4 +1,19 @@
-"""docs/bring-up.md against the code it documents.
+"""The documents (README.md and every docs/*.md) against the code they document.
+
+Every document:
+
+- Every line of its fenced shell blocks is a command this test checks: `hasten ...` (`.venv/bin/`
+  and `VAR=value` prefixes allowed) parsed by the real parser, `python -m tools.<module> ...` parsed
+  by the module's own parser, or one of a few set-up commands (`make TARGET`, a target of the
+  Makefile; `python3 -m venv`; `pip install`). Flags must be spelled out exactly.
+- Every `hasten ...` quoted in the prose is a real command: a concrete one parses; a synopsis
+  (`[--flag X]`, `A|B`, placeholders in capitals) names real commands and only their real options.
+  In docs/cli.md a quoted `bench ...` / `study ...` is a `hasten bench|study` command.
+- Every TOML block is a config (below), and every command naming a config loads it.
+- A `runs/...` path is a placeholder (`runs/<id>`) or a session the same document's commands create.
+- No document speaks of the tracker or of the order the project was written in.
+
+docs/bring-up.md, more strictly:
 
 - Every line of its fenced shell blocks is a command this test checks: `hasten ...` (parsed by the
   real parser, tools/cli/main.py `build_parser`) or `python -m tools.<module> ...` (parsed by the
@@ -41,6 +56,7 @@ from tools.cli.rig import config_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "bring-up.md"
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 SHELL_LANGS = {"sh", "bash", "shell", "console"}
 FENCE = re.compile(r"^```([\w-]*)[^\n]*\n(.*?)^```[ \t]*$", re.M | re.S)
 FILE_MARK = re.compile(r"^#\s*file:\s*(\S+)")
@@ -58,18 +74,22 @@ EVENTS = (
 REFINE = "deploy/lab-refine.toml"
 
 
-def _text() -> str:
-    return GUIDE.read_text()
+def _text(doc: Path = GUIDE) -> str:
+    return doc.read_text()
 
 
-def _blocks(langs: set[str]) -> list[str]:
-    return [body for lang, body in FENCE.findall(_text()) if lang in langs]
+def _name(doc: Path) -> str:
+    return str(doc.relative_to(ROOT))
 
 
-def _command_lines() -> list[str]:
+def _blocks(langs: set[str], doc: Path = GUIDE) -> list[str]:
+    return [body for lang, body in FENCE.findall(_text(doc)) if lang in langs]
+
+
+def _command_lines(doc: Path = GUIDE) -> list[str]:
     """Every command of the shell blocks: comments and `$ ` prompts dropped, continuations joined."""
     out = []
-    for body in _blocks(SHELL_LANGS):
+    for body in _blocks(SHELL_LANGS, doc):
         pending = ""
         for raw in body.splitlines():
             line = raw.strip()
@@ -91,17 +111,36 @@ def _argv(line: str) -> list[str]:
     return shlex.split(line, comments=True)
 
 
-def _hasten_argvs() -> list[list[str]]:
-    return [_argv(c)[1:] for c in _command_lines() if c.startswith("hasten ")]
+def _normalise(line: str) -> str:
+    """`MUJOCO_GL=egl .venv/bin/hasten ...` -> `hasten ...` (the other documents' spelling)."""
+    words = line.split()
+    while words and re.match(r"^[A-Z_][A-Z0-9_]*=\S*$", words[0]):
+        words = words[1:]
+    if words and words[0].startswith(".venv/bin/") and words[0] not in (".venv/bin/pip",):
+        words[0] = words[0][len(".venv/bin/") :]
+    return " ".join(words)
 
 
-def _module_argvs() -> list[tuple[str, list[str]]]:
+def _lines(doc: Path) -> list[str]:
+    return _command_lines(doc) if doc == GUIDE else [_normalise(c) for c in _command_lines(doc)]
+
+
+def _hasten_argvs(doc: Path = GUIDE) -> list[list[str]]:
+    return [_argv(c)[1:] for c in _lines(doc) if c.startswith("hasten ")]
+
+
+def _module_argvs(doc: Path = GUIDE) -> list[tuple[str, list[str]]]:
     out = []
-    for c in _command_lines():
-        if c.startswith("python -m tools."):
+    for c in _lines(doc):
+        if c.startswith(("python -m tools.", "python3 -m tools.")):
             words = _argv(c)
             out.append((words[2], words[3:]))
     return out
+
+
+def _all(fn) -> list:
+    """fn(doc) for every document, each item with its document: [(doc name, item)]."""
+    return [(_name(doc), item) for doc in DOCS for item in fn(doc)]
 
 
 def _flags(argv: list[str]) -> list[str]:
@@ -151,8 +190,147 @@ def test_every_hasten_command_parses(argv):
     _check_flags_exact(_leaf(build_parser(), argv), argv, f"hasten {shlex.join(argv)}")
 
 
-def _prose() -> str:
-    return FENCE.sub("", _text())
+def _prose(doc: Path = GUIDE) -> str:
+    return FENCE.sub("", _text(doc))
+
+
+# --- every document -----------------------------------------------------------------------------------
+SETUP = re.compile(r"^(make [\w-]+|python3 -m venv \S+|(\.venv/bin/)?pip install .+)$")
+
+
+def _make_targets() -> set[str]:
+    return set(re.findall(r"^([\w-]+):", (ROOT / "Makefile").read_text(), re.M))
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_name)
+def test_every_document_holds_only_checked_commands(doc):
+    for line in _lines(doc):
+        if line.startswith(("hasten ", "python -m tools.", "python3 -m tools.")):
+            continue
+        line = " ".join(_argv(line))  # its comment dropped
+        assert SETUP.match(line), (
+            f"{_name(doc)}: {line!r}: a shell block holds `hasten ...`, `python -m tools.<module> ...` and the"
+            " set-up commands (make, python3 -m venv, pip install), which this test checks (put other programs"
+            " in the prose or in a `text` block)"
+        )
+        if line.startswith("make "):
+            assert line.split()[1] in _make_targets(), f"{_name(doc)}: {line!r}: no such target in the Makefile"
+
+
+def test_the_documents_hold_commands():
+    assert len(_all(_hasten_argvs)) >= 100, "few commands in the documents: are they there?"
+
+
+@pytest.mark.parametrize("doc,argv", _all(_hasten_argvs), ids=lambda x: x if isinstance(x, str) else " ".join(x)[:60])
+def test_every_hasten_command_of_every_document_parses(doc, argv):
+    ns = _parse_hasten(argv)
+    assert callable(getattr(ns, "func", None)), f"{doc}: hasten {shlex.join(argv)}: parses to no command"
+    _check_flags_exact(_leaf(build_parser(), argv), argv, f"{doc}: hasten {shlex.join(argv)}")
+
+
+@pytest.mark.parametrize("doc,cmd", _all(_module_argvs), ids=lambda x: x if isinstance(x, str) else " ".join([x[0], *x[1]])[:60])
+def test_every_module_command_of_every_document_parses(doc, cmd):
+    module, argv = cmd
+    parsed = _parse_module(module, argv)
+    _check_flags_exact(_leaf(parsed.parser, argv), argv, f"{doc}: python -m {module} {shlex.join(argv)}")
+
+
+PLACEHOLDER = re.compile(r"^[A-Z][A-Z0-9_]*([.,=/][A-Za-z0-9_.,=/]*)?$")
+OPTION = re.compile(r"(?<![\w-])(--?[A-Za-z][\w-]*)")
+
+
+def _is_synopsis(span: str, words: list[str]) -> bool:
+    return any(c in span for c in "[]|…") or "..." in span or any(PLACEHOLDER.match(w) for w in words[1:])
+
+
+def _check_span(doc: str, span: str) -> None:
+    """One quoted command of the prose (`hasten ...`): see the module docstring."""
+    words = span.split()[1:]
+    parser, rest = build_parser(), list(words)
+    while rest:  # the command path
+        sub = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if sub is None:
+            break
+        word = rest[0]
+        if word in sub.choices:
+            parser, rest = sub.choices[word], rest[1:]
+            continue
+        alternatives = word.split("|")
+        if len(alternatives) > 1 and all(a in sub.choices for a in alternatives):
+            return  # `hasten bench sim|refine|...`: a list of commands
+        if word.startswith("<") and word.endswith(">"):
+            return  # `hasten <command> --help`
+        assert word.startswith("-") or not sub.choices or PLACEHOLDER.match(word), (
+            f"{doc}: `{span}`: {word!r} is not one of {sorted(sub.choices)}"
+        )
+        break
+    if not rest:
+        return  # a command named, without its arguments
+    known = set(parser._option_string_actions)
+    unknown = [f for f in OPTION.findall(" ".join(rest)) if f not in known]
+    assert not unknown, f"{doc}: `{span}`: {unknown} are not options of it ({sorted(known)})"
+    if _is_synopsis(span, words) or "--help" in rest or "-h" in rest:
+        return
+    argv = _argv(span)[1:]
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            build_parser().parse_args(argv)
+    except SystemExit:
+        # prose names an option or a command without all it needs ("`hasten dataset --format lerobot`
+        # writes ..."); what is given must still be valid
+        partial = ("the following arguments are required", "expected one argument")
+        assert any(p in err.getvalue() for p in partial), f"{doc}: `{span}`: {err.getvalue().strip()}"
+
+
+def _spans(doc: Path) -> list[str]:
+    prose = _prose(doc)
+    spans = re.findall(r"(?<!`)`(hasten [^`]+)`(?!`)", prose)
+    if doc.name == "cli.md":  # its bullets name `bench ...` and `study ...` without the `hasten`
+        spans += ["hasten " + s for s in re.findall(r"(?<!`)`((?:bench|study) [a-z][^`]*)`(?!`)", prose)]
+    return [" ".join(s.split()) for s in spans]
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_name)
+def test_commands_in_the_prose_of_every_document_exist(doc):
+    spans = _spans(doc)
+    assert spans or doc.name in ("wire-format.md",), f"{_name(doc)}: no `hasten ...` in its prose: is this test reading it?"
+    for span in spans:
+        _check_span(_name(doc), span)
+
+
+def test_a_synopsis_with_a_wrong_option_is_caught():
+    with pytest.raises(AssertionError, match="--no-such-flag"):
+        _check_span("x", "hasten sim --task T [--no-such-flag N]")
+    with pytest.raises(AssertionError, match="not one of"):
+        _check_span("x", "hasten bench nothing")
+    with pytest.raises(AssertionError, match="invalid choice"):
+        _check_span("x", "hasten sim --task flat --speed 3")
+    _check_span("x", "hasten sim --task T --speed N [--offset DX,DY] [--json]")
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_name)
+def test_run_folders_are_placeholders_or_made_in_the_document(doc):
+    """`runs/` is gitignored: a document names `runs/<id>`, or a session its own commands create."""
+    text = _text(doc)
+    made = set(re.findall(r"--session[ =]([\w.-]+)", text)) | set(re.findall(r"--out[ =]runs/([\w.-]+)", text))
+    for m in re.finditer(r"(?<![\w./-])runs/([^\s`'\")\]]+)", text):
+        first = m[1].split("/")[0]
+        assert first.startswith("<") or first in made, (
+            f"{_name(doc)}: `runs/{m[1]}` is a folder only its author has: write `runs/<id>`, or the command that makes it"
+        )
+
+
+TRACKER = re.compile(
+    r"\b(issues? \d+|\(issue \d+\)|before issue|this session|until now|new today|today|as of now|previous session)\b",
+    re.I,
+)
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_name)
+def test_no_document_speaks_of_the_tracker_or_of_when(doc):
+    found = sorted({m[0] for m in TRACKER.finditer(_text(doc))})
+    assert not found, f"{_name(doc)}: {found}: say what the project does and measured, not when or in which issue"
 
 
 def test_commands_in_the_prose_exist():
@@ -228,11 +406,11 @@ def test_every_module_flag_is_in_its_help():
 
 
 # --- configs ------------------------------------------------------------------------------------------
-def _toml_blocks() -> tuple[dict[str, dict], dict[str, list[dict]]]:
-    """(files the guide defines, {repo file: fragments to merge into it})."""
+def _toml_blocks(doc: Path = GUIDE) -> tuple[dict[str, dict], dict[str, list[dict]]]:
+    """(files the document defines, {repo file: fragments to merge into it})."""
     files: dict[str, dict] = {}
     merges: dict[str, list[dict]] = {}
-    for body in _blocks({"toml"}):
+    for body in _blocks({"toml"}, doc):
         first = body.splitlines()[0] if body.strip() else ""
         data = tomllib.loads(body)
         if m := FILE_MARK.match(first):
@@ -255,9 +433,9 @@ def _merge(into: dict, extra: dict) -> dict:
     return into
 
 
-def _configs() -> dict[str, dict]:
-    """Every config a command may name: the guide's files, and repo files with the guide's keys merged."""
-    files, merges = _toml_blocks()
+def _configs(doc: Path = GUIDE) -> dict[str, dict]:
+    """Every config a command may name: the document's files, and repo files with its keys merged."""
+    files, merges = _toml_blocks(doc)
     out = dict(files)
     for path, fragments in merges.items():
         data = tomllib.loads((ROOT / path).read_text())
@@ -272,6 +450,12 @@ def test_every_toml_block_is_a_valid_config():
     assert files and merges
     for path, data in _configs().items():
         parse_config(data, Path(path))  # raises ConfigError naming the key
+
+
+@pytest.mark.parametrize("doc", [d for d in DOCS if d != GUIDE], ids=_name)
+def test_every_toml_block_of_every_document_is_a_valid_config(doc):
+    for path, data in _configs(doc).items():
+        parse_config(data, Path(path))
 
 
 def _write_toml(data: dict, path: Path) -> None:
@@ -313,17 +497,26 @@ def _config_paths(ns: argparse.Namespace) -> list[str]:
 
 
 def test_commands_load_the_configs_they_name(tmp_path):
-    """A command naming a config: the config exists (in the repo, or written as the guide says),
+    assert _load_the_configs(GUIDE, tmp_path) >= 15
+
+
+@pytest.mark.parametrize("doc", [d for d in DOCS if d != GUIDE], ids=_name)
+def test_commands_of_every_document_load_the_configs_they_name(doc, tmp_path):
+    _load_the_configs(doc, tmp_path)
+
+
+def _load_the_configs(doc: Path, tmp_path: Path) -> int:
+    """A command naming a config: the config exists (in the repo, or written as the document says),
     loads with the command's overrides, and has the host the command names."""
     from tools.lab import doctor
 
-    configs = _configs()
+    configs = _configs(doc)
     written: dict[str, Path] = {}
     for name, data in configs.items():
         written[name] = tmp_path / name
         _write_toml(data, written[name])
     checked = 0
-    for argv in _hasten_argvs():
+    for argv in _hasten_argvs(doc):
         ns = _parse_hasten(argv)
         for name in _config_paths(ns):
             path = written.get(name) or ROOT / name
@@ -344,7 +537,7 @@ def test_commands_load_the_configs_they_name(tmp_path):
                 if config.zenoh.security == "mtls":
                     assert ns.operator in config.zenoh.operators, f"hasten {shlex.join(argv)}: not an operator of {name}"
             checked += 1
-    assert checked >= 15
+    return checked
 
 
 # --- names --------------------------------------------------------------------------------------------
