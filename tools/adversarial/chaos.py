@@ -136,20 +136,39 @@ class ChaosRig:
         self.speeds, self.iterations, self.rollouts = speeds, iterations, rollouts
         self.demo = self.root / "runs" / "demo" / "session.mcap"
 
-    def _rig(self, exit_with: str) -> str:
-        return (
-            f'[rig]\nprofile = "{self.profile}"\nnamespace = "{self.namespace}"\nclock = "lockstep"\ntask = "peg-in-hole"\n'
-            f'out_dir = "{self.root / "runs"}"\n'
-            f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{self.port}"\n[supervisor]\nexit_with = "{exit_with}"\n'
-            '[actors.recorder]\nkind = "recorder"\nbackoff_s = 0.2\n'
+    def _config(
+        self,
+        base: str,
+        name: str,
+        quick: tuple[str, ...] = ("recorder", "follower", "scheduler"),
+        actors: tuple[str, ...] | None = None,
+        remove: tuple[str, ...] = (),
+        changes: dict | None = None,
+    ) -> Path:
+        """deploy/<base>.toml on this rig's profile, namespace, router and folder, in lockstep, on the
+        peg; only the `actors` named (None: all); the `quick` ones restarted 0.2 s after a failure."""
+        from tools.cli.rig_configs import derive_config
+
+        quick = {f"actors.{a}.backoff_s": 0.2 for a in quick}
+        return derive_config(
+            base,
+            self.root / f"{name}.toml",
+            namespace=self.namespace,
+            port=self.port,
+            clock="lockstep",
+            out_dir=self.root / "runs",
+            actors=actors,
+            remove=remove,
+            changes={"rig.profile": self.profile, "rig.task": "peg-in-hole", **quick, **(changes or {})},
         )
 
     def record_demo(self) -> Path:
-        config = self.root / "teleop.toml"
-        config.write_text(
-            self._rig("leader")
-            + '[actors.follower]\nkind = "follower"\n'
-            + '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+        # sim-teleop without its camera (the refinement reads none)
+        config = self._config(
+            "sim-teleop",
+            "teleop",
+            quick=("recorder",),
+            remove=("actors.follower.camera_rate_hz", "actors.follower.camera_width", "actors.follower.camera_height"),
         )
         run = self.run(config, "demo")
         if run["report"].returncode != 0:
@@ -157,28 +176,37 @@ class ChaosRig:
         return self.demo
 
     def refine_config(self, name: str) -> Path:
-        path = self.root / f"{name}.toml"
-        speeds = ", ".join(str(n) for n in self.speeds)
-        path.write_text(
-            self._rig("scheduler")
-            + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
-            + f'[actors.scheduler]\nkind = "scheduler"\nsession = "{self.demo}"\nout = "{self.root / name}"\n'
-            + f"speeds = [{speeds}]\niterations = {self.iterations}\nheldout = 0\n"
-            + 'wait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
+        s = "actors.scheduler."
+        return self._config(
+            "sim-refine",
+            name,
+            changes={
+                f"{s}session": str(self.demo),
+                f"{s}out": str(self.root / name),
+                f"{s}speeds": list(self.speeds),
+                f"{s}iterations": self.iterations,
+                f"{s}heldout": 0,
+            },
         )
-        return path
 
     def rollouts_config(self, name: str, references: Path) -> Path:
-        path = self.root / f"{name}.toml"
-        path.write_text(
-            self._rig("scheduler")
-            + '[actors.follower]\nkind = "follower"\nsource = "pose"\nbackoff_s = 0.2\n'
-            + "camera_rate_hz = 50.0\ncamera_width = 32\ncamera_height = 32\n"
-            + f'[actors.scheduler]\nkind = "scheduler"\nmode = "rollouts"\nreferences = "{references}"\n'
-            + f'out = "{self.root / name}"\n'
-            + f'rollouts = {self.rollouts}\nstart_noise_m = 0.01\nwait_for = ["follower", "recorder"]\nbackoff_s = 0.2\n'
+        # sim-rollouts without its dataset writer (the tests build the dataset from the recording), its
+        # rollouts' noise at the scheduler's defaults, small frames
+        s = "actors.scheduler."
+        return self._config(
+            "sim-rollouts",
+            name,
+            actors=("recorder", "follower", "scheduler"),
+            remove=(f"{s}noise_m", f"{s}noise_rad", f"{s}fade_fraction"),
+            changes={
+                "actors.follower.camera_width": 32,
+                "actors.follower.camera_height": 32,
+                f"{s}references": str(references),
+                f"{s}out": str(self.root / name),
+                f"{s}rollouts": self.rollouts,
+                f"{s}start_noise_m": 0.01,
+            },
         )
-        return path
 
     def run(self, config: Path, name: str, kills: list[tuple[str, float]] = ()) -> dict:
         """One launch; its report, recording, output folder and log."""
