@@ -573,7 +573,7 @@ def test_every_doctor_check_has_a_row():
 
 def test_the_log_events_it_names_are_logged():
     logged = set()
-    for path in (ROOT / "actors").glob("*.py"):
+    for path in (ROOT / "actors").rglob("*.py"):  # the actors and their backends
         logged |= set(re.findall(r"\blog\(\s*\"(\w+)\"", path.read_text()))
     text = _text()
     for event in EVENTS:
