@@ -25,6 +25,8 @@ from pathlib import Path
 from core.sim.profile import get_profile
 from core.tasks import TASKS
 
+SWEPT_METHODS = ("playback", "irlc", "i2rlc")  # what a point compares (summarise)
+
 
 def parse_grid(items: list[str]) -> list[tuple[str, list[float]]]:
     """`--grid ft.bias_force_std_n=0,1,2` (one or two of them) -> [(name, values)]; names checked."""
@@ -97,6 +99,7 @@ def run_point(index: int, params: dict[str, float], args: dict) -> dict:
                     [args["speed"]],
                     args["iters"],
                     args["gain"],
+                    methods=SWEPT_METHODS,
                     label=f"point {index}",
                 )
             if code != 0 or not results_path.exists():
@@ -118,7 +121,7 @@ def summarise(per_seed: list[dict], speed: int) -> dict:
         return round(statistics.median(vals), 4) if vals else None
 
     out: dict = {"seeds": len(per_seed)}
-    for method in ("playback", "irlc", "i2rlc"):
+    for method in SWEPT_METHODS:
         out[method] = {
             "dtw_mm": med(method, "dtw_mm"),
             "erased_fraction": med(method, "erased_fraction"),
