@@ -1,4 +1,4 @@
-"""Data on faults (issue 12): `hasten recover` finishes a cut MCAP, and a recorder whose disk fills
+"""Data on faults (docs/robustness.md): `hasten recover` finishes a cut MCAP, and a recorder whose disk fills
 stops writing, says so once, keeps what it wrote readable and counts every message it loses."""
 
 import argparse
@@ -27,6 +27,7 @@ from core.messages import ActorStatus, CameraFrame, Episode, Header, LeaderJoint
 from core.recording import REJECTED_TOPIC, read_recording
 from tools.adversarial.chaos import log_events, wait_for_event
 from tools.cli.recover import add_parser
+from tools.cli.rig_configs import derive_config
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")
@@ -280,13 +281,17 @@ def small_disk(tmp_path):
 
 
 def recorder_config(tmp_path: Path, ns: str, port: int, mcap: Path) -> Path:
-    path = tmp_path / "rig.toml"
-    path.write_text(
-        f'[rig]\nnamespace = "{ns}"\nclock = "realtime"\ntask = "peg-in-hole"\nout_dir = "{tmp_path / "runs"}"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
-        f'[actors.recorder]\nkind = "recorder"\npath = "{mcap}"\n'
+    """sim-refine's recorder alone, writing `mcap`."""
+    return derive_config(
+        "sim-refine",
+        tmp_path / "rig.toml",
+        namespace=ns,
+        port=port,
+        clock="realtime",
+        out_dir=tmp_path / "runs",
+        actors=["recorder"],
+        changes={"rig.task": "peg-in-hole", "actors.recorder.path": str(mcap)},
     )
-    return path
 
 
 def start_recorder(cfg: Path, log: Path, max_file_bytes: int | None = None) -> subprocess.Popen:
