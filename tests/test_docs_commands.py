@@ -646,3 +646,35 @@ def test_the_lab_followers_never_restart():
     for name in ("deploy/lab.toml", "deploy/lab-policy.toml"):
         data = tomllib.loads((ROOT / name).read_text())
         assert data["actors"]["follower"].get("restart") == "never", f"{name}: the guide says its follower never restarts"
+
+
+# --- links --------------------------------------------------------------------------------------------
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, punctuation dropped, spaces to hyphens."""
+    text = re.sub(r"[`*]", "", heading.strip()).lower()
+    return re.sub(r"\s", "-", re.sub(r"[^\w\- ]", "", text))
+
+
+def _anchors(doc: Path) -> set[str]:
+    seen: dict[str, int] = {}
+    out = set()
+    for heading in re.findall(r"^#{1,6} (.+)$", FENCE.sub("", _text(doc)), re.M):
+        slug = _slug(heading)
+        out.add(slug if slug not in seen else f"{slug}-{seen[slug]}")
+        seen[slug] = seen.get(slug, 0) + 1
+    return out
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_name)
+def test_every_link_resolves(doc):
+    """A relative link names a file of the repository and, with `#anchor`, one of its headings."""
+    for target in re.findall(r"\]\(([^)\s]+)\)", FENCE.sub("", _text(doc))):
+        if re.match(r"^[a-z]+:", target):
+            continue  # http(s), mailto
+        path, _, anchor = target.partition("#")
+        linked = (doc.parent / path).resolve() if path else doc
+        assert linked.exists(), f"{_name(doc)}: ({target}): no {path}"
+        if anchor:
+            assert linked.suffix == ".md" and anchor in _anchors(linked), (
+                f"{_name(doc)}: ({target}): no heading with the anchor #{anchor} in {linked.relative_to(ROOT)}"
+            )
