@@ -22,50 +22,32 @@ from core.recording import decoded, read_recording
 from core.robot import Kinematics
 from core.sim.scenes import build_scene
 from tools.adversarial.chaos import log_events, wait_for_event
+from tools.cli.rig_configs import derive_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def write_config(tmp_path: Path, clock: str, port: int, namespace: str, extra: str = "", profile: str = "rig") -> Path:
-    text = f"""
-[rig]
-profile = "{profile}"
-namespace = "{namespace}"
-clock = "{clock}"
-task = "peg-in-hole"
-out_dir = "{tmp_path / "runs"}"
-
-[rig.plant.ft]  # a quieter sensor than the profile's
-noise_force_std_n = 0.5
-noise_torque_std_nm = 0.025
-
-[zenoh]
-mode = "peer"
-embedded_router = "tcp/127.0.0.1:{port}"
-
-[supervisor]
-exit_with = "leader"
-stop_timeout_s = 3.0
-
-[actors.recorder]
-kind = "recorder"
-
-[actors.follower]
-kind = "follower"
-backend = "sim"
-restart = "on-failure"
-backoff_s = 0.2
-
-[actors.leader]
-kind = "leader"
-backend = "sim"
-wait_for = ["follower", "recorder"]
-restart = "never"
-{extra}
-"""
-    path = tmp_path / "rig.toml"
-    path.write_text(text)
-    return path
+def write_config(
+    tmp_path: Path, clock: str, port: int, namespace: str, profile: str = "rig", changes: dict | None = None
+) -> Path:
+    """sim-teleop on the peg, without its camera, with a quieter sensor than the profile's and a
+    follower restarted 0.2 s after a failure; then `changes`."""
+    return derive_config(
+        "sim-teleop",
+        tmp_path / "rig.toml",
+        namespace=namespace,
+        port=port,
+        clock=clock,
+        out_dir=tmp_path / "runs",
+        remove=["actors.follower.camera_rate_hz", "actors.follower.camera_width", "actors.follower.camera_height"],
+        changes={
+            "rig.profile": profile,
+            "rig.task": "peg-in-hole",
+            "rig.plant.ft": {"noise_force_std_n": 0.5, "noise_torque_std_nm": 0.025},
+            "actors.follower.backoff_s": 0.2,
+            **(changes or {}),
+        },
+    )
 
 
 def launch(config: Path, log: Path) -> subprocess.Popen:
@@ -152,9 +134,7 @@ def test_killed_follower_is_restarted_and_the_gap_is_recorded(tmp_path):
 def test_bad_commands_are_rejected_counted_and_the_arm_holds(tmp_path):
     port = free_local_port()
     # The ideal plant: on the rig the arm also settles onto its sensor's bias (b / Kc) by itself.
-    config = write_config(tmp_path, "realtime", port, "test/bad", extra="", profile="ideal")
-    text = config.read_text().replace('kind = "follower"', 'kind = "follower"\nsource = "pose"')
-    config.write_text(text)
+    config = write_config(tmp_path, "realtime", port, "test/bad", profile="ideal", changes={"actors.follower.source": "pose"})
     env = dict(os.environ, MUJOCO_GL="egl")
     cmd = [sys.executable, "-m", "tools.cli", "actor", "follower", "--config", str(config)]
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
@@ -203,10 +183,8 @@ def test_bad_commands_are_rejected_counted_and_the_arm_holds(tmp_path):
 
 def test_protective_stop_is_reported_and_cleared_only_by_reset(tmp_path):
     port = free_local_port()
-    config = write_config(tmp_path, "realtime", port, "test/stop")
-    text = config.read_text().replace('task = "peg-in-hole"', 'task = "flat-erase"')
-    text = text.replace('kind = "follower"', 'kind = "follower"\nsource = "pose"')
-    config.write_text(text + "\n[actors.follower.safety]\nforce_limit_n = 3.0\n")
+    stop_at_3_n = {"rig.task": "flat-erase", "actors.follower.source": "pose", "actors.follower.safety": {"force_limit_n": 3.0}}
+    config = write_config(tmp_path, "realtime", port, "test/stop", changes=stop_at_3_n)
     env = dict(os.environ, MUJOCO_GL="egl")
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     follower = subprocess.Popen(
@@ -272,14 +250,20 @@ def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_check
     proc = launch(teleop, tmp_path / "teleop.jsonl")
     proc.communicate(timeout=240)
     assert proc.returncode == 0
-    refine = tmp_path / "refine.toml"
-    refine.write_text(
-        f'[rig]\nprofile = "ideal"\nnamespace = "test/ref"\nclock = "lockstep"\ntask = "peg-in-hole"\n'
-        f'out_dir = "{tmp_path / "runs"}"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "scheduler"\n'
-        '[actors.recorder]\nkind = "recorder"\n[actors.follower]\nkind = "follower"\nsource = "pose"\n'
-        '[actors.scheduler]\nkind = "scheduler"\nspeeds = [2, 3]\niterations = 2\nheldout = 1\n'
-        'wait_for = ["follower", "recorder"]\n'
+    refine = derive_config(
+        "sim-refine",
+        tmp_path / "refine.toml",
+        namespace="test/ref",
+        port=port,
+        clock="lockstep",
+        out_dir=tmp_path / "runs",
+        changes={
+            "rig.profile": "ideal",
+            "rig.task": "peg-in-hole",
+            "actors.scheduler.speeds": [2, 3],
+            "actors.scheduler.iterations": 2,
+            "actors.scheduler.heldout": 1,
+        },
     )
     env = dict(os.environ, MUJOCO_GL="egl")
     cmd = [sys.executable, "-m", "tools.cli", "launch", str(refine), "--quiet"]
