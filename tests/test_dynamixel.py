@@ -20,6 +20,7 @@ from core.messages import FollowerState, decode, encode
 from core.robot import HOME_Q, Kinematics
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene
+from tools.cli.rig_configs import derive_config
 from tools.emulators.dynamixel import (
     ADDR_BUS_WATCHDOG,
     ADDR_OPERATING_MODE,
@@ -47,6 +48,31 @@ def bus():
     b = leader_bus().start()
     yield b
     b.close()
+
+
+def dynamixel_rig(path: Path, ns: str, port: int, bus_port: str, actors: list[str]) -> Path:
+    """sim-teleop's `actors` on the ideal peg in realtime, its leader on the Dynamixel bus at
+    `bus_port`; each actor is started on its own (no exit_with, the leader restarted by default), the
+    follower without a camera."""
+    return derive_config(
+        "sim-teleop",
+        path,
+        namespace=ns,
+        port=port,
+        clock="realtime",
+        actors=actors,
+        remove=[
+            "supervisor.exit_with",
+            "actors.leader.restart",
+            *(f"actors.follower.{k}" for k in ("camera_rate_hz", "camera_width", "camera_height") if "follower" in actors),
+        ],
+        changes={
+            "rig.profile": "ideal",
+            "rig.task": "peg-in-hole",
+            "actors.leader.backend": "dynamixel",
+            "actors.leader.port": bus_port,
+        },
+    )
 
 
 def test_backend_configures_reads_and_commands_the_servos(bus):
@@ -119,12 +145,7 @@ def test_dynamixel_leader_actor_drives_the_simulated_follower(tmp_path):
     q0 = kin.ik(pin.SE3(tool_down_rotation(), start), HOME_Q)
     for k in range(6):
         bus.set_position(k + 1, q0[k])
-    cfg = tmp_path / "rig.toml"
-    cfg.write_text(
-        f'[rig]\nprofile = "ideal"\nnamespace = "test/dxl"\nclock = "realtime"\ntask = "peg-in-hole"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
-        f'[actors.follower]\nkind = "follower"\n[actors.leader]\nkind = "leader"\nbackend = "dynamixel"\nport = "{bus.port}"\n'
-    )
+    cfg = dynamixel_rig(tmp_path / "rig.toml", "test/dxl", port, bus.port, ["follower", "leader"])
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     root = Path(__file__).resolve().parents[1]
     env = dict(os.environ, MUJOCO_GL="egl")
@@ -189,12 +210,7 @@ def test_the_leader_never_renders_a_forged_wrench(tmp_path):
     q0 = kin.ik(pin.SE3(tool_down_rotation(), build_scene("peg-in-hole").center + np.array([0, 0, 0.06])), HOME_Q)
     for k in range(6):
         bus.set_position(k + 1, q0[k])
-    cfg = tmp_path / "rig.toml"
-    cfg.write_text(
-        f'[rig]\nprofile = "ideal"\nnamespace = "test/ff"\nclock = "realtime"\ntask = "peg-in-hole"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
-        f'[actors.leader]\nkind = "leader"\nbackend = "dynamixel"\nport = "{bus.port}"\nwait_for = []\n'
-    )
+    cfg = dynamixel_rig(tmp_path / "rig.toml", "test/ff", port, bus.port, ["leader"])  # waits for no one
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     root = Path(__file__).resolve().parents[1]
     leader = subprocess.Popen(
