@@ -87,9 +87,12 @@ def test_cli_defaults_are_the_configs():
 
 def test_recipe_choices_are_the_trainers():
     from core.act.train import RECIPES
-    from tools.cli.il import RECIPE_NAMES
+    from tools.cli.main import build_parser
 
-    assert set(RECIPE_NAMES) == set(RECIPES)
+    parser = build_parser()
+    for argv in (["train", "d", "--out", "p"], ["demo"]):
+        action = next(a for a in parser._subparsers._group_actions[0].choices[argv[0]]._actions if a.dest == "recipe")
+        assert list(action.choices) == list(RECIPES), argv
 
 
 def test_every_reporting_command_has_json():

@@ -51,8 +51,8 @@ import pytest
 
 from core.config import load_config, parse_config
 from core.messages import FOLLOWER_STATUS
+from tools.cli.common import config_overrides
 from tools.cli.main import build_parser
-from tools.cli.rig import config_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDE = ROOT / "docs" / "bring-up.md"

@@ -11,7 +11,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -19,25 +19,7 @@ import torch
 
 from core.act.data import Dataset, Stats
 from core.act.model import Act, ActConfig, act_loss, count_parameters
-
-
-@dataclass(frozen=True)
-class Recipe:
-    steps: int = 4000
-    batch_size: int = 16
-    lr: float = 1e-4  # higher than ACT's 1e-5: a small model from scratch, a few thousand steps
-    weight_decay: float = 1e-4
-    grad_clip: float = 10.0
-    checkpoint_every: int = 500
-    seed: int = 0
-    threads: int = 0  # 0 = torch's default
-
-
-RECIPES = {
-    "default": Recipe(),  # 13-27 min on this 2-core VM (2.5-5.4 steps/s measured)
-    "short": Recipe(steps=1200, checkpoint_every=300),  # ~4 min: `hasten demo --with-policy`
-    "tiny": Recipe(steps=30, batch_size=4, checkpoint_every=10),  # tests
-}
+from core.act.recipes import RECIPES, Recipe  # noqa: F401  (RECIPES: re-exported for the trainers' callers)
 
 
 def device() -> torch.device:

@@ -160,6 +160,16 @@ def print_json(obj: Any) -> None:
     sys.stdout.flush()
 
 
+def config_overrides(args: argparse.Namespace) -> dict:
+    """A config's overrides from the command line: every `--set KEY=VALUE` and `--task`."""
+    from core.config import parse_set
+
+    out = parse_set(getattr(args, "set", None) or [])
+    if getattr(args, "task", None):
+        out["rig.task"] = args.task
+    return out
+
+
 def add_router_port_option(p: argparse.ArgumentParser, starts_rig: bool, default: int | None = None) -> None:
     """`--router-port N`: the port of the rig's own router (`[zenoh] embedded_router`). A command that
     starts a rig listens there (0: a port free now, printed), so rigs of one config share a machine;

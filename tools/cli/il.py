@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 
+from core.act.recipes import RECIPE_HELP, RECIPES
 from core.config import FollowerParams, PolicyParams
 from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from tools.cli.common import add_profile_options, given, offset_arg, positive_int, print_json, profile_from_args
 
-RECIPE_NAMES = ("default", "short", "tiny")  # core/act/train.py RECIPES (torch: not imported for --help)
 EXTRA_TICKS = 10  # an evaluation rollout runs the training episodes' length plus this many ticks
 EVAL_TASKS = ("peg-in-hole", "flat-erase")
 
@@ -58,7 +58,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from core.act.data import Dataset
-    from core.act.train import RECIPES, train
+    from core.act.train import train
     from core.lerobot import is_lerobot, read_lerobot
 
     ds = read_lerobot(args.dataset) if is_lerobot(args.dataset) else Dataset.load(args.dataset)
@@ -296,7 +296,7 @@ def add_parsers(sub, json_help: str) -> None:
     tr = sub.add_parser("train", help="train ACT on a dataset (checkpoints, resumes, seeded)")
     tr.add_argument("dataset")
     tr.add_argument("--out", required=True, help="folder for checkpoint.pt (latest) and policy.pt (final)")
-    tr.add_argument("--recipe", choices=RECIPE_NAMES, default="default")
+    tr.add_argument("--recipe", choices=list(RECIPES), default="default", help=RECIPE_HELP)
     tr.add_argument("--steps", type=positive_int, help="(default: the recipe's)")
     tr.add_argument("--batch-size", type=positive_int, help="(default: the recipe's)")
     tr.add_argument("--seed", type=int, help="(default: the recipe's)")

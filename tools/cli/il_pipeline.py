@@ -31,7 +31,8 @@ ERASE_SPEED = 6
 
 def _train(dataset_dir: Path, policy_dir: Path, recipe_name: str) -> dict:
     from core.act.data import Dataset
-    from core.act.train import RECIPES, train
+    from core.act.recipes import RECIPES
+    from core.act.train import train
 
     ds = Dataset.load(dataset_dir)
     recipe = RECIPES[recipe_name]

@@ -5,14 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tools.cli.common import add_router_port_option, print_json, with_router_port
+from tools.cli.common import add_router_port_option, config_overrides, print_json, with_router_port
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """A recording republished onto Zenoh with its timing (tools/cli/replay.py: what is sent, what never)."""
     from core.config import load_config
     from tools.cli.replay import replay, report_text
-    from tools.cli.rig import config_overrides
 
     config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)

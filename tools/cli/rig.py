@@ -7,16 +7,7 @@ from pathlib import Path
 
 from core.config import ACTOR_KINDS
 from core.tasks import TASKS
-from tools.cli.common import add_router_port_option, print_json, stdout_to_stderr, with_router_port
-
-
-def config_overrides(args: argparse.Namespace) -> dict:
-    from core.config import parse_set
-
-    out = parse_set(getattr(args, "set", None) or [])
-    if getattr(args, "task", None):
-        out["rig.task"] = args.task
-    return out
+from tools.cli.common import add_router_port_option, config_overrides, print_json, stdout_to_stderr, with_router_port
 
 
 def _passthrough(args: argparse.Namespace) -> list[str]:

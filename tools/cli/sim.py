@@ -7,6 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
+from core.act.recipes import RECIPE_HELP, RECIPES
 from core.config import RigConfig, SchedulerParams
 from core.tasks import TASKS
 from tools.cli.common import (
@@ -24,7 +25,6 @@ from tools.cli.common import (
     speeds_text,
     stdout_to_stderr,
 )
-from tools.cli.il import RECIPE_NAMES
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -62,7 +62,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     import sys as _sys
 
     from actors.refine_files import write_refinement
-    from core.refine import Demonstration, RefinementConfig, compare_methods, task_bound
+    from core.refine import Demonstration, RefinementConfig, SessionClock, compare_methods, task_bound
     from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
     from core.sim.teleop import demonstrate
@@ -92,7 +92,8 @@ def cmd_refine(args: argparse.Namespace) -> int:
                 file=_sys.stderr,
             )
 
-        result = compare_methods(follower, demo, config_for(task), task, progress=progress)  # follower.label: sessions
+        clock = SessionClock(profile.ft.reset_duration_s)  # the sittings' time: the plant's resets between playbacks
+        result = compare_methods(follower, demo, config_for(task), task, progress=progress, clock=clock)
         write_refinement(result, out / task)
         summary[task] = result.results
         if not args.json:
@@ -203,7 +204,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         help="the refined reference's bound: the 30 mm sphere or the task-shaped one (default %(default)s)",
     )
     demo.add_argument("--with-policy", action="store_true", help="then rollouts -> dataset -> ACT training -> evaluation")
-    demo.add_argument("--recipe", choices=RECIPE_NAMES, default="short", help="--with-policy: training recipe")
+    demo.add_argument("--recipe", choices=list(RECIPES), default="short", help="--with-policy: training recipe; " + RECIPE_HELP)
     demo.add_argument("--eval-rollouts", type=positive_int, default=5, help="--with-policy: rollouts per position")
     add_router_port_option(demo, starts_rig=True, default=0)
     demo.add_argument("--json", action="store_true", help=json_help)
