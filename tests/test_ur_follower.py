@@ -32,15 +32,10 @@ def emu():
     proc.stop()
 
 
-def follower_config(tmp_path: Path, ns: str, port: int, host: str, extra: str = "") -> Path:
-    return config(
-        tmp_path,
-        ns,
-        port,
-        "realtime",
-        f'[actors.follower]\nkind = "follower"\nbackend = "ur_rtde"\nrobot_ip = "{host}"\nsource = "pose"\n{extra}',
-        task="flat-erase",
-    )
+def follower_config(tmp_path: Path, ns: str, port: int, host: str, changes: dict | None = None) -> Path:
+    """sim-refine's follower on the ur_rtde backend, its controller at `host`."""
+    ur = {"actors.follower.backend": "ur_rtde", "actors.follower.robot_ip": host, **(changes or {})}
+    return config(tmp_path, ns, port, "realtime", ["follower"], ur, task="flat-erase")
 
 
 class Stream:
@@ -215,7 +210,7 @@ def test_a_controller_that_goes_quiet_past_reconnect_s_ends_the_follower(tmp_pat
     """No data on a live connection (a stalled controller) for longer than `reconnect_s`: the same
     exit, naming the silence; shorter stalls are ridden through (the faults test, `connection_back`)."""
     port = free_local_port()
-    cfg = follower_config(tmp_path, "t/ur3", port, emu.host, "reconnect_s = 0.5\n")
+    cfg = follower_config(tmp_path, "t/ur3", port, emu.host, {"actors.follower.reconnect_s": 0.5})
     proc = actor_process(cfg, "follower", port)
     out = Outsider(port, "t/ur3")
     try:
