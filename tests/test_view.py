@@ -20,7 +20,8 @@ from actors.runtime import free_local_port, wait_listening, zenoh_config
 from core.config import ZenohConfig, load_config
 from tools.adversarial.chaos import log_events
 
-FOLLOWER = '[actors.follower]\nkind = "follower"\nsource = "pose"\ncamera_rate_hz = 10\ncamera_width = 64\ncamera_height = 48\n'
+# sim-refine's follower with a small camera at 10 Hz
+FOLLOWER = {"actors.follower.camera_rate_hz": 10, "actors.follower.camera_width": 64, "actors.follower.camera_height": 48}
 # The protocol's name (the spec's); the SDK's server of 0.30 answers to its own name only.
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]
 
@@ -68,7 +69,7 @@ async def first_messages(url: str, topics: list[str], timeout_s: float = 20.0) -
 
 def test_view_serves_the_rig_to_a_foxglove_client_and_drops_garbage(tmp_path, actor_process):  # noqa: F811
     port, ws_port, ns = free_local_port(), free_local_port(), "test/view"
-    cfg = config(tmp_path, ns, port, "realtime", FOLLOWER)
+    cfg = config(tmp_path, ns, port, "realtime", ["follower"], FOLLOWER)
     actor_process(cfg, "follower", port)
     outsider = Outsider(port, ns)
     log = open(tmp_path / "view.log", "w")  # noqa: SIM115 - the child owns it
@@ -138,7 +139,7 @@ def test_view_declares_subscribers_only(tmp_path):
     from tools.view.live import View, viewer_identity
 
     port = free_local_port()
-    cfg = load_config(config(tmp_path, "test/viewro", port, "realtime", FOLLOWER), paths=False)
+    cfg = load_config(config(tmp_path, "test/viewro", port, "realtime", ["follower"], FOLLOWER), paths=False)
     session = RecordingSession(zenoh.open(zenoh_config(ZenohConfig(mode="peer", listen=("tcp/127.0.0.1:0",)))))
     try:
         view = View(cfg, session, foxglove.Context())
