@@ -125,7 +125,7 @@ def ink(region: np.ndarray) -> int:
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium (apt-get install -y chromium)")
 def test_page_shows_the_rig_live_in_a_headless_browser(tmp_path, actor_process):  # noqa: F811
     port, ws_port, page_port, ns = free_local_port(), free_local_port(), free_local_port(), "test/viewpage"
-    cfg = config(tmp_path, ns, port, "realtime", FOLLOWER)
+    cfg = config(tmp_path, ns, port, "realtime", ["follower"], FOLLOWER)
     actor_process(cfg, "follower", port)
     outsider = Outsider(port, ns)
     log = open(tmp_path / "view.log", "w")  # noqa: SIM115 - the child owns it
