@@ -678,3 +678,45 @@ def test_every_link_resolves(doc):
             assert linked.suffix == ".md" and anchor in _anchors(linked), (
                 f"{_name(doc)}: ({target}): no heading with the anchor #{anchor} in {linked.relative_to(ROOT)}"
             )
+
+
+# --- the way in -----------------------------------------------------------------------------------------
+# What a newcomer looks for, the README's link to it, and what the section it opens must hold.
+WAY_IN = {
+    "refine my own recording": ("docs/recipes.md#refine-your-own-recording", ("hasten launch deploy/sim-refine.toml",)),
+    "make a LeRobot dataset": ("docs/recipes.md#collect-rollouts-into-a-dataset", ("--format lerobot",)),
+    "train and evaluate ACT": ("docs/recipes.md#train-and-evaluate-act", ("hasten train ", "hasten eval ")),
+    "set up the lab with keys": ("docs/lab.md#walkthrough", ("hasten keys init", "hasten keys bundle")),
+    "bring up a UR5e": ("docs/bring-up.md", ("hasten doctor",)),
+    "view a session in Foxglove": ("docs/recipes.md#view-a-recorded-session-in-foxglove", ("hasten export foxglove",)),
+    "watch a running rig": ("docs/recipes.md#watch-a-running-rig", ("hasten view ", 'rig.clock="realtime"')),
+    "replay into a recorder": ("docs/recipes.md#replay-a-recording-into-a-running-recorder", ("hasten replay ",)),
+    "read the current method comparison": ("docs/refinement.md#the-method-comparison", ("<!-- results:methods -->",)),
+}
+
+
+def _section(doc: Path, anchor: str) -> str:
+    """The text under the heading whose anchor is `anchor`, to the next heading of its level or above."""
+    text, out, level, fenced = _text(doc), [], None, False
+    for line in text.splitlines():
+        fenced ^= line.startswith("```")
+        m = None if fenced else re.match(r"^(#{1,6}) (.+)$", line)
+        if m and level is not None and len(m[1]) <= level:
+            break
+        if m and level is None and _slug(m[2]) == anchor:
+            level = len(m[1])
+        if level is not None:
+            out.append(line)
+    return "\n".join(out)
+
+
+@pytest.mark.parametrize("task", WAY_IN)
+def test_a_newcomer_finds_it_from_the_readme(task):
+    link, needles = WAY_IN[task]
+    readme = _text(ROOT / "README.md")
+    assert f"]({link})" in readme, f"README.md links to no {link} ({task})"
+    path, _, anchor = link.partition("#")
+    section = _section(ROOT / path, anchor) if anchor else _text(ROOT / path)
+    for needle in needles:
+        assert needle in section, f"{link} ({task}) holds no {needle!r}"
+    assert "make demo" in readme and "make test" in readme
