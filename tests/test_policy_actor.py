@@ -23,6 +23,7 @@ from core.recording import decoded, read_recording
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 from tools.adversarial.fuzz import FAR_TICK, Fuzzer
+from tools.cli.rig_configs import derive_config
 
 OFFSET = np.array([0.0, 0.03, 0.01])  # where the constructed policy sends the arm, from the demo's start
 
@@ -75,41 +76,23 @@ def test_policy_actor_in_lockstep_drives_the_follower(tmp_path, fuzzed):
     ckpt = tmp_path / "policy.pt"
     constant_policy(ckpt, target, start.rotation)
     port = free_local_port()
-    config = tmp_path / "rig.toml"
-    config.write_text(f"""
-[rig]
-profile = "ideal"  # the policy actor's mechanics: tracking to the millimetre
-namespace = "test/policy"
-clock = "lockstep"
-task = "peg-in-hole"
-out_dir = "{tmp_path / "runs"}"
-
-[zenoh]
-mode = "peer"
-embedded_router = "tcp/127.0.0.1:{port}"
-
-[supervisor]
-exit_with = "policy"
-
-[actors.recorder]
-kind = "recorder"
-
-[actors.follower]
-kind = "follower"
-backend = "sim"
-source = "pose"
-camera_rate_hz = 50.0
-camera_width = 32
-camera_height = 32
-
-[actors.policy]
-kind = "policy"
-checkpoint = "{ckpt}"
-duration_s = 1.0
-out = "{tmp_path / "report.json"}"
-wait_for = ["follower", "recorder"]
-restart = "never"
-""")
+    config = derive_config(
+        "sim-policy",
+        tmp_path / "rig.toml",
+        namespace="test/policy",
+        port=port,
+        clock="lockstep",
+        out_dir=tmp_path / "runs",
+        changes={
+            "rig.profile": "ideal",  # the policy actor's mechanics: tracking to the millimetre
+            "rig.task": "peg-in-hole",
+            "actors.follower.camera_width": 32,
+            "actors.follower.camera_height": 32,
+            "actors.policy.checkpoint": str(ckpt),
+            "actors.policy.duration_s": 1.0,
+            "actors.policy.out": str(tmp_path / "report.json"),
+        },
+    )
     stop, sent = threading.Event(), [0]
     fuzzer = threading.Thread(target=fuzz_inputs, args=(port, stop, sent), daemon=True)
     if fuzzed:
