@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import time
 from pathlib import Path
 
 from core.act.recipes import RECIPE_HELP, RECIPES
@@ -126,8 +128,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if recorded:
         raise ValueError(f"{recorded[0]} exists: recordings are never overwritten; give hasten demo a new --out")
     summary: dict = {"out": str(out), "profile": profile.name, "tasks": {}, "policy": None, "il_tables": None, "exit_code": 0}
+    print(
+        f"hasten demo: {', '.join(tasks)} recorded in the simulator and refined through the actors"
+        f" ({DEMO_MINUTES_PER_TASK} min a task at the default settings on a 2-core machine); output in {out}/",
+        file=sys.stderr,
+    )
     with stdout_to_stderr(args.json):  # the actors' progress and tables
         for task in tasks:
+            started = time.monotonic()
             task_dir = out / task
             demo_mcap = out / "session.mcap" if len(tasks) == 1 else task_dir / "session.mcap"
             code = record_and_refine(
@@ -144,8 +152,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
                 summary["exit_code"] = code
                 break
             # (the scheduler has printed this task's tables)
+            print(f"{task}: recorded and refined in {_minutes(time.monotonic() - started)}", file=sys.stderr)
         if summary["exit_code"] == 0:
-            print(f"recorded and refined: {out}/")
+            print(written_md(out))
             if args.with_policy:
                 from tools.cli.il_pipeline import with_policy
 
@@ -155,6 +164,38 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
     return summary["exit_code"]
+
+
+# Measured with `time hasten demo --task T` (default settings) on the 2-core development machine.
+DEMO_MINUTES_PER_TASK = "about 2"
+WRITTEN = {
+    "session.mcap": "the demonstration as recorded (hasten inspect, hasten export foxglove)",
+    "refine.mcap": "every playback of the refinement, as the actors exchanged it",
+    "results.json": "DTW, contact force, held-out figures per method and speed",
+    "table.md": "the tables printed above",
+    "references.npz": "the refined references (rollouts: hasten demo --with-policy)",
+    "finals.npz": "each method's final executions (the plots)",
+    "checkpoint.npz": "the refinement's checkpoint (a killed run resumes from it)",
+    "refine-journal.json": "every playback done, in order (a killed run resumes from it)",
+    "learning_curves.png": "DTW per iteration, per method (plot)",
+    "logs": "the actors' logs, one JSON line per event",
+}
+
+
+def _minutes(seconds: float) -> str:
+    return f"{int(seconds // 60)} min {int(seconds % 60)} s" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def written_md(out: Path) -> str:
+    """What a demo wrote under `out`, one line a file or folder, with what each is."""
+    lines = [f"wrote {out}/:"]
+    for path in sorted(p for p in out.rglob("*") if p.parent == out or p.parent.parent == out):
+        if path.parent.name == "logs" or (path.is_dir() and path.name != "logs"):
+            continue
+        rel = path.relative_to(out).as_posix() + ("/" if path.is_dir() else "")
+        what = WRITTEN.get(path.name) or ("a plot: paths or forces at one speed" if path.suffix == ".png" else "")
+        lines.append(f"  {rel:<34} {what}".rstrip())
+    return "\n".join(lines)
 
 
 def _force_limit() -> float:
