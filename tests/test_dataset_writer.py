@@ -151,18 +151,34 @@ def test_live_writer_matches_the_offline_dataset_of_the_recording(tmp_path):
     from core.config import ZenohConfig
     from core.keys import RigKeys
     from core.messages import encode
+    from tools.cli.rig_configs import deploy_config, derive_config
 
     root_dir = Path(__file__).resolve().parents[1]
     ns = "test/dsw"
     port = free_local_port()
     live = tmp_path / "live"
-    cfg = tmp_path / "rig.toml"
-    cfg.write_text(
-        f'[rig]\nnamespace = "{ns}"\nclock = "realtime"\ntask = "peg-in-hole"\nout_dir = "{tmp_path / "runs"}"\n'
-        f'[zenoh]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{port}"]\nmulticast_scouting = false\n'
-        '[actors.recorder]\nkind = "recorder"\n'
-        f'[actors.writer]\nkind = "dataset_writer"\nout = "{live}"\n'
-        '[actors.follower]\nkind = "follower"\nbackend = "sim"\nsource = "pose"\n'
+    # sim-rollouts' recorder, follower (no camera) and dataset writer (named "writer"), clients of a
+    # router this test runs
+    writer = deploy_config("sim-rollouts")["actors"]["dataset_writer"]
+    cfg = derive_config(
+        "sim-rollouts",
+        tmp_path / "rig.toml",
+        namespace=ns,
+        clock="realtime",
+        out_dir=tmp_path / "runs",
+        actors=["recorder", "follower"],
+        remove=[
+            "zenoh.embedded_router",
+            "actors.follower.camera_rate_hz",
+            "actors.follower.camera_width",
+            "actors.follower.camera_height",
+        ],
+        changes={
+            "rig.task": "peg-in-hole",
+            "zenoh.mode": "client",
+            "zenoh.connect": [f"tcp/127.0.0.1:{port}"],
+            "actors.writer": {**writer, "out": str(live)},
+        },
     )
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     client = zenoh.open(zenoh_config(ZenohConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))))
