@@ -8,6 +8,7 @@
 | tools/cli/il.py | `dataset`, `train`, `eval` |
 | tools/cli/bench.py | `bench ...`: performance (rates, latencies, costs) |
 | tools/cli/study.py | `study ...`: results tables (methods, plant checks, sweeps, the paper) |
+| tools/cli/docs_tables.py | `docs tables [--check]`: the docs' results tables from docs/results/*.json |
 
 `hasten --help` and `hasten <command> --help` import nothing heavy (no MuJoCo, pinocchio, torch,
 Zenoh): every command imports what it needs in its function (tests/test_layering.py checks).
@@ -19,7 +20,7 @@ import argparse
 import os
 import sys
 
-from tools.cli import bench, il, recording, rig, sim, study
+from tools.cli import bench, docs_tables, il, recording, rig, sim, study
 from tools.cli.common import resolve_lazy
 
 JSON_HELP = "print exactly one JSON object on stdout (its keys: docs/cli.md); progress goes to stderr"
@@ -28,7 +29,7 @@ JSON_HELP = "print exactly one JSON object on stdout (its keys: docs/cli.md); pr
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hasten", description="Fast contact-rich demonstrations: IRLC/I2RLC and ACT.")
     sub = parser.add_subparsers(dest="command", required=True)
-    for group in (sim, rig, recording, il, bench, study):
+    for group in (sim, rig, recording, il, bench, study, docs_tables):
         group.add_parsers(sub, JSON_HELP)
     return parser
 
