@@ -33,6 +33,7 @@ from core.messages import (
     encode,
 )
 from core.recording import REJECTED_TOPIC
+from tools.cli.rig_configs import derive_config
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")
@@ -40,16 +41,26 @@ NS = "test/replay"
 
 
 def rig_config(tmp_path: Path, port: int, backend: str = "sim", name: str = "rig.toml") -> Path:
-    follower = f'[actors.follower]\nkind = "follower"\nbackend = "{backend}"\nsource = "leader"\n'
+    """sim-teleop's recorder and follower (no camera), clients of the router at `port`; the follower
+    on `backend` (ur_rtde: a controller at 127.0.0.1)."""
+    follower = {"actors.follower.backend": backend}
     if backend == "ur_rtde":
-        follower += 'robot_ip = "127.0.0.1"\n'
-    path = tmp_path / name
-    path.write_text(
-        f'[rig]\nnamespace = "{NS}"\nclock = "realtime"\ntask = "peg-in-hole"\nout_dir = "{tmp_path / "runs"}"\n'
-        f'[zenoh]\nmode = "client"\nconnect = ["tcp/127.0.0.1:{port}"]\nmulticast_scouting = false\n'
-        '[actors.recorder]\nkind = "recorder"\n' + follower
+        follower["actors.follower.robot_ip"] = "127.0.0.1"
+    return derive_config(
+        "sim-teleop",
+        tmp_path / name,
+        namespace=NS,
+        clock="realtime",
+        out_dir=tmp_path / "runs",
+        actors=["recorder", "follower"],
+        remove=[
+            "zenoh.embedded_router",
+            "actors.follower.camera_rate_hz",
+            "actors.follower.camera_width",
+            "actors.follower.camera_height",
+        ],
+        changes={"rig.task": "peg-in-hole", "zenoh.mode": "client", "zenoh.connect": [f"tcp/127.0.0.1:{port}"], **follower},
     )
-    return path
 
 
 def ordered(path: Path) -> list[tuple[str, bytes]]:
