@@ -44,6 +44,7 @@ from tools.adversarial.chaos import (
 )
 from tools.adversarial.fuzz import Fuzzer
 from tools.cli.dataset import build_dataset
+from tools.cli.rig_configs import derive_config
 
 TYPES = {
     "leader/joints": "leader_joints",
@@ -118,12 +119,15 @@ def _fuzz_session(messages: int, seed: int, flood_rate_hz: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         port, ns = free_local_port(), "bench/fuzz"
-        cfg = d / "rig.toml"
-        cfg.write_text(
-            f'[rig]\nnamespace = "{ns}"\nclock = "realtime"\ntask = "flat-erase"\nout_dir = "{d / "runs"}"\n'
-            f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "leader"\n'
-            '[actors.recorder]\nkind = "recorder"\n[actors.follower]\nkind = "follower"\n'
-            '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+        cfg = derive_config(  # sim-teleop without its camera
+            "sim-teleop",
+            d / "rig.toml",
+            namespace=ns,
+            port=port,
+            clock="realtime",
+            out_dir=d / "runs",
+            remove=["actors.follower.camera_rate_hz", "actors.follower.camera_width", "actors.follower.camera_height"],
+            changes={"rig.task": "flat-erase"},
         )
         log = d / "log.jsonl"
         proc = start_launch(cfg, "fuzz", log)
@@ -284,12 +288,15 @@ def bench_recorder_kills_realtime(kills: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         port, ns = free_local_port(), "bench/reckill"
-        cfg = d / "rig.toml"
-        cfg.write_text(
-            f'[rig]\nnamespace = "{ns}"\nclock = "realtime"\ntask = "peg-in-hole"\nout_dir = "{d / "runs"}"\n'
-            f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n'
-            '[actors.recorder]\nkind = "recorder"\nbackoff_s = 0.2\nmax_restarts = 20\n'
-            '[actors.follower]\nkind = "follower"\nsource = "pose"\n'
+        cfg = derive_config(  # sim-refine's recorder, restarted at once and often, and its follower
+            "sim-refine",
+            d / "rig.toml",
+            namespace=ns,
+            port=port,
+            clock="realtime",
+            out_dir=d / "runs",
+            actors=["recorder", "follower"],
+            changes={"rig.task": "peg-in-hole", "actors.recorder.backoff_s": 0.2, "actors.recorder.max_restarts": 20},
         )
         log = d / "log.jsonl"
         proc = start_launch(cfg, "rk", log)
