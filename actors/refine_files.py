@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from core.refine import Execute, ExecutionLike, Iteration, RefinementResult, SessionClock, as_speed, replay_of, sensor_session
+from core.refine import Execute, ExecutionLike, Iteration, Playback, RefinementResult, as_speed
 from core.se3 import PoseTrajectory
 
 
@@ -69,23 +68,12 @@ def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 class CheckpointedExecute:
     """Wraps an `execute` so that every execution is saved (atomically) to an .npz file as it
     completes; a restarted run replays the saved executions instead of running them again, so it
-    resumes where it stopped with the same results. An execution is keyed by its reference and its
-    sensor session (the same reference in another session is another run: another sensor bias).
-    `on_label` receives core.refine's label of each playback (method, speed, iteration)."""
+    resumes where it stopped with the same results. An execution is keyed by its reference, its
+    sensor session and its noise realisation (`key`: the same reference in another session is
+    another run, another sensor bias)."""
 
-    def __init__(
-        self,
-        execute: Execute,
-        path: str | Path,
-        on_label: Callable[[str, int, int], None] | None = None,
-        reset_duration_s: float = 5.0,
-    ) -> None:
+    def __init__(self, execute: Execute, path: str | Path) -> None:
         self.execute = execute
-        self.on_label = on_label
-        self.session: int | None = None  # of the next playback, from its label
-        self.replay = 0  # its noise realisation (replay_of)
-        self.session_time_s = 0.0  # of the playback being executed (replayed ones advance it too)
-        self.clock = SessionClock(reset_duration_s)
         self.path = Path(path)
         self.cache: dict[str, dict[str, np.ndarray]] = {}
         self.replayed = 0
@@ -95,25 +83,19 @@ class CheckpointedExecute:
                     key, _, part = name.partition(".")
                     self.cache.setdefault(key, {})[part] = data[name]
 
-    def label(self, method: str, speed: int, iteration: int) -> None:
-        self.session = sensor_session(method, speed, iteration)
-        self.replay = replay_of(method, iteration)
-        if self.on_label is not None:
-            self.on_label(method, speed, iteration)
-
     @staticmethod
-    def key(reference: PoseTrajectory, session: int | None = None, replay: int = 0) -> str:
-        return reference.digest()[:20] + ("" if session is None else f"-s{session}") + (f"-r{replay}" if replay else "")
+    def key(reference: PoseTrajectory, playback: Playback) -> str:
+        replay = f"-r{playback.replay}" if playback.replay else ""
+        return f"{reference.digest()[:20]}-s{playback.session}{replay}"
 
-    def __call__(self, reference: PoseTrajectory) -> ExecutionLike:
-        k = self.key(reference, self.session, self.replay)
-        self.session_time_s = self.clock.start(self.session or 0, reference.duration_s, reference.digest(), self.replay)
+    def __call__(self, reference: PoseTrajectory, playback: Playback) -> ExecutionLike:
+        k = self.key(reference, playback)
         if k in self.cache:
             self.replayed += 1
             c = self.cache[k]
             outcome = json.loads(bytes(c["o"]).decode()) if "o" in c else None
             return _Replayed(PoseTrajectory(c["p"], c["r"], reference.rate_hz), c["f"], bool(c["stop"]), outcome)
-        ex = self.execute(reference)
+        ex = self.execute(reference, playback)
         self.cache[k] = {
             "p": ex.measured.positions,
             "r": ex.measured.rotations,

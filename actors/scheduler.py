@@ -23,7 +23,6 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -49,17 +48,16 @@ from core.messages import (
 from core.recording import decoded, read_recording
 from core.refine import (
     Demonstration,
+    Playback,
     RefinementConfig,
     SessionClock,
     compare_methods,
     i2rlc_stages,
     matched_irlc_iterations,
-    replay_of,
-    sensor_session,
     task_bound,
 )
 from core.robot import Kinematics
-from core.rollouts import RolloutNoise, noisy_reference
+from core.rollouts import RolloutNoise, noisy_reference, rollout_playback
 from core.se3 import PoseTrajectory
 from core.timing import STEPS_PER_TICK, ends_tick, tick_t_ns
 
@@ -189,8 +187,6 @@ class SchedulerActor(Actor):
         time.sleep(0.3)
         self.journal = RunJournal(journal, self.launch_id)
         self.episode_kind = "playback"
-        self.label = {"method": "", "speed": 1, "iteration": 0}
-        self.session_time_s: Callable[[], float | None] = lambda: None  # set by the refinement or the rollouts
         self.done_keys: set[str] = set()
 
     # --- the rig's actors -------------------------------------------------------------------------
@@ -214,14 +210,15 @@ class SchedulerActor(Actor):
             lost = [a for (a, n0, up0), (_, n1, up1) in zip(since, now, strict=True) if (n0, up0) != (n1, up1)]
             raise ActorLost(", ".join(lost))
 
-    def _recover(self) -> None:
+    def _recover(self, playback: Playback) -> None:
         """After a loss: wait until the rig is back, then abort the episode left unfinished."""
         self.wait_alive(self.watched, self.params.start_timeout_s)
         time.sleep(0.3)  # the restarted actors' subscriptions reach this session's routes
-        self._abort_open()
+        self._abort_open(playback)
 
-    def _abort_open(self) -> None:
-        """Abort the journal's open episode (and make sure the recorder has the abort on disk)."""
+    def _abort_open(self, playback: Playback | None = None) -> None:
+        """Abort the journal's open episode, the playback of `playback` (None: one a restarted
+        producer left, unnamed), and make sure the recorder has the abort on disk."""
         ep = self.journal.open
         if ep is None:
             return
@@ -231,7 +228,7 @@ class SchedulerActor(Actor):
             kind=self.episode_kind,
             task=self.config.rig.task,
             header=Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick),
-            **self.label,
+            **_episode_label(playback),
         )
         self.episode_pub.put(encode(abort))
         if self.recorder is not None:
@@ -271,18 +268,15 @@ class SchedulerActor(Actor):
         rig = self.config.rig
         noise = RolloutNoise(params.noise_m, params.noise_rad, params.noise_cutoff_hz, params.start_noise_m, params.fade_fraction)
         clock = SessionClock(rig.rig_profile().ft.reset_duration_s)
-        rollout_time = [0.0]
-        self.session_time_s = lambda: rollout_time[0]
         rng = np.random.default_rng(params.seed)
         self.episode_kind = "rollout"
         self.done_keys = {f"rollout-{k}" for k in self.journal.rows}
         self._resume()
         for k in range(params.rollouts):
             noisy = noisy_reference(reference, noise, rng)  # drawn in order whether or not it runs again
-            rollout_time[0] = clock.start(sensor_session("rollout", speed), noisy.duration_s)  # likewise
+            playback = rollout_playback(clock, params.method, speed, k + 1, noisy)  # likewise
             if str(k) not in self.journal.rows:
-                self.label.update(method=params.method, speed=speed, iteration=k + 1)
-                ex = self._execute(noisy, key=f"rollout-{k}")
+                ex = self._execute(noisy, playback, key=f"rollout-{k}")
                 row = {
                     "rollout": k + 1,
                     **(ex.outcome or {}),
@@ -308,12 +302,9 @@ class SchedulerActor(Actor):
         config = refinement_config(params, rig.task)
         # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
         execute = CheckpointedExecute(
-            lambda ref: self._execute(ref, key=CheckpointedExecute.key(ref, execute.session, execute.replay)),
+            lambda ref, playback: self._execute(ref, playback, key=CheckpointedExecute.key(ref, playback)),
             out / "checkpoint.npz",
-            on_label=lambda method, speed, iteration: self.label.update(method=method, speed=speed, iteration=iteration),
-            reset_duration_s=rig.rig_profile().ft.reset_duration_s,
         )
-        self.session_time_s = lambda: execute.session_time_s  # the sensor session's time of this playback
         self.done_keys = set(execute.cache)
         self._resume()
         speeds = config.speeds
@@ -340,7 +331,8 @@ class SchedulerActor(Actor):
                 flush=True,
             )
 
-        result = compare_methods(execute, demo, config, rig.task, progress=progress)
+        clock = SessionClock(rig.rig_profile().ft.reset_duration_s)
+        result = compare_methods(execute, demo, config, rig.task, progress=progress, clock=clock)
         files = write_refinement(result, out)
         self.log("done", out=str(out), replayed_from_checkpoint=execute.replayed, files=[p.name for p in files])
         print(result.table_md, flush=True)
@@ -367,25 +359,20 @@ class SchedulerActor(Actor):
             raise RuntimeError(f"could not abort the open episode: the recorder was lost {MAX_ATTEMPTS} times in a row")
 
     # --- one playback ---------------------------------------------------------------------------------
-    def _execute(self, reference: PoseTrajectory, key: str) -> Execution:
-        """Play `reference` as one episode; a run that lost the follower or the recorder is aborted
-        and run again (the scene reset makes it the same run). The journal's episode stays open
-        until its result is saved (a checkpoint, a rollout row): `_resume` decides by that."""
+    def _execute(self, reference: PoseTrajectory, playback: Playback, key: str) -> Execution:
+        """Play `reference` as one episode, `playback` naming it; a run that lost the follower or the
+        recorder is aborted and run again (the scene reset makes it the same run). The journal's
+        episode stays open until its result is saved (a checkpoint, a rollout row): `_resume`
+        decides by that."""
         for attempt in range(1, MAX_ATTEMPTS + 1):
             try:
-                return self._play(reference, key)
+                return self._play(reference, playback, key)
             except ActorLost as exc:
                 self.log("playback_lost", lost=str(exc), attempt=attempt, episode=vars(self.journal.open))
-                self._recover()
+                self._recover(playback)
         raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
 
-    def _sensor_session(self) -> int:
-        """The F/T session of this playback: rollouts are a sitting of their own."""
-        if self.episode_kind == "rollout":
-            return sensor_session("rollout", self.label["speed"])
-        return sensor_session(self.label["method"], self.label["speed"], self.label["iteration"])
-
-    def _play(self, reference: PoseTrajectory, key: str) -> Execution:
+    def _play(self, reference: PoseTrajectory, playback: Playback, key: str) -> Execution:
         if self.stopping.is_set():
             raise InterruptedError("stopping")
         n = len(reference)
@@ -397,12 +384,10 @@ class SchedulerActor(Actor):
             self.reset_sim_scene(
                 first.translation,
                 first.rotation,
-                noise_run=reference.noise_run(
-                    0 if self.episode_kind == "rollout" else replay_of(self.label["method"], self.label["iteration"])
-                ),
+                noise_run=reference.noise_run(playback.replay),
                 tick=ep.first_tick,
-                session=self._sensor_session(),
-                session_time_s=self.session_time_s(),
+                session=playback.session,
+                session_time_s=playback.session_time_s,
             )
         except RpcError as exc:
             if "no reply" not in str(exc):
@@ -412,7 +397,8 @@ class SchedulerActor(Actor):
         self.states.accept(len(self.states.take_all()))  # states from before the reset are not this playback's
         header = Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick)
         task = self.config.rig.task
-        start = Episode(event="start", episode=ep.episode, kind=self.episode_kind, task=task, header=header, **self.label)
+        label = _episode_label(playback)
+        start = Episode(event="start", episode=ep.episode, kind=self.episode_kind, task=task, header=header, **label)
         self.episode_pub.put(encode(start))
         states: list[FollowerState] = []
         period = 1.0 / reference.rate_hz
@@ -446,7 +432,7 @@ class SchedulerActor(Actor):
             kind=self.episode_kind,
             task=self.config.rig.task,
             header=Header(t_ns=self._t_ns(end_tick), tick=end_tick),
-            **self.label,
+            **label,
         )
         self.episode_pub.put(encode(end))
         outcome = self.sim_outcome()
@@ -477,6 +463,13 @@ class SchedulerActor(Actor):
                 return s
         self._check_rig(rig_state)
         raise TimeoutError(f"no follower state for tick {tick} within {TICK_TIMEOUT_S} s")
+
+
+def _episode_label(playback: Playback | None) -> dict:
+    """An episode marker's label of `playback` (None: unnamed, an episode a restart left open)."""
+    if playback is None:
+        return {"method": "", "speed": 1, "iteration": 0}
+    return {"method": playback.method, "speed": playback.speed, "iteration": playback.iteration}
 
 
 class ActorLost(RuntimeError):

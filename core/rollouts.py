@@ -18,6 +18,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.signal import butter, filtfilt
 
+from core.refine.sessions import Playback, SessionClock, sensor_session
 from core.se3 import PoseTrajectory
 
 
@@ -63,3 +64,10 @@ def noisy_reference(reference: PoseTrajectory, noise: RolloutNoise, rng: np.rand
         dp = dp + weight[:, None] * offset
     rot = np.array([pin.exp3(dr[k]) @ reference.rotations[k] for k in range(n)])
     return PoseTrajectory(reference.positions + dp, rot, rate)
+
+
+def rollout_playback(clock: SessionClock, method: str, speed: float, number: int, reference: PoseTrajectory) -> Playback:
+    """Rollout `number` (1-based) of `method`'s refined reference at `speed`, `reference` its noisy
+    copy: in the rollouts' sitting of their own, with that copy's own sensor noise (replay 0)."""
+    session = sensor_session("rollout", speed)
+    return Playback(method, speed, number, session, 0, clock.start(session, reference.duration_s))

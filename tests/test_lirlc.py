@@ -9,7 +9,9 @@ from test_refine import LagPlant, Run, aligned_error_mm, arc_demo
 from core.refine import (
     Demonstration,
     LeadConfig,
+    Playback,
     RefinementConfig,
+    SessionClock,
     TaskBound,
     back_off,
     compare_methods,
@@ -34,7 +36,7 @@ class DelayPlant:
         self.delay = delay
         self.calls = 0
 
-    def __call__(self, ref: PoseTrajectory) -> Run:
+    def __call__(self, ref: PoseTrajectory, playback: Playback | None = None) -> Run:
         self.calls += 1
         idx = np.maximum(np.arange(len(ref)) - self.delay, 0)
         return Run(PoseTrajectory(ref.positions[idx], ref.rotations[idx], ref.rate_hz), np.zeros((len(ref), 3)))
@@ -149,13 +151,15 @@ def test_compare_methods_with_lirlc_and_heldout_replays():
     config = RefinementConfig(
         speeds=[2, 3, 4], iterations=2, methods=("playback", "i2rlc", "lirlc"), lead=LeadConfig(speeds=(2, 4), iterations=2)
     )
-    labels: list[tuple[str, int, int]] = []
+    playbacks: list[Playback] = []
 
     class Labelled(LagPlant):
-        def label(self, method: str, speed: int, iteration: int) -> None:
-            labels.append((method, speed, iteration))
+        def __call__(self, ref: PoseTrajectory, playback: Playback | None = None) -> Run:
+            playbacks.append(playback)
+            return super().__call__(ref, playback)
 
-    result = compare_methods(Labelled(), demo, config, "arc")
+    result = compare_methods(Labelled(), demo, config, "arc", clock=SessionClock(5.0))
+    labels = [(p.method, p.speed, p.iteration) for p in playbacks]
     m = result.results["methods"]
     assert m["lirlc"]["playbacks_to_top_speed"] == 4 and m["i2rlc"]["playbacks_to_top_speed"] == 6
     assert m["playback"]["playbacks_to_top_speed"] == 1
@@ -166,6 +170,22 @@ def test_compare_methods_with_lirlc_and_heldout_replays():
     heldout_labels = [lab for lab in labels if lab[0] == "lirlc:heldout"]
     assert heldout_labels == [("lirlc:heldout", n, k) for n in (2, 4) for k in (1, 2, 3)]
     assert ("lirlc:new-sitting", 4, 3) in labels
+    # each playback names its sitting, noise realisation and sitting time: a held-out replay sits in
+    # its final's sitting at the final's time with a fresh realisation; a new sitting starts at 0
+    final = {(p.method, p.speed): p for p in playbacks if ":" not in p.method}
+    new_sittings: set[int] = set()
+    for p in playbacks:
+        if p.method.endswith(":heldout"):
+            of = final[(p.method.removesuffix(":heldout"), p.speed)]
+            assert (p.session, p.session_time_s, p.replay) == (of.session, of.session_time_s, p.iteration) and p.replay > 0
+        elif p.method.endswith(":new-sitting"):
+            assert p.session not in {q.session for q in final.values()} and p.replay == p.iteration
+            assert (p.session_time_s == 0.0) == (p.session not in new_sittings)
+            new_sittings.add(p.session)
+        else:
+            assert p.replay == 0
+    i2 = [p for p in playbacks if p.method == "i2rlc"]
+    assert len({p.session for p in i2}) == 1 and i2[1].session_time_s > i2[0].session_time_s + 5.0  # a reset between
     assert sorted(result.finals) == sorted(
         [("playback", n) for n in (2, 3, 4)] + [("i2rlc", n) for n in (2, 3, 4)] + [("lirlc", n) for n in (2, 4)]
     )
@@ -202,7 +222,7 @@ class PressPlant:
         self.peaks: list[float] = []
         self.stops = 0
 
-    def __call__(self, ref: PoseTrajectory) -> Run:
+    def __call__(self, ref: PoseTrajectory, playback: Playback | None = None) -> Run:
         depth = np.maximum(-ref.positions[:, 2], 0.0)
         forces = np.zeros((len(ref), 3))
         forces[:, 2] = 300.0 * depth  # the board pushes the tool up

@@ -7,7 +7,17 @@ import pinocchio as pin
 import pytest
 from scipy.linalg import expm, logm
 
-from core.refine import Demonstration, RefinementConfig, i2rlc, irlc, irlc_update, matched_irlc_iterations, playback, subsample_to
+from core.refine import (
+    Demonstration,
+    Playback,
+    RefinementConfig,
+    i2rlc,
+    irlc,
+    irlc_update,
+    matched_irlc_iterations,
+    playback,
+    subsample_to,
+)
 from core.se3 import PoseTrajectory
 
 
@@ -59,7 +69,7 @@ class LagPlant:
         self.a = a
         self.calls: list[int] = []
 
-    def __call__(self, ref: PoseTrajectory) -> Run:
+    def __call__(self, ref: PoseTrajectory, playback: Playback | None = None) -> Run:
         self.calls.append(len(ref))
         y = np.empty_like(ref.positions)
         y[0] = ref.positions[0]
@@ -117,7 +127,7 @@ def test_playback_and_matched_budget():
 
 def test_protective_stop_ends_the_method_at_that_speed():
     class Stops(LagPlant):
-        def __call__(self, ref):
+        def __call__(self, ref, playback=None):
             run = super().__call__(ref)
             run.protective_stop = len(self.calls) == 2
             return run
@@ -127,9 +137,11 @@ def test_protective_stop_ends_the_method_at_that_speed():
 
 
 def test_compare_methods_gives_the_results_shape_and_the_tables():
-    from core.refine import compare_methods, results_table_md
+    from core.refine import SessionClock, compare_methods, results_table_md
 
-    result = compare_methods(LagPlant(), arc_demo(), RefinementConfig(speeds=[2, 3, 4], iterations=2), "arc")
+    result = compare_methods(
+        LagPlant(), arc_demo(), RefinementConfig(speeds=[2, 3, 4], iterations=2), "arc", clock=SessionClock(5.0)
+    )
     res = result.results
     assert sorted(result.finals) == sorted((m, n) for m in ("playback", "irlc", "i2rlc") for n in (2, 3, 4))
     assert res["speeds"] == [2, 3, 4] and res["iterations"] == 2 and res["gain"] == 0.4

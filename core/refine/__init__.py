@@ -41,7 +41,7 @@ from core.refine.methods import (
     matched_irlc_iterations,
     playback,
 )
-from core.refine.sessions import DEMO_SESSION, HELDOUT, NEW_SITTING, SessionClock, replay_of, sensor_session
+from core.refine.sessions import DEMO_SESSION, HELDOUT, NEW_SITTING, Playback, SessionClock, replay_of, sensor_session
 from core.refine.update import (
     correction_of,
     irlc_update,
@@ -65,6 +65,7 @@ __all__ = [
     "ExecutionLike",
     "Iteration",
     "LeadConfig",
+    "Playback",
     "RefinementConfig",
     "RefinementResult",
     "SessionClock",

@@ -23,7 +23,7 @@ from core.refine.methods import (
     matched_irlc_iterations,
     playback,
 )
-from core.refine.sessions import HELDOUT, NEW_SITTING
+from core.refine.sessions import HELDOUT, NEW_SITTING, SessionClock
 
 METHODS = ("playback", "irlc", "i2rlc", "lirlc")
 
@@ -81,11 +81,15 @@ def compare_methods(
     config: RefinementConfig,
     task: str,
     progress: Callable[[Iteration], None] | None = None,
+    *,
+    clock: SessionClock,
 ) -> RefinementResult:
     """Playback, IRLC (matched budget, from scratch at each speed), I2RLC and lirlc over
     `config.speeds` (lirlc over its own `config.lead.speeds`); then every method's final reference
     at every speed replayed under `config.heldout` fresh noise realisations in its own sitting, and
-    at the top speed as often in new sittings (the sensor zeroed again)."""
+    at the top speed as often in new sittings (the sensor zeroed again). `clock`: the run's sitting
+    clock, one for every method (a held-out replay sits at its final's time), with the rig's time
+    between playbacks (`SessionClock(profile.ft.reset_duration_s)` on a simulated one)."""
     speeds = config.speeds
     finals: dict[tuple[str, int], Iteration] = {}
 
@@ -118,7 +122,7 @@ def compare_methods(
             if not it.outcome["inserted"]:
                 m["not_inserted"].append({"speed": it.speed, "iteration": it.iteration})
 
-    for it in playback(execute, demo, speeds) if "playback" in config.methods else ():
+    for it in playback(execute, demo, speeds, clock) if "playback" in config.methods else ():
         report(it)
         methods["playback"]["playbacks"] += 1
         methods["playback"]["dtw_mm"][str(it.speed)] = it.dtw_mm
@@ -126,10 +130,10 @@ def compare_methods(
         outcome("playback", it)
     incremental = {
         "i2rlc": (
-            lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds)),
+            lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds), clock),
             config.iterations,
         ),
-        "lirlc": (lambda: lirlc(execute, demo, config.lead_schedule, config.bound), config.lead.iterations),
+        "lirlc": (lambda: lirlc(execute, demo, config.lead_schedule, config.bound, clock), config.lead.iterations),
     }
     for name, (run, last_iteration) in incremental.items():
         if name not in config.methods:
@@ -154,7 +158,7 @@ def compare_methods(
     for n in speeds if "irlc" in config.methods else ():
         last = None
         irlc_curve = []
-        for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations, speeds), config.gain, config.bound):
+        for it in irlc(execute, demo, n, matched_irlc_iterations(n, config.iterations, speeds), config.gain, config.bound, clock):
             report(it)
             every_playback("irlc", it)
             methods["irlc"]["playbacks"] += 1
@@ -177,7 +181,7 @@ def compare_methods(
     if "playback" in config.methods:
         methods["playback"]["playbacks_to_top_speed"] = 1
     if config.heldout:
-        heldout(execute, demo, finals, methods, config.heldout, report)
+        heldout(execute, demo, finals, methods, config.heldout, report, clock)
     results = {
         "task": task,
         "gain": config.gain,
@@ -207,6 +211,7 @@ def heldout(
     methods: dict[str, dict],
     k: int,
     report: Callable[[Iteration], None],
+    clock: SessionClock,
 ) -> None:
     """Each final reference (not a protective stop's) replayed `k` times with fresh noise in its
     method's sitting: `heldout_dtw_mm` and `heldout_<outcome>` {speed: {mean, sd}}; at each method's
@@ -221,7 +226,7 @@ def heldout(
         for n, suffix, prefix in plan:
             final = finals[(method, n)]
             desired, _ = demo.at_speed(n)
-            runs = [_play(execute, method + suffix, n, r, r, final.reference, desired) for r in range(1, k + 1)]
+            runs = [_play(execute, clock, method + suffix, n, r, r, final.reference, desired) for r in range(1, k + 1)]
             for it in runs:
                 report(it)
             m.setdefault(f"{prefix}_dtw_mm", {})[str(n)] = _mean_sd([it.dtw_mm for it in runs])

@@ -10,8 +10,10 @@ tau_hat_n = {T_nt} and the first reference tau_hat_n^ref = {T_ref_nt}, t = 1..fl
     I2RLC stages n = 2..N, I iterations each; stage n starts from stage n-1's last reference,
           uniformly subsampled to floor(T/n) samples; iterations >= 2 as IRLC.
 
-Everything goes through an `execute(reference) -> Execution` callable, so the same code drives the
-in-process simulator and the follower over Zenoh.
+Everything goes through an `execute(reference, playback) -> Execution` callable, `playback` saying
+which playback this is (`Playback`: method, speed, iteration, sitting, replay, sitting time, computed
+here with the run's `SessionClock`), so the same code drives the in-process simulator and the
+follower over Zenoh.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np
 
 from core.metrics import dtw, rms_force
 from core.refine.bounds import Bound, back_off, bounded
+from core.refine.sessions import Playback, SessionClock
 from core.refine.update import (
     correction_of,
     irlc_update,
@@ -42,7 +45,13 @@ class ExecutionLike(Protocol):
     protective_stop: bool
 
 
-Execute = Callable[[PoseTrajectory], ExecutionLike]
+Execute = Callable[[PoseTrajectory, Playback], ExecutionLike]
+
+
+def _clock(clock: SessionClock | None) -> SessionClock:
+    """None: playbacks back to back, no time for the resets between them (a plant whose sensor
+    does not drift needs no more); a simulated rig passes its profile's (`ft.reset_duration_s`)."""
+    return SessionClock(0.0) if clock is None else clock
 
 
 @dataclass
@@ -108,12 +117,16 @@ def i2rlc_stages(speeds: list[float]) -> list[int | float]:
 
 
 def _play(
-    execute: Execute, method: str, speed: int, iteration: int, update: int, reference: PoseTrajectory, desired: PoseTrajectory
+    execute: Execute,
+    clock: SessionClock,
+    method: str,
+    speed: float,
+    iteration: int,
+    update: int,
+    reference: PoseTrajectory,
+    desired: PoseTrajectory,
 ) -> Iteration:
-    label = getattr(execute, "label", None)  # lets an executor mark the playback (e.g. as an episode)
-    if label is not None:
-        label(method, speed, iteration)
-    ex = execute(reference)
+    ex = execute(reference, clock.playback(method, speed, iteration, reference))
     result = dtw(ex.measured.positions, desired.positions)
     return Iteration(
         method=method,
@@ -132,11 +145,14 @@ def _play(
     )
 
 
-def playback(execute: Execute, demo: Demonstration, speeds: list[int]) -> Iterator[Iteration]:
+def playback(
+    execute: Execute, demo: Demonstration, speeds: list[float], clock: SessionClock | None = None
+) -> Iterator[Iteration]:
     """Naive downsampled playback: the paper's baseline, one execution per speed."""
+    clock = _clock(clock)
     for n in speeds:
         desired, ref = demo.at_speed(n)
-        yield _play(execute, "playback", n, 1, 1, ref, desired)
+        yield _play(execute, clock, "playback", n, 1, 1, ref, desired)
 
 
 def matched_irlc_iterations(speed: float, iterations_per_stage: int, speeds: list[float] | None = None) -> int:
@@ -146,14 +162,21 @@ def matched_irlc_iterations(speed: float, iterations_per_stage: int, speeds: lis
 
 
 def irlc(
-    execute: Execute, demo: Demonstration, speed: float, iterations: int, gain: float, bound: Bound = None
+    execute: Execute,
+    demo: Demonstration,
+    speed: float,
+    iterations: int,
+    gain: float,
+    bound: Bound = None,
+    clock: SessionClock | None = None,
 ) -> Iterator[Iteration]:
     """IRLC at a fixed speed from scratch; stops early at a protective stop. `bound`: a sphere (m, rad)
     around the demonstration's reference, a TaskBound, or None for the paper's unbounded update."""
+    clock = _clock(clock)
     desired, first = demo.at_speed(speed)
     ref = first
     for i in range(1, iterations + 1):
-        it = _play(execute, "irlc", speed, i, i, ref, desired)
+        it = _play(execute, clock, "irlc", speed, i, i, ref, desired)
         yield it
         if it.protective_stop:
             return
@@ -168,8 +191,10 @@ def i2rlc(
     gain: float,
     bound: Bound = None,
     stages: list[float] | None = None,
+    clock: SessionClock | None = None,
 ) -> Iterator[Iteration]:
     """I2RLC: speeds 2..max_speed (or `stages`), `iterations` each, warm-started stage to stage (Algorithm 1)."""
+    clock = _clock(clock)
     ref: PoseTrajectory | None = None
     update = 0
     for n in stages or i2rlc_stages([max_speed]):
@@ -177,7 +202,7 @@ def i2rlc(
         ref = first if ref is None else subsample_to(ref, len(desired))
         for i in range(1, iterations + 1):
             update += 1
-            it = _play(execute, "i2rlc", n, i, update, ref, desired)
+            it = _play(execute, clock, "i2rlc", n, i, update, ref, desired)
             yield it
             if it.protective_stop:
                 return
@@ -188,7 +213,7 @@ def i2rlc(
 
 @dataclass(frozen=True)
 class LeadConfig:
-    """The lead-compensated incremental refinement ("lirlc"; README: *Beyond the paper*). Each part
+    """The lead-compensated incremental refinement ("lirlc"; docs/refinement.md: *LIRLC*). Each part
     can be switched off alone (the ablations): `lead` (the update on the error `lag` samples ahead,
     the lag measured on the first playback; off: the paper's same-sample update), `extrapolate` (a
     stage starts from the last two stages' corrections extrapolated in speed; off: the last stage's
@@ -233,8 +258,11 @@ class LeadConfig:
         return replace(self, speeds=tuple(sorted(below | beyond)) + (as_speed(top),))
 
 
-def lirlc(execute: Execute, demo: Demonstration, config: LeadConfig, bound: Bound = None) -> Iterator[Iteration]:
+def lirlc(
+    execute: Execute, demo: Demonstration, config: LeadConfig, bound: Bound = None, clock: SessionClock | None = None
+) -> Iterator[Iteration]:
     """Lead-compensated incremental refinement over `config.speeds` (see LeadConfig)."""
+    clock = _clock(clock)
     corrections: list[tuple[int, np.ndarray]] = []  # (speed, correction the stage ended with)
     lag = 0
     update = 0
@@ -252,7 +280,7 @@ def lirlc(execute: Execute, demo: Demonstration, config: LeadConfig, bound: Boun
             ref = bounded(with_correction(first, c), first, forces, bound)
         for i in range(1, config.iterations + 1):
             update += 1
-            it = _play(execute, "lirlc", n, i, update, ref, desired)
+            it = _play(execute, clock, "lirlc", n, i, update, ref, desired)
             yield it
             if it.protective_stop:
                 return

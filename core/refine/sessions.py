@@ -1,7 +1,15 @@
-"""Sensor sessions (sittings): which sitting each playback belongs to, its noise realisation, and
-the time since the sitting's zeroing (`SessionClock`). Pure bookkeeping, kept by the producer."""
+"""Which playback an execution is (`Playback`): its method, speed and iteration, the sensor session
+(sitting) it belongs to, its noise realisation, and the time since the sitting's zeroing
+(`SessionClock`). Pure bookkeeping, kept by the producer (the refinement, the rollouts) and read by
+every executor (the in-process follower, the scheduler actor), which derives none of it again."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from core.se3 import PoseTrajectory
 
 # Sensor sessions (core/sim/env.py): one sitting between F/T zeroings each. The demonstration is
 # recorded in one, the playback sweep runs in one, each IRLC run (one speed, from scratch) in one,
@@ -34,6 +42,32 @@ class SessionClock:
         if reference and not replay:
             self._played[(session, reference)] = t
         return t
+
+    def playback(self, method: str, speed: float, iteration: int, reference: PoseTrajectory) -> Playback:
+        """The playback of `reference` labelled (method, speed, iteration): its session, noise
+        realisation, and session time (this clock advanced past it)."""
+        session = sensor_session(method, speed, iteration)
+        replay = replay_of(method, iteration)
+        return Playback(
+            method, speed, iteration, session, replay, self.start(session, reference.duration_s, reference.digest(), replay)
+        )
+
+
+@dataclass(frozen=True)
+class Playback:
+    """Which playback an execution is, as `execute(reference, playback)` receives it. `method`:
+    playback / irlc / i2rlc / lirlc, a held-out replay's with HELDOUT or NEW_SITTING appended, a
+    rollout's the method rolled out (the episode's label: method, speed, iteration). `session`:
+    the sensor sitting it runs in; `replay`: its noise realisation (`PoseTrajectory.noise_run`; 0:
+    the reference's own); `session_time_s`: the time since the sitting's zeroing at its start
+    (what the simulated sensor has drifted)."""
+
+    method: str
+    speed: float
+    iteration: int
+    session: int
+    replay: int = 0
+    session_time_s: float = 0.0
 
 
 HELDOUT = ":heldout"  # a label's method suffix: a held-out replay of that method's final reference, same sitting

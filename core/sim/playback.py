@@ -6,15 +6,16 @@ and F/T filter of the arm's rig profile. References arrive at 50 Hz and are held
 control steps (zero-order hold, as a ROS target-frame topic feeds FZI's controller). The measured
 pose of sample k is the end-of-tick state of tick k, as the scheduler measures it through the actors.
 
-As an executor of `core.refine`, it puts each refinement run in its own sensor session
-(`label()`, `core.refine.sensor_session`), as the scheduler does through the actors.
+As an executor of `core.refine` (`execute(reference, playback)`), it starts each playback in the
+sitting, noise realisation and sitting time its `core.refine.Playback` names, as the scheduler
+does through the actors.
 """
 
 from __future__ import annotations
 
 from core.fdcc import FdccGains
 from core.follower import Execution, controller_for, execute, start_playback
-from core.refine import SessionClock, replay_of, sensor_session
+from core.refine import Playback, SessionClock
 from core.safety import SafetyLimits
 from core.se3 import PoseTrajectory
 from core.sim.env import SimArm
@@ -30,30 +31,31 @@ class SimFollower:
         if arm.session is None:
             arm.reset(power_on_q(arm.scene))
         self.controller = controller_for(arm, limits or SafetyLimits(), gains=gains)
-        self.session: int | None = None  # the sensor session of the next playbacks (None: the current)
-        self.replay = 0  # the noise realisation of the next playbacks (core.refine.replay_of)
-        self.clock = SessionClock(arm.profile.ft.reset_duration_s)
+        self.clock = SessionClock(arm.profile.ft.reset_duration_s)  # of the ad-hoc runs (no Playback)
 
-    def label(self, method: str, speed: int, iteration: int) -> None:
-        """core.refine's hook before each playback: the run's sensor session and noise realisation."""
-        self.session = sensor_session(method, speed, iteration)
-        self.replay = replay_of(method, iteration)
-
-    def start_at(self, reference: PoseTrajectory, session: int | None = None, replay: int = 0) -> None:
-        """The scene reset of a playback of `reference` (in `session`, else the labelled one, else
-        the current one; at the session's time by this follower's clock; `replay` > 0: a fresh noise
-        realisation), without playing it."""
-        s = self.session if session is None else session
-        s = (self.arm.session or 0) if s is None else s
-        t = self.clock.start(s, reference.duration_s, reference.digest(), replay)
-        start_playback(self.controller, reference, session=s, session_time_s=t, replay=replay)
+    def start_at(self, reference: PoseTrajectory, playback: Playback | None = None, session: int | None = None) -> None:
+        """The scene reset of `playback` of `reference` (its sitting, noise realisation and sitting
+        time), without playing it. No `playback`: an ad-hoc run (a bench, a study) in `session` (None:
+        the arm's current one) at this follower's own clock, the reference's own noise."""
+        if playback is not None:
+            start_playback(
+                self.controller,
+                reference,
+                session=playback.session,
+                session_time_s=playback.session_time_s,
+                replay=playback.replay,
+            )
+            return
+        s = (self.arm.session or 0) if session is None else session
+        t = self.clock.start(s, reference.duration_s, reference.digest())
+        start_playback(self.controller, reference, session=s, session_time_s=t)
 
     def execute(
-        self, reference: PoseTrajectory, start: bool = True, session: int | None = None, replay: int | None = None
+        self, reference: PoseTrajectory, playback: Playback | None = None, start: bool = True, session: int | None = None
     ) -> Execution:
         """Play `reference` (from a scene reset at its first pose, unless `start` is False)."""
         if start:
-            self.start_at(reference, session, self.replay if replay is None else replay)
+            self.start_at(reference, playback, session)
         return execute(self.controller, reference, start=False)
 
     __call__ = execute

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from core.metrics import dtw
-from core.refine import Demonstration, i2rlc
+from core.refine import Demonstration, SessionClock, i2rlc
 from core.sim.demos import demo_reference
 from core.sim.env import SimArm
 from core.sim.playback import SimFollower
@@ -28,7 +28,8 @@ def bench_refine(task: str = "flat-erase", repeats: int = 3) -> dict:
     walls, sim_s = [], 0.0
     for _ in range(repeats):
         t0 = time.perf_counter()
-        its = list(i2rlc(follower.execute, demo, 10, 3, 0.4))
+        clock = SessionClock(follower.arm.profile.ft.reset_duration_s)
+        its = list(i2rlc(follower.execute, demo, 10, 3, 0.4, clock=clock))
         walls.append(time.perf_counter() - t0)
         sim_s = sum(it.reference.duration_s for it in its)
     rng = np.random.default_rng(0)

@@ -1,5 +1,5 @@
 """`hasten study methods`: the four refinement methods on several demonstrations of each task, in-process
-on the simulator (the rig profile), with today's 30 mm sphere and with the task-shaped bound, side by side.
+on the simulator (the rig profile), with the 30 mm sphere and with the task-shaped bound, side by side.
 
 Each (task, demonstration d, bound) is one `hasten refine` run (core.refine.compare_methods) on plant seed d
 (the sittings' sensor bias and drift differ from run to run, not only the operator's demonstration); the table
@@ -14,7 +14,7 @@ import dataclasses
 import statistics
 import time
 
-from core.refine import METHODS, Demonstration, LeadConfig, RefinementConfig, compare_methods, task_bound
+from core.refine import METHODS, Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, task_bound
 from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
@@ -58,7 +58,7 @@ def run_one(
         heldout=heldout,
         lead=lead or LeadConfig(),
     )
-    return compare_methods(follower, demo, config, task).results
+    return compare_methods(follower, demo, config, task, clock=SessionClock(profile.ft.reset_duration_s)).results
 
 
 def bench_ablations(tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demos: int = 3, heldout: int = 3) -> dict:

@@ -3,7 +3,7 @@ error and contact force along the final execution next to the demonstration's fo
 
     python -m tools.studies.refine_residual --task flat-erase --speed 10 --iters 27 [--noise 0]
 
-Used to find out why I2RLC and IRLC end on the same floor in the simulator (README, refinement).
+It shows why I2RLC and IRLC end on the same floor in the simulator (docs/refinement.md).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 
-from core.refine import Demonstration, irlc
+from core.refine import Demonstration, SessionClock, irlc
 from core.sim.demos import demo_reference
 from core.sim.env import FtNoise, SimArm
 from core.sim.playback import SimFollower
@@ -38,7 +38,8 @@ def main() -> None:
     desired, _ = demo.at_speed(args.speed)
     demo_force = np.linalg.norm(demo_run.forces, axis=1)[args.speed - 1 :: args.speed][: len(desired)]
     last = None
-    for it in irlc(follower.execute, demo, args.speed, args.iters, args.gain):
+    clock = SessionClock(follower.arm.profile.ft.reset_duration_s)
+    for it in irlc(follower.execute, demo, args.speed, args.iters, args.gain, clock=clock):
         err_mm = (it.measured.positions - desired.positions[: len(it.measured)]) * 1000
         rms = np.sqrt((err_mm**2).mean(axis=0))
         xyz = " / ".join(f"{v:.2f}" for v in rms)
