@@ -32,17 +32,29 @@ import numpy as np
 
 from actors.runtime import free_local_port, wait_listening
 from core.timing import ticks_to_s
+from tools.cli.rig_configs import derive_config
 
 ROOT = Path(__file__).resolve().parents[2]
+# sim-teleop's follower without its camera, its leader restarted by the default policy
+TELEOP_AS_BENCHED = ["actors.follower.camera_rate_hz", "actors.follower.camera_width", "actors.follower.camera_height"]
 
 
-def _config(dirpath: Path, port: int, clock: str, actors: str, task: str = "peg-in-hole") -> Path:
-    path = dirpath / f"bench-{clock}.toml"
-    path.write_text(
-        f'[rig]\nnamespace = "bench/rig"\nclock = "{clock}"\ntask = "{task}"\nout_dir = "{dirpath / "runs"}"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{port}"\n[supervisor]\nexit_with = "leader"\n{actors}'
+def _config(
+    dirpath: Path, port: int, clock: str, actors: list[str], remove: tuple[str, ...] = (), changes: dict | None = None
+) -> Path:
+    """sim-teleop's `actors` on the peg as the rig `bench/rig`, its router on `port`; `remove` and
+    `changes` as derive_config's."""
+    return derive_config(
+        "sim-teleop",
+        dirpath / f"bench-{clock}.toml",
+        namespace="bench/rig",
+        port=port,
+        clock=clock,
+        out_dir=dirpath / "runs",
+        actors=actors,
+        remove=[*TELEOP_AS_BENCHED, *remove] if "follower" in actors else list(remove),
+        changes={"rig.task": "peg-in-hole", **(changes or {})},
     )
-    return path
 
 
 def _run(args: list[str], **kw) -> subprocess.Popen:
@@ -226,10 +238,9 @@ def bench_follower_loop(duration_s: float, stall_recorder_s: float = 0.0) -> dic
     port = free_local_port()
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     with tempfile.TemporaryDirectory() as d:
-        actors = '[actors.follower]\nkind = "follower"\nsource = "pose"\n[actors.leader]\nkind = "leader"\n'
-        if stall_recorder_s:
-            actors += '[actors.recorder]\nkind = "recorder"\n'
-        cfg = _config(Path(d), port, "realtime", actors)
+        actors = ["follower", "leader"] + (["recorder"] if stall_recorder_s else [])
+        pose_driven = {"actors.follower.source": "pose", "actors.leader.wait_for": ["follower"]}
+        cfg = _config(Path(d), port, "realtime", actors, ("actors.leader.restart",), pose_driven)
         follower = _run(["tools.cli", "actor", "follower", "--config", str(cfg)], stderr=subprocess.DEVNULL)
         recorder = None
         if stall_recorder_s:
@@ -300,11 +311,8 @@ def bench_lockstep(recorder: bool = True) -> float:
     recording every control step (the rig as refinement runs it)."""
     port = free_local_port()
     with tempfile.TemporaryDirectory() as d:
-        actors = '[actors.follower]\nkind = "follower"\n[actors.leader]\nkind = "leader"\nwait_for = ["follower"]\n'
-        if recorder:
-            actors = actors.replace('wait_for = ["follower"]', 'wait_for = ["follower", "recorder"]')
-            actors += '[actors.recorder]\nkind = "recorder"\n'
-        cfg = _config(Path(d), port, "lockstep", actors)
+        actors = ["follower", "leader"] + (["recorder"] if recorder else [])
+        cfg = _config(Path(d), port, "lockstep", actors, ("actors.leader.restart",))
         proc = _run(["tools.cli", "launch", str(cfg), "--quiet"], stderr=subprocess.PIPE, text=True)
         _, err = proc.communicate(timeout=600)
     done = [json.loads(line) for line in err.splitlines() if '"demo_done"' in line]
@@ -318,10 +326,8 @@ def bench_recorder(seconds: float = 10.0) -> dict:
 
     port = free_local_port()
     with tempfile.TemporaryDirectory() as d:
-        cfg = _config(
-            Path(d), port, "realtime", '[actors.recorder]\nkind = "recorder"\n[actors.leader]\nkind = "leader"\nwait_for = []\n'
-        )
-        cfg.write_text(cfg.read_text().replace('exit_with = "leader"\n', ""))
+        remove = ("supervisor.exit_with", "actors.leader.restart")
+        cfg = _config(Path(d), port, "realtime", ["recorder", "leader"], remove, {"actors.leader.wait_for": []})
         import zenoh
 
         from actors.runtime import router_config
@@ -377,31 +383,44 @@ SECURITY_FIGURES = (  # (key, label): one row of the table each
     ("router_cpu_latency", "router CPU, 500 msgs/s pub -> sub (of a core)"),
     ("router_cpu_loop", "router CPU, follower + recorder + viewer (of a core)"),
 )
-LATENCY_ACTORS = (  # only their identities are used: the bench's two processes are them
-    '[actors.follower]\nkind = "follower"\nhost = "bench"\nsource = "leader"\n[actors.leader]\nkind = "leader"\nhost = "bench"\n'
-)
-LOOP_ACTORS = (  # the supervisor runs these (recorder first: sinks before producers)
-    '[actors.recorder]\nkind = "recorder"\nhost = "bench"\n'
-    '[actors.follower]\nkind = "follower"\nhost = "bench"\nsource = "pose"\n'
-)
+LATENCY_ACTORS = ("sim-teleop", ["follower", "leader"])  # only their identities are used: the bench's two processes are them
+LOOP_ACTORS = ("sim-refine", ["recorder", "follower"])  # the supervisor runs these (recorder first: sinks before producers)
+IDENTITY_ACTORS = ("sim-teleop", ["recorder", "follower", "leader"])  # every identity the runs use
 
 
 SECURITY_PROFILES = ("open", "mtls", "mtls-connections")  # run interleaved in this order
 
 
-def _security_config(path: Path, profile: str, keys: Path, actors: str) -> Path:
+def _security_config(path: Path, profile: str, keys: Path, actors: tuple[str, list[str]]) -> Path:
     """One host `bench` on loopback with its router on a free port, the network profile `profile`
-    (open | mtls | mtls-connections: mtls with the router auditing connections only); the bench's
-    own state subscriber is the viewer `bench`."""
+    (open | mtls | mtls-connections: mtls with the router auditing connections only), the `actors`
+    (a deploy config and the actors of it) on it, each started on its own or by the supervisor to
+    the end of the bench (no exit_with); the bench's own state subscriber is the viewer `bench`."""
     security, _, audit = profile.partition("-")
-    path.write_text(
-        f'[rig]\nnamespace = "{SECURITY_NAMESPACE}"\nclock = "realtime"\ntask = "peg-in-hole"\n'
-        f'out_dir = "{path.parent / "runs"}"\nprofile = "ideal"\n'
-        f'[zenoh]\nsecurity = "{security}"\nkeys = "{keys}"\nviewers = ["{SECURITY_HOST}"]\n'
-        f'audit = "{audit or "messages"}"\n'
-        f'[hosts.{SECURITY_HOST}]\naddress = "127.0.0.1"\nrouter_port = {free_local_port()}\n{actors}'
+    base, names = actors
+    remove = ["zenoh.embedded_router", "supervisor.exit_with"]
+    if base == "sim-teleop":
+        remove += [*TELEOP_AS_BENCHED, "actors.leader.restart"]
+    return derive_config(
+        base,
+        path,
+        namespace=SECURITY_NAMESPACE,
+        clock="realtime",
+        out_dir=path.parent / "runs",
+        actors=names,
+        remove=remove,
+        changes={
+            "rig.task": "peg-in-hole",
+            "rig.profile": "ideal",
+            "zenoh.security": security,
+            "zenoh.keys": str(keys),
+            "zenoh.viewers": [SECURITY_HOST],
+            "zenoh.audit": audit or "messages",
+            f"hosts.{SECURITY_HOST}": {"address": "127.0.0.1", "router_port": free_local_port()},
+            **{f"actors.{a}.host": SECURITY_HOST for a in names},
+            **({"actors.leader.wait_for": ["follower"]} if "leader" in names else {}),
+        },
     )
-    return path
 
 
 def _log_events(path: Path, event: str, actor: str | None = None) -> list[dict]:
@@ -561,8 +580,7 @@ def bench_security(duration_s: float = SECURITY_DURATION_S, repeats: int = 3, la
         root = Path(d)
         keys = root / "keys"
         # One CA for every run: the identities (and the router's loopback address) are the same.
-        recorder = '[actors.recorder]\nkind = "recorder"\nhost = "bench"\n'
-        ident_cfg = _security_config(root / "identities.toml", "mtls", keys, recorder + LATENCY_ACTORS)
+        ident_cfg = _security_config(root / "identities.toml", "mtls", keys, IDENTITY_ACTORS)
         keys_init(load_config(ident_cfg, paths=False), keys)
         for rep in range(repeats):
             for profile in profiles:

@@ -37,7 +37,8 @@ def derived_table(
     remove: Iterable[str] = (),
     changes: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """deploy/<base>.toml with, in this order: only the `actors` named kept (None: all); each dotted
+    """deploy/<base>.toml with, in this order: only the `actors` named kept, in the order named (None:
+    all, in the base's order); each dotted
     key of `remove` deleted (a value back to its default, or a whole table); each dotted key of
     `changes` given its value (tables on the way made; a dict value is a whole table). `namespace`, `port` (the
     embedded router's, on 127.0.0.1), `clock` and `out_dir` are `changes` of rig.* and zenoh.*.
@@ -49,7 +50,7 @@ def derived_table(
         missing = [a for a in keep if a not in data.get("actors", {})]
         if missing:
             raise KeyError(f"deploy/{base}: no actor {missing}")
-        data["actors"] = {name: table for name, table in data["actors"].items() if name in keep}
+        data["actors"] = {name: data["actors"][name] for name in keep}  # the supervisor starts them in this order
     for dotted in remove:
         *parents, last = dotted.split(".")
         node = data
