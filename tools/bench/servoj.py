@@ -10,7 +10,7 @@ child process on its own 127.x.y.z address), three things side by side, interlea
   ...)` stepped by `CycleTimer(500)`, a slow reference offered at 50 Hz as the leader's stream
   would be (10 mm along base y at 0.5 Hz), `controller.state()` built every step as the actor does
   for its state message, and the arm's `fault()` asked each step where the backend has it (as the
-  actor's `_watch_controller`); the time inside `controller.step()` is reported apart;
+  UR backend's `watch`, actors/backends/ur_follower.py); the time inside `controller.step()` is reported apart;
 - idle: the emulator alone (no client connected) for `IDLE_S`, its own late / dropped ticks.
 
 Per run, the client side: the period between cycle starts (perf_counter), its percentiles and the
