@@ -18,7 +18,8 @@ written as they are printed (strings, or numbers). `<!-- generated:NAME -->` ...
 code makes instead of a file (GENERATED: the rig profiles' parameters, core.sim.profile).
 
 `tables` rewrites what is between the markers; `tables --check` writes nothing and exits 1, naming
-each document, table and results file that differ (tests/test_docs_results.py runs it).
+each document, table and results file that differ (tests/test_docs_results.py runs it). Also
+`python -m tools.cli.docs_tables tables [--check]`, without the rest of the CLI.
 """
 
 from __future__ import annotations
