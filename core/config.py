@@ -26,6 +26,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from core.keys import validate_namespace
+from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, RefinementConfig, TaskBound
+from core.rollouts import RolloutConfig
 from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
 from core.timing import CONTROL_RATE_HZ, REFERENCE_RATE_HZ
@@ -33,6 +35,7 @@ from core.timing import CONTROL_RATE_HZ, REFERENCE_RATE_HZ
 if TYPE_CHECKING:
     from core.safety import FeedbackLimits, SafetyLimits
 
+_ROLLOUTS = RolloutConfig()  # the rollouts' defaults
 LEADER_JOINTS = 6  # the leader arm's servos, one per UR5e joint
 _CHUNK_NAME = re.compile(r"^[A-Za-z0-9_.\-]+$")  # host, operator and viewer names: one key chunk
 
@@ -179,32 +182,33 @@ class DatasetWriterParams:
 
 @dataclass(frozen=True)
 class SchedulerParams:
+    # The refinement's and the rollouts' defaults are core.refine.settings' and core.rollouts' (one home each).
     session: str = ""  # the demonstration's session MCAP ("" = the newest under rig.out_dir)
     episode: int = 0
-    speeds: tuple[float, ...] = (2, 3, 4, 5, 6, 7, 8, 9, 10)  # fractional ones too (2.5: resampled on SE(3))
-    iterations: int = 3  # I
-    gain: float = 0.4  # l
-    max_deviation_m: float = 0.03  # bound on a refined reference's distance from the demo's (0: none)
-    max_deviation_rad: float = 0.3
+    speeds: tuple[float, ...] = SPEEDS  # fractional ones too (2.5: resampled on SE(3))
+    iterations: int = RefinementConfig.iterations  # I
+    gain: float = RefinementConfig.gain  # l
+    max_deviation_m: float = SPHERE_BOUND[0]  # bound on a refined reference's distance from the demo's (0: none)
+    max_deviation_rad: float = SPHERE_BOUND[1]
     bound_shape: str = "sphere"  # sphere (max_deviation_m any way) | task (core.refine.task_bound: the task's own shape)
-    max_normal_deviation_m: float = 0.02  # bound_shape "task": along the contact normal where the demonstration touched
+    max_normal_deviation_m: float = TaskBound.normal_m  # bound_shape "task": along the contact normal where the demo touched
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
-    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc", "lirlc")
-    heldout: int = 3  # fresh-noise replays of each method's final reference at each speed (0: none)
+    methods: tuple[str, ...] = METHODS
+    heldout: int = RefinementConfig.heldout  # fresh-noise replays of each method's final reference at each speed (0: none)
     # mode "rollouts": noisy executions of a refined reference, the IL dataset (core/rollouts.py)
     mode: str = "refine"  # refine | rollouts
     references: str = ""  # references.npz of a refinement ("" = <session dir>/<task>/references.npz)
-    method: str = "i2rlc"
-    rollout_speed: float = 0  # 0 = the highest speed refined; fractional ones (7.5) too
-    rollouts: int = 30
-    noise_m: float = 0.002
-    noise_rad: float = 0.01
-    noise_cutoff_hz: float = 2.0
-    start_noise_m: float = 0.0
-    fade_fraction: float = 0.3
-    seed: int = 0
+    method: str = _ROLLOUTS.method
+    rollout_speed: float = _ROLLOUTS.speed  # 0 = the highest speed refined; fractional ones (7.5) too
+    rollouts: int = _ROLLOUTS.count
+    noise_m: float = _ROLLOUTS.noise.sigma_m
+    noise_rad: float = _ROLLOUTS.noise.sigma_rad
+    noise_cutoff_hz: float = _ROLLOUTS.noise.cutoff_hz
+    start_noise_m: float = _ROLLOUTS.noise.start_sigma_m
+    fade_fraction: float = _ROLLOUTS.noise.fade_fraction
+    seed: int = _ROLLOUTS.seed
 
 
 @dataclass(frozen=True)
@@ -424,7 +428,7 @@ def _check_dataset_writer(p: DatasetWriterParams, rig: RigConfig, where: str) ->
 
 def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
     _choice(p.mode, ("refine", "rollouts"), f"{where}.mode")
-    _choice(p.method, ("playback", "irlc", "i2rlc", "lirlc"), f"{where}.method")
+    _choice(p.method, METHODS, f"{where}.method")
     _choice(p.bound_shape, ("sphere", "task"), f"{where}.bound_shape")
     _positive(p.max_normal_deviation_m, f"{where}.max_normal_deviation_m")
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")

@@ -12,23 +12,27 @@ that the data also shows how to reach the path from a displaced start.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pinocchio as pin
-from scipy.signal import butter, filtfilt
 
 from core.refine.sessions import Playback, SessionClock, sensor_session
-from core.se3 import PoseTrajectory
+
+if TYPE_CHECKING:
+    from core.se3 import PoseTrajectory
+
+# pinocchio (core.se3) and scipy load when noise is drawn: core/config.py, and so `hasten --help`,
+# reads the defaults below.
 
 
 @dataclass(frozen=True)
 class RolloutNoise:
-    sigma_m: float = 0.002  # std of the smooth position noise, per axis
-    sigma_rad: float = 0.01  # std of the smooth rotation noise, per axis
+    sigma_m: float = 0.001  # std of the smooth position noise, per axis
+    sigma_rad: float = 0.005  # std of the smooth rotation noise, per axis
     cutoff_hz: float = 2.0
-    start_sigma_m: float = 0.0  # std of the start offset in x and y
-    fade_fraction: float = 0.3
+    start_sigma_m: float = 0.02  # std of the start offset in x and y
+    fade_fraction: float = 0.35
 
     def __post_init__(self) -> None:
         for name in ("sigma_m", "sigma_rad", "start_sigma_m"):
@@ -40,8 +44,34 @@ class RolloutNoise:
             raise ValueError(f"rollout noise cutoff_hz must be > 0, got {self.cutoff_hz}")
 
 
+@dataclass(frozen=True)
+class RolloutConfig:
+    """The rollouts of one refined reference, each setting defined once (the rollouts actor's
+    parameters, deploy/sim-rollouts.toml and `hasten demo --with-policy` read these): `count` noisy
+    executions of `method`'s final reference at `speed` (0: the highest refined), drawn from `seed`."""
+
+    method: str = "i2rlc"
+    speed: float = 0
+    count: int = 30  # the paper: 30 for the peg at 10x
+    noise: RolloutNoise = field(default_factory=RolloutNoise)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.count < 1:
+            raise ValueError(f"rollouts must be >= 1, got {self.count}")
+        if self.speed < 0:
+            raise ValueError(f"rollout speed must be >= 0 (0: the highest refined), got {self.speed}")
+
+
+# The erasing IL dataset (paper §IV-D, 10 rollouts per demonstration at 6x): 20 per demonstrated
+# pattern at 6x, wider smooth noise and a smaller, quicker start offset than the peg's.
+ERASE_ROLLOUTS = RolloutConfig(speed=6, count=20, noise=RolloutNoise(sigma_m=0.002, start_sigma_m=0.01, fade_fraction=0.15))
+
+
 def smooth_gaussian(n: int, dims: int, sigma: float, cutoff_hz: float, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
     """(n, dims) zero-mean noise, low-passed (zero-phase 2nd-order Butterworth), std `sigma` per dim."""
+    from scipy.signal import butter, filtfilt
+
     if sigma == 0 or n == 0:
         return np.zeros((n, dims))
     pad = 3 * int(rate_hz / cutoff_hz)
@@ -53,6 +83,11 @@ def smooth_gaussian(n: int, dims: int, sigma: float, cutoff_hz: float, rate_hz: 
 
 
 def noisy_reference(reference: PoseTrajectory, noise: RolloutNoise, rng: np.random.Generator) -> PoseTrajectory:
+    """`reference` with smooth noise and a fading start offset drawn from `rng`."""
+    import pinocchio as pin
+
+    from core.se3 import PoseTrajectory
+
     n, rate = len(reference), reference.rate_hz
     dp = smooth_gaussian(n, 3, noise.sigma_m, noise.cutoff_hz, rate, rng)
     dr = smooth_gaussian(n, 3, noise.sigma_rad, noise.cutoff_hz, rate, rng)

@@ -139,9 +139,8 @@ def test_protective_stop_ends_the_method_at_that_speed():
 def test_compare_methods_gives_the_results_shape_and_the_tables():
     from core.refine import SessionClock, compare_methods, results_table_md
 
-    result = compare_methods(
-        LagPlant(), arc_demo(), RefinementConfig(speeds=[2, 3, 4], iterations=2), "arc", clock=SessionClock(5.0)
-    )
+    config = RefinementConfig(speeds=[2, 3, 4], iterations=2, methods=("playback", "irlc", "i2rlc"))  # the paper's three
+    result = compare_methods(LagPlant(), arc_demo(), config, "arc", clock=SessionClock(5.0))
     res = result.results
     assert sorted(result.finals) == sorted((m, n) for m in ("playback", "irlc", "i2rlc") for n in (2, 3, 4))
     assert res["speeds"] == [2, 3, 4] and res["iterations"] == 2 and res["gain"] == 0.4

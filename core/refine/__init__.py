@@ -1,98 +1,71 @@
 """Refinement of accelerated demonstrations: playback, IRLC, I2RLC (paper §III-B/C, Algorithm 1) and LIRLC.
 
-By responsibility: `update` (the update maths), `bounds` (how far a reference may move), `sessions`
-(which sitting each playback is in), `methods` (playback, IRLC, I2RLC, LIRLC and their schedules),
-`comparison` (`compare_methods`, held-out replays, results tables). The public names of each are
-here, so `from core.refine import X` reads the same whatever module X lives in. Pure: no files (a
-refinement's files: actors/refine_files.py).
+By responsibility: `settings` (every setting and its default, defined once: `RefinementConfig`,
+`LeadConfig`, `TaskBound`), `update` (the update maths), `bounds` (how far a reference may move),
+`sessions` (which playback an execution is: `Playback`, its sitting and sitting time), `methods`
+(playback, IRLC, I2RLC, LIRLC and their schedules), `comparison` (`compare_methods`, held-out
+replays, results tables). Every public name is here, so `from core.refine import X` reads the same
+whatever module X lives in. Names load on first use: `core.refine.settings` is light (the config and
+`hasten --help` read its defaults) while the maths needs pinocchio. Pure: no files (a refinement's
+files: actors/refine_files.py).
 """
 
-from core.refine.bounds import (
-    TASK_BOUND_SHAPES,
-    Bound,
-    TaskBound,
-    back_off,
-    bounded,
-    contact_normals,
-    limit_deviation,
-    limit_shaped,
-    task_bound,
-)
-from core.refine.comparison import (
-    LABELS,
-    METHODS,
-    RefinementConfig,
-    RefinementResult,
-    compare_methods,
-    heldout,
-    results_table_md,
-)
-from core.refine.methods import (
-    Demonstration,
-    Execute,
-    ExecutionLike,
-    Iteration,
-    LeadConfig,
-    as_speed,
-    i2rlc,
-    i2rlc_stages,
-    irlc,
-    lirlc,
-    matched_irlc_iterations,
-    playback,
-)
-from core.refine.sessions import DEMO_SESSION, HELDOUT, NEW_SITTING, Playback, SessionClock, replay_of, sensor_session
-from core.refine.update import (
-    correction_of,
-    irlc_update,
-    lead_update,
-    measure_lag,
-    resample_correction,
-    subsample_to,
-    with_correction,
-)
+from __future__ import annotations
 
-__all__ = [
-    "DEMO_SESSION",
-    "HELDOUT",
-    "LABELS",
-    "METHODS",
-    "NEW_SITTING",
-    "TASK_BOUND_SHAPES",
-    "Bound",
-    "Demonstration",
-    "Execute",
-    "ExecutionLike",
-    "Iteration",
-    "LeadConfig",
-    "Playback",
-    "RefinementConfig",
-    "RefinementResult",
-    "SessionClock",
-    "TaskBound",
-    "as_speed",
-    "back_off",
-    "bounded",
-    "compare_methods",
-    "contact_normals",
-    "correction_of",
-    "heldout",
-    "i2rlc",
-    "i2rlc_stages",
-    "irlc",
-    "irlc_update",
-    "lead_update",
-    "limit_deviation",
-    "limit_shaped",
-    "lirlc",
-    "matched_irlc_iterations",
-    "measure_lag",
-    "playback",
-    "replay_of",
-    "resample_correction",
-    "results_table_md",
-    "sensor_session",
-    "subsample_to",
-    "task_bound",
-    "with_correction",
-]
+import importlib
+from typing import Any
+
+_HOMES = {
+    "settings": (
+        "LABELS",
+        "METHODS",
+        "SPEEDS",
+        "SPHERE_BOUND",
+        "TASK_BOUND_SHAPES",
+        "Bound",
+        "LeadConfig",
+        "RefinementConfig",
+        "TaskBound",
+        "as_speed",
+        "task_bound",
+    ),
+    "bounds": ("back_off", "bounded", "contact_normals", "limit_deviation", "limit_shaped"),
+    "comparison": ("RefinementResult", "compare_methods", "heldout", "results_table_md"),
+    "methods": (
+        "Demonstration",
+        "Execute",
+        "ExecutionLike",
+        "Iteration",
+        "i2rlc",
+        "i2rlc_stages",
+        "irlc",
+        "lirlc",
+        "matched_irlc_iterations",
+        "playback",
+    ),
+    "sessions": ("DEMO_SESSION", "HELDOUT", "NEW_SITTING", "Playback", "SessionClock", "replay_of", "sensor_session"),
+    "update": (
+        "correction_of",
+        "irlc_update",
+        "lead_update",
+        "measure_lag",
+        "resample_correction",
+        "subsample_to",
+        "with_correction",
+    ),
+}
+_HOME_OF = {name: module for module, names in _HOMES.items() for name in names}
+__all__ = sorted(_HOME_OF)
+
+
+def __getattr__(name: str) -> Any:
+    module = _HOME_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'core.refine' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"core.refine.{module}"), name)
+    globals()[name] = value  # once loaded, an ordinary attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,14 +1,14 @@
 """How far a refined reference may move from the demonstration's: the sphere (`limit_deviation`), the
-task-shaped bound (`TaskBound`, `limit_shaped`), and LIRLC's force back-off (`back_off`). Not in the
-paper: guards against an update winding up where the arm cannot follow."""
+task-shaped bound (`limit_shaped` of a `TaskBound`: its settings live with the others in
+core/refine/settings.py), and LIRLC's force back-off (`back_off`). Not in the paper: guards against
+an update winding up where the arm cannot follow."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
+from core.refine.settings import Bound, TaskBound
 from core.se3 import PoseTrajectory
 
 
@@ -29,51 +29,6 @@ def limit_deviation(reference: PoseTrajectory, anchor: PoseTrajectory, max_m: fl
         if angle > max_rad:
             rot[t] = pin.exp3(w * (max_rad / angle)) @ anchor.rotations[t]
     return PoseTrajectory(pos, rot, reference.rate_hz)
-
-
-@dataclass(frozen=True)
-class TaskBound:
-    """How far a refined reference may move from the demonstration's, shaped by the task's contact.
-
-    Where the demonstration touched (its measured force above `contact_n`), the deviation along the
-    contact normal (the force's direction) is held within `normal_m` either way: that is what presses
-    the board, the peg and the arm. FDCC turns reference depth into force at about 0.3 N/mm on this
-    rig (measured on the demonstrations: median force / reference depth in contact, flat-erase 0.29,
-    peg 0.31), so the default 20 mm adds at most ~6 N to the contact force, an eighth of the 50 N
-    protective stop. Along the surface (the path) it may go `tangent_m`: a reference leading the arm
-    along the path is what speed needs. In free space it may go `free_m` in any direction, except in
-    the `near_s` of playback time before a touch-down and after a lift-off, where it may not go
-    deeper than `normal_m` past the demonstration's reference along that contact's normal, so that a
-    leading reference cannot ram the surface. Rotations: `max_rad`, as the sphere."""
-
-    normal_m: float = 0.02
-    tangent_m: float = 0.06
-    free_m: float = 0.06
-    max_rad: float = 0.3
-    near_s: float = 0.2
-    contact_n: float = 3.0
-
-    def __post_init__(self) -> None:
-        for name in ("normal_m", "tangent_m", "free_m", "max_rad", "contact_n"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"task bound: {name} must be > 0, got {getattr(self, name)}")
-        if self.near_s < 0:
-            raise ValueError(f"task bound: near_s must be >= 0, got {self.near_s}")
-
-
-# The shape per task where it is not the board's. A peg in a hole has no "along the surface": the walls
-# make every lateral direction a contact normal, so in contact it is held within normal_m every way; and
-# inside the hole the demonstration's force is often below contact_n (the peg between the walls), so
-# "free space" there is held to the 30 mm sphere's radius: FDCC presses a wall with K_c times the
-# deviation (~0.3 N/mm), 9 N at 30 mm. (Measured: with the board's 60 mm, LIRLC's reference led the
-# peg 12-18 mm sideways and 51 mm down in the hole at 10x, and tripped the stop on 3 of 3 demonstrations.)
-TASK_BOUND_SHAPES: dict[str, dict[str, float]] = {"peg-in-hole": {"tangent_m": 0.02, "free_m": 0.03}}
-
-
-def task_bound(task: str, **overrides: float) -> TaskBound:
-    """The task-shaped bound of `task`: TaskBound's defaults (the board's), with the task's own shape
-    (TASK_BOUND_SHAPES) and then `overrides` (e.g. normal_m) on top."""
-    return TaskBound(**{**TASK_BOUND_SHAPES.get(task, {}), **overrides})
 
 
 def contact_normals(forces: np.ndarray, contact_n: float, near: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -125,9 +80,6 @@ def limit_shaped(
     pos = anchor.positions + d
     rot = limit_deviation(reference, anchor, np.inf, bound.max_rad).rotations
     return PoseTrajectory(pos, rot, reference.rate_hz)
-
-
-Bound = tuple[float, float] | TaskBound | None
 
 
 def back_off(

@@ -4,18 +4,15 @@ held-out replays, and the results (results.json's shape, `results_table_md`)."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from core.refine.bounds import Bound, TaskBound
 from core.refine.methods import (
     Demonstration,
     Execute,
     Iteration,
-    LeadConfig,
     _play,
-    as_speed,
     i2rlc,
     i2rlc_stages,
     irlc,
@@ -24,40 +21,7 @@ from core.refine.methods import (
     playback,
 )
 from core.refine.sessions import HELDOUT, NEW_SITTING, SessionClock
-
-METHODS = ("playback", "irlc", "i2rlc", "lirlc")
-
-
-@dataclass
-class RefinementConfig:
-    speeds: list[int] = field(default_factory=lambda: list(range(2, 11)))
-    iterations: int = 3  # I
-    gain: float = 0.4  # l
-    # Largest deviation of a refined reference from the demonstration's (m, rad); None: unbounded,
-    # as in the paper.
-    bound: Bound = (0.03, 0.3)
-    methods: tuple[str, ...] = ("playback", "irlc", "i2rlc")  # which to run (an IL dataset needs only one)
-    lead: LeadConfig = field(default_factory=LeadConfig)  # the lirlc method's schedule and parts
-    heldout: int = 3  # K: fresh noise realisations each final reference is replayed under (0: none)
-
-    def __post_init__(self) -> None:
-        unknown = [m for m in self.methods if m not in METHODS]
-        if unknown or not self.methods:
-            raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {list(self.methods)}")
-        if self.heldout < 0:
-            raise ValueError(f"heldout must be >= 0 replays, got {self.heldout}")
-        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
-            raise ValueError(f"speeds must be increasing numbers > 1 (e.g. 2, 2.5, 3), got {self.speeds}")
-        self.speeds = [as_speed(n) for n in self.speeds]
-        if self.iterations < 1:
-            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
-        if not 0.0 < self.gain <= 1.0:
-            raise ValueError(f"gain must be in (0, 1], got {self.gain}")
-
-    @property
-    def lead_schedule(self) -> LeadConfig:
-        """lirlc's settings for this refinement: its schedule up to the top of `speeds`."""
-        return self.lead.up_to(max(self.speeds), self.speeds)
+from core.refine.settings import LABELS, Bound, RefinementConfig, TaskBound, as_speed
 
 
 @dataclass
@@ -240,9 +204,6 @@ def heldout(
 def _mean_sd(values: list[float]) -> dict:
     a = np.asarray(values, float)
     return {"mean": round(float(a.mean()), 4), "sd": round(float(a.std(ddof=1)) if len(a) > 1 else 0.0, 4)}
-
-
-LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC", "lirlc": "LIRLC"}
 
 
 def results_table_md(results: dict) -> str:

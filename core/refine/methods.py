@@ -19,14 +19,15 @@ follower over Zenoh.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from core.metrics import dtw, rms_force
-from core.refine.bounds import Bound, back_off, bounded
+from core.refine.bounds import back_off, bounded
 from core.refine.sessions import Playback, SessionClock
+from core.refine.settings import Bound, LeadConfig, as_speed
 from core.refine.update import (
     correction_of,
     irlc_update,
@@ -102,12 +103,6 @@ class Demonstration:
         k = int(len(self.measured) // n)
         idx = np.minimum(np.round(np.arange(1, k + 1) * float(n) - 1.0).astype(int), len(self.forces) - 1)
         return np.asarray(self.forces, float)[idx]
-
-
-def as_speed(x: float) -> int | float:
-    """A speed as results.json keys it: 3 (not 3.0) for an integer, 2.5 for a fractional one."""
-    x = float(x)
-    return int(x) if x.is_integer() else x
 
 
 def i2rlc_stages(speeds: list[float]) -> list[int | float]:
@@ -209,53 +204,6 @@ def i2rlc(
             if i < iterations:
                 ref = bounded(irlc_update(ref, it.measured, desired, gain), first, demo.forces_at_speed(n), bound)
         # Stage n+1 starts from the reference stage n played last (^I tau_bar^ref_n), subsampled.
-
-
-@dataclass(frozen=True)
-class LeadConfig:
-    """The lead-compensated incremental refinement ("lirlc"; docs/refinement.md: *LIRLC*). Each part
-    can be switched off alone (the ablations): `lead` (the update on the error `lag` samples ahead,
-    the lag measured on the first playback; off: the paper's same-sample update), `extrapolate` (a
-    stage starts from the last two stages' corrections extrapolated in speed; off: the last stage's
-    correction as it is), `carry_update` (the next stage starts from the reference updated after the
-    stage's last playback; off: the one played last, as I2RLC does), `gain`, and the coarse `speeds`
-    with `iterations` playbacks at each.
-
-    `force_backoff` (off: None): where the next playback would press harder than `force_backoff` N (a
-    fraction of the protective stop's limit), predicted from this playback's force and how much deeper
-    the update goes, the reference is drawn back along that force (`back_off`): the update backs off
-    instead of tripping the stop."""
-
-    speeds: tuple[float, ...] = (2, 4, 7, 10)
-    iterations: int = 3
-    gain: float = 0.6
-    lead: bool = True
-    extrapolate: bool = True
-    carry_update: bool = True
-    max_lag: int = 25
-    force_backoff: float | None = 25.0  # N: half the follower's 50 N protective stop
-    backoff_m_per_n: float = 1.0 / 300.0  # FDCC's compliance along a contact, 1/K_c (the paper's 300 N/m)
-
-    def __post_init__(self) -> None:
-        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
-            raise ValueError(f"lirlc speeds must be increasing numbers > 1, got {list(self.speeds)}")
-        if self.iterations < 1:
-            raise ValueError(f"lirlc iterations must be >= 1, got {self.iterations}")
-        if not self.gain > 0:
-            raise ValueError(f"lirlc gain must be > 0, got {self.gain}")
-        if self.force_backoff is not None and not self.force_backoff > 0:
-            raise ValueError(f"lirlc force_backoff must be > 0 N or None, got {self.force_backoff}")
-
-    @property
-    def playbacks(self) -> int:
-        return len(self.speeds) * self.iterations
-
-    def up_to(self, top: float, asked: list[float] | tuple[float, ...] = ()) -> LeadConfig:
-        """The schedule for a refinement whose top speed is `top`: its stages below `top`, every speed
-        `asked` for past the schedule's own end (12x and 15x after 10x), then `top`."""
-        below = {as_speed(n) for n in self.speeds if n < top}
-        beyond = {as_speed(n) for n in asked if max(self.speeds) < n < top}
-        return replace(self, speeds=tuple(sorted(below | beyond)) + (as_speed(top),))
 
 
 def lirlc(

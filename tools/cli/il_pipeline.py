@@ -14,19 +14,19 @@ curved-erase has no IL part, as in the paper.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
+from core.rollouts import ERASE_ROLLOUTS, RolloutConfig
 from core.tasks import format_offset
 from tools.cli.common import profile_from_args
 from tools.cli.il import _bar, eval_table_md, evaluate
 from tools.cli.rig_runs import ROOT_DEPLOY, record_and_refine, run_rig
 
-PEG_ROLLOUTS = 30
-ERASE_ROLLOUTS_PER_PATTERN = 20
-ERASE_SPEED = 6
+ERASE_SPEED = ERASE_ROLLOUTS.speed  # the erasing IL's speed: refined up to it, rolled out at it
 
 
 def _train(dataset_dir: Path, policy_dir: Path, recipe_name: str) -> dict:
@@ -47,20 +47,33 @@ def _train(dataset_dir: Path, policy_dir: Path, recipe_name: str) -> dict:
 
 
 def _rollouts(
-    task: str, references: Path, method: str, speed: int, count: int, mcap: Path, out: Path, label: str, **noise
+    task: str,
+    references: Path,
+    rollouts: RolloutConfig,
+    mcap: Path,
+    out: Path,
+    label: str,
+    offset: tuple[float, float] = (0.0, 0.0),
 ) -> int:
+    """`rollouts` of `references` through sim-rollouts.toml, recorded to `mcap`."""
+    s = "actors.scheduler."
+    noise = rollouts.noise
     sets = [
         f'rig.task="{task}"',
+        f"rig.offset={format_offset(offset)}",
         f'actors.recorder.path="{mcap}"',
-        f'actors.scheduler.references="{references}"',
-        f'actors.scheduler.out="{mcap.parent / mcap.stem}"',
-        f'actors.scheduler.method="{method}"',
-        f"actors.scheduler.rollout_speed={speed}",
-        f"actors.scheduler.rollouts={count}",
-        *(f"actors.scheduler.{k}={v}" for k, v in noise.items() if k != "offset"),
+        f'{s}references="{references}"',
+        f'{s}out="{mcap.parent / mcap.stem}"',
+        f'{s}method="{rollouts.method}"',
+        f"{s}rollout_speed={rollouts.speed}",
+        f"{s}rollouts={rollouts.count}",
+        f"{s}seed={rollouts.seed}",
+        f"{s}noise_m={noise.sigma_m}",
+        f"{s}noise_rad={noise.sigma_rad}",
+        f"{s}noise_cutoff_hz={noise.cutoff_hz}",
+        f"{s}start_noise_m={noise.start_sigma_m}",
+        f"{s}fade_fraction={noise.fade_fraction}",
     ]
-    if "offset" in noise:
-        sets.append(f"rig.offset={format_offset(noise['offset'])}")
     return run_rig(ROOT_DEPLOY / "sim-rollouts.toml", sets, out, label)
 
 
@@ -96,7 +109,8 @@ def peg(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
         if method == "lirlc" and not _refined(task_dir / "references.npz", method):
             continue  # a refinement without lirlc (--methods)
         mcap = task_dir / f"rollouts_{method}.mcap"
-        code = _rollouts("peg-in-hole", task_dir / "references.npz", method, 0, PEG_ROLLOUTS, mcap, out, f"peg-in-hole {method}")
+        peg_rollouts = RolloutConfig(method=method)  # the paper's: 30 at the top speed
+        code = _rollouts("peg-in-hole", task_dir / "references.npz", peg_rollouts, mcap, out, f"peg-in-hole {method}")
         if code != 0:
             raise RuntimeError(f"rollouts of {method} failed (exit {code})")
         reports[method] = _learn(args, "peg-in-hole", method, [mcap], task_dir)
@@ -131,10 +145,8 @@ def erase(args: argparse.Namespace, out: Path, task_dir: Path) -> dict:
                 if code != 0:
                     raise RuntimeError(f"{label}: recording or refinement failed (exit {code})")
             mcap = pdir / f"rollouts_pattern{pattern}_{method}.mcap"
-            code = _rollouts(
-                "flat-erase", references, method, ERASE_SPEED, ERASE_ROLLOUTS_PER_PATTERN, mcap, out, label,
-                noise_m=0.002, start_noise_m=0.01, fade_fraction=0.15, offset=offset,
-            )  # fmt: skip
+            erase_rollouts = dataclasses.replace(ERASE_ROLLOUTS, method=method)
+            code = _rollouts("flat-erase", references, erase_rollouts, mcap, out, label, offset)
             if code != 0:
                 raise RuntimeError(f"{label}: rollouts failed (exit {code})")
             mcaps.append(mcap)

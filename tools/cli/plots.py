@@ -14,7 +14,7 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from core.refine import LABELS  # noqa: E402
+from core.refine.settings import LABELS, METHODS  # noqa: E402
 from core.timing import REFERENCE_RATE_HZ  # noqa: E402
 
 COLORS = {"playback": "#888888", "irlc": "#d62728", "i2rlc": "#1f77b4", "lirlc": "#2ca02c"}
@@ -23,7 +23,7 @@ COLORS = {"playback": "#888888", "irlc": "#d62728", "i2rlc": "#1f77b4", "lirlc":
 def learning_curves(results: dict, path: Path) -> None:
     """DTW after each playback (an execution of the arm: the budget a lab pays) up to each method's top speed."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
-    for method in ("irlc", "i2rlc", "lirlc"):
+    for method in METHODS[1:]:  # the iterative ones
         curves = results["methods"].get(method, {}).get("curve_dtw_mm", {})
         if not curves:
             continue

@@ -259,7 +259,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         default=(SchedulerParams.max_deviation_m, SchedulerParams.max_deviation_rad),
         help="max deviation from the demo's reference, M,RAD, or 'none' (the paper's); default: the scheduler's",
     )
-    refine.add_argument("--methods", type=methods_arg, default=("playback", "irlc", "i2rlc", "lirlc"), help="(default: all four)")
+    refine.add_argument("--methods", type=methods_arg, default=SchedulerParams.methods, help="(default: all four)")
     refine.add_argument(
         "--heldout", type=int, default=SchedulerParams.heldout, help="fresh-noise replays of each final (default %(default)s)"
     )

@@ -8,8 +8,18 @@ import argparse
 import json
 from pathlib import Path
 
+from core.refine.settings import SPEEDS, RefinementConfig
 from core.tasks import TASKS
-from tools.cli.common import given, methods_arg, positive_int, print_json, speed_arg, speeds_arg, stdout_to_stderr
+from tools.cli.common import (
+    given,
+    methods_arg,
+    positive_int,
+    print_json,
+    speed_arg,
+    speeds_arg,
+    speeds_text,
+    stdout_to_stderr,
+)
 
 
 def cmd_study_robustness(args: argparse.Namespace) -> int:
@@ -97,8 +107,12 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     )
     bench_methods_p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
     bench_methods_p.add_argument("--demos", type=positive_int, help="demonstrations per task (default 3)")
-    bench_methods_p.add_argument("--heldout", type=positive_int, help="fresh-noise replays per final (default 3)")
-    bench_methods_p.add_argument("--speeds", type=speeds_arg, help="refined speeds (default 2-10), e.g. 2-10,12,15")
+    bench_methods_p.add_argument(
+        "--heldout", type=positive_int, help=f"fresh-noise replays per final (default {RefinementConfig.heldout})"
+    )
+    bench_methods_p.add_argument(
+        "--speeds", type=speeds_arg, help=f"refined speeds (default {speeds_text(list(SPEEDS))}), e.g. 2-10,12,15"
+    )
     bench_methods_p.add_argument("--methods", type=methods_arg, help="(default: all four)")
     bench_methods_p.add_argument("--bound", choices=("sphere", "task"), help="one bound (default: both)")
     bench_methods_p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")

@@ -14,13 +14,23 @@ import dataclasses
 import statistics
 import time
 
-from core.refine import METHODS, Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, task_bound
+from core.refine import (
+    METHODS,
+    SPEEDS,
+    SPHERE_BOUND,
+    Demonstration,
+    LeadConfig,
+    RefinementConfig,
+    SessionClock,
+    compare_methods,
+    task_bound,
+)
 from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
 from core.sim.teleop import demonstrate
 
-BOUNDS = {"sphere": lambda task: (0.03, 0.3), "task": task_bound}
+BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound}
 
 
 # Each part of lirlc switched off alone (LeadConfig's fields), for `--ablations`.
@@ -29,8 +39,8 @@ ABLATIONS = {
     "no lead (same-sample update)": {"lead": False},
     "no extrapolation (last stage's correction)": {"extrapolate": False},
     "no carried update (the reference played last)": {"carry_update": False},
-    "the paper's gain 0.4": {"gain": 0.4},
-    "I2RLC's schedule (2..10x, 27 playbacks)": {"speeds": tuple(range(2, 11))},
+    f"the paper's gain {RefinementConfig.gain}": {"gain": RefinementConfig.gain},
+    f"I2RLC's schedule ({SPEEDS[0]}..{SPEEDS[-1]}x, {len(SPEEDS) * RefinementConfig.iterations} playbacks)": {"speeds": SPEEDS},
     "no force back-off": {"force_backoff": None},
 }
 
@@ -40,7 +50,7 @@ def run_one(
     demo_index: int,
     bound: str,
     profile_name: str = "rig",
-    heldout: int = 3,
+    heldout: int = RefinementConfig.heldout,
     methods: tuple[str, ...] = METHODS,
     lead: LeadConfig | None = None,
     speeds: list[float] | None = None,
@@ -52,7 +62,7 @@ def run_one(
     ref, ex = demonstrate(follower, profile, demo_index=demo_index)
     demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
     config = RefinementConfig(
-        speeds=list(speeds or range(2, 11)),
+        speeds=list(speeds or SPEEDS),
         bound=BOUNDS[bound](task),
         methods=methods,
         heldout=heldout,
@@ -61,7 +71,9 @@ def run_one(
     return compare_methods(follower, demo, config, task, clock=SessionClock(profile.ft.reset_duration_s)).results
 
 
-def bench_ablations(tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demos: int = 3, heldout: int = 3) -> dict:
+def bench_ablations(
+    tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demos: int = 3, heldout: int = RefinementConfig.heldout
+) -> dict:
     """lirlc with each part switched off alone, task bound, held-out DTW at 10x."""
     rows = []
     for task in tasks:
@@ -102,7 +114,7 @@ def ablations_table(result: dict) -> str:
 def bench_methods(
     tasks: tuple[str, ...] = ("flat-erase", "curved-erase", "peg-in-hole"),
     demos: int = 3,
-    heldout: int = 3,
+    heldout: int = RefinementConfig.heldout,
     speeds: list[float] | None = None,
     methods: tuple[str, ...] = METHODS,
     bounds: tuple[str, ...] = tuple(BOUNDS),

@@ -19,10 +19,10 @@ import sys
 from pathlib import Path
 
 from core.paper import PAPER_DTW_MM, PAPER_PEG_RMS_FORCE_N, PAPER_SPEEDS
+from core.refine.settings import LABELS as NAMES
 from core.tasks import TASKS
 
-METHODS = ("playback", "irlc", "i2rlc")
-NAMES = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC"}
+METHODS = ("playback", "irlc", "i2rlc")  # what the paper compares
 
 
 def _cell(values: dict, speed: int, fmt: str = "{:.2f}") -> str:

@@ -22,6 +22,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from core.refine.settings import SPEEDS, RefinementConfig
 from core.sim.profile import get_profile
 from core.tasks import TASKS
 
@@ -213,9 +214,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--grid", action="append", required=True, metavar="NAME=V1,V2,...", help="a profile parameter and its values (one or two)"
     )
-    p.add_argument("--speed", type=int, default=10, help="the top speed compared (default %(default)s)")
-    p.add_argument("--iters", type=int, default=3, help="I2RLC iterations per stage; IRLC gets I*(speed-1) (default %(default)s)")
-    p.add_argument("--gain", type=float, default=0.4)
+    p.add_argument("--speed", type=int, default=max(SPEEDS), help="the top speed compared (default %(default)s)")
+    p.add_argument(
+        "--iters",
+        type=int,
+        default=RefinementConfig.iterations,
+        help="I2RLC iterations per stage; IRLC gets I*(speed-1) (default %(default)s)",
+    )
+    p.add_argument("--gain", type=float, default=RefinementConfig.gain, help="learning gain l (default %(default)s)")
     p.add_argument("--seeds", type=int, default=1, help="plant/operator seeds per point (medians reported)")
     p.add_argument("--profile", default="rig")
     p.add_argument("--parallel", type=int, default=1, help="grid points at once on this machine (one rig each)")

@@ -1,0 +1,148 @@
+"""The refinement's settings, each defined once: the methods, speeds, iterations, gain and bound
+(`RefinementConfig`), LIRLC's schedule (`LeadConfig`) and the task-shaped bound (`TaskBound`).
+Every other place reads its defaults from here: the scheduler's parameters (core/config.py), the
+CLI's options, the studies. Light on purpose (dataclasses only, no pinocchio): `hasten --help`
+and the config import it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+
+def as_speed(x: float) -> int | float:
+    """A speed as results.json keys it: 3 (not 3.0) for an integer, 2.5 for a fractional one."""
+    x = float(x)
+    return int(x) if x.is_integer() else x
+
+
+@dataclass(frozen=True)
+class TaskBound:
+    """How far a refined reference may move from the demonstration's, shaped by the task's contact.
+
+    Where the demonstration touched (its measured force above `contact_n`), the deviation along the
+    contact normal (the force's direction) is held within `normal_m` either way: that is what presses
+    the board, the peg and the arm. FDCC turns reference depth into force at about 0.3 N/mm on this
+    rig (measured on the demonstrations: median force / reference depth in contact, flat-erase 0.29,
+    peg 0.31), so the default 20 mm adds at most ~6 N to the contact force, an eighth of the 50 N
+    protective stop. Along the surface (the path) it may go `tangent_m`: a reference leading the arm
+    along the path is what speed needs. In free space it may go `free_m` in any direction, except in
+    the `near_s` of playback time before a touch-down and after a lift-off, where it may not go
+    deeper than `normal_m` past the demonstration's reference along that contact's normal, so that a
+    leading reference cannot ram the surface. Rotations: `max_rad`, as the sphere."""
+
+    normal_m: float = 0.02
+    tangent_m: float = 0.06
+    free_m: float = 0.06
+    max_rad: float = 0.3
+    near_s: float = 0.2
+    contact_n: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("normal_m", "tangent_m", "free_m", "max_rad", "contact_n"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"task bound: {name} must be > 0, got {getattr(self, name)}")
+        if self.near_s < 0:
+            raise ValueError(f"task bound: near_s must be >= 0, got {self.near_s}")
+
+
+# The shape per task where it is not the board's. A peg in a hole has no "along the surface": the walls
+# make every lateral direction a contact normal, so in contact it is held within normal_m every way; and
+# inside the hole the demonstration's force is often below contact_n (the peg between the walls), so
+# "free space" there is held to the 30 mm sphere's radius: FDCC presses a wall with K_c times the
+# deviation (~0.3 N/mm), 9 N at 30 mm. (Measured: with the board's 60 mm, LIRLC's reference led the
+# peg 12-18 mm sideways and 51 mm down in the hole at 10x, and tripped the stop on 3 of 3 demonstrations.)
+TASK_BOUND_SHAPES: dict[str, dict[str, float]] = {"peg-in-hole": {"tangent_m": 0.02, "free_m": 0.03}}
+
+
+def task_bound(task: str, **overrides: float) -> TaskBound:
+    """The task-shaped bound of `task`: TaskBound's defaults (the board's), with the task's own shape
+    (TASK_BOUND_SHAPES) and then `overrides` (e.g. normal_m) on top."""
+    return TaskBound(**{**TASK_BOUND_SHAPES.get(task, {}), **overrides})
+
+
+Bound = tuple[float, float] | TaskBound | None
+
+
+@dataclass(frozen=True)
+class LeadConfig:
+    """The lead-compensated incremental refinement ("lirlc"; docs/refinement.md: *LIRLC*). Each part
+    can be switched off alone (the ablations): `lead` (the update on the error `lag` samples ahead,
+    the lag measured on the first playback; off: the paper's same-sample update), `extrapolate` (a
+    stage starts from the last two stages' corrections extrapolated in speed; off: the last stage's
+    correction as it is), `carry_update` (the next stage starts from the reference updated after the
+    stage's last playback; off: the one played last, as I2RLC does), `gain`, and the coarse `speeds`
+    with `iterations` playbacks at each.
+
+    `force_backoff` (off: None): where the next playback would press harder than `force_backoff` N (a
+    fraction of the protective stop's limit), predicted from this playback's force and how much deeper
+    the update goes, the reference is drawn back along that force (`back_off`): the update backs off
+    instead of tripping the stop."""
+
+    speeds: tuple[float, ...] = (2, 4, 7, 10)
+    iterations: int = 3
+    gain: float = 0.6
+    lead: bool = True
+    extrapolate: bool = True
+    carry_update: bool = True
+    max_lag: int = 25
+    force_backoff: float | None = 25.0  # N: half the follower's 50 N protective stop
+    backoff_m_per_n: float = 1.0 / 300.0  # FDCC's compliance along a contact, 1/K_c (the paper's 300 N/m)
+
+    def __post_init__(self) -> None:
+        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
+            raise ValueError(f"lirlc speeds must be increasing numbers > 1, got {list(self.speeds)}")
+        if self.iterations < 1:
+            raise ValueError(f"lirlc iterations must be >= 1, got {self.iterations}")
+        if not self.gain > 0:
+            raise ValueError(f"lirlc gain must be > 0, got {self.gain}")
+        if self.force_backoff is not None and not self.force_backoff > 0:
+            raise ValueError(f"lirlc force_backoff must be > 0 N or None, got {self.force_backoff}")
+
+    @property
+    def playbacks(self) -> int:
+        return len(self.speeds) * self.iterations
+
+    def up_to(self, top: float, asked: list[float] | tuple[float, ...] = ()) -> LeadConfig:
+        """The schedule for a refinement whose top speed is `top`: its stages below `top`, every speed
+        `asked` for past the schedule's own end (12x and 15x after 10x), then `top`."""
+        below = {as_speed(n) for n in self.speeds if n < top}
+        beyond = {as_speed(n) for n in asked if max(self.speeds) < n < top}
+        return replace(self, speeds=tuple(sorted(below | beyond)) + (as_speed(top),))
+
+
+METHODS = ("playback", "irlc", "i2rlc", "lirlc")
+LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC", "lirlc": "LIRLC"}  # as tables and plots name them
+SPEEDS = (2, 3, 4, 5, 6, 7, 8, 9, 10)  # the paper's N = 10
+SPHERE_BOUND = (0.03, 0.3)  # m, rad: the default bound, a sphere around the demonstration's reference
+
+
+@dataclass
+class RefinementConfig:
+    speeds: list[float] = field(default_factory=lambda: list(SPEEDS))  # fractional ones too (2.5: resampled on SE(3))
+    iterations: int = 3  # I
+    gain: float = 0.4  # l
+    # Largest deviation of a refined reference from the demonstration's (m, rad); None: unbounded,
+    # as in the paper.
+    bound: Bound = SPHERE_BOUND
+    methods: tuple[str, ...] = METHODS  # which to run (an IL dataset needs only one)
+    lead: LeadConfig = field(default_factory=LeadConfig)  # the lirlc method's schedule and parts
+    heldout: int = 3  # K: fresh noise realisations each final reference is replayed under (0: none)
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {list(self.methods)}")
+        if self.heldout < 0:
+            raise ValueError(f"heldout must be >= 0 replays, got {self.heldout}")
+        if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
+            raise ValueError(f"speeds must be increasing numbers > 1 (e.g. 2, 2.5, 3), got {self.speeds}")
+        self.speeds = [as_speed(n) for n in self.speeds]
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if not 0.0 < self.gain <= 1.0:
+            raise ValueError(f"gain must be in (0, 1], got {self.gain}")
+
+    @property
+    def lead_schedule(self) -> LeadConfig:
+        """lirlc's settings for this refinement: its schedule up to the top of `speeds`."""
+        return self.lead.up_to(max(self.speeds), self.speeds)
