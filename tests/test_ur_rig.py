@@ -27,6 +27,7 @@ from actors.runtime import free_local_port  # noqa: E402
 from core.messages import FollowerState, PoseCommand  # noqa: E402
 from core.metrics import dtw  # noqa: E402
 from core.recording import decoded, read_recording  # noqa: E402
+from tools.cli.rig_configs import derive_config  # noqa: E402
 
 NS = "lab/ur"
 # The refinement's speed: at 4x the playback's error (2-3 mm) stands well above what the wall clock
@@ -34,24 +35,44 @@ NS = "lab/ur"
 SPEED = 4
 
 
-def rig_config(path: Path, out: Path, follower: str, actors: str, exit_with: str) -> Path:
-    path.write_text(
-        f'[rig]\nnamespace = "{NS}"\nclock = "realtime"\ntask = "flat-erase"\nout_dir = "{out}"\nprofile = "ideal"\n'
-        f'[zenoh]\nembedded_router = "tcp/127.0.0.1:{free_local_port()}"\n'
-        f'[supervisor]\nexit_with = "{exit_with}"\n'
-        '[actors.recorder]\nkind = "recorder"\n'
-        f'[actors.follower]\nkind = "follower"\n{follower}' + actors
+def rig_config(path: Path, out: Path, base: str, backend: dict, changes: dict | None = None) -> Path:
+    """deploy/<base>.toml on the ideal plant in realtime, recorded under `out`; `backend`: the
+    follower's backend keys."""
+    return derive_config(
+        base,
+        path,
+        namespace=NS,
+        port=free_local_port(),
+        clock="realtime",
+        out_dir=out,
+        changes={"rig.task": "flat-erase", "rig.profile": "ideal", **{f"actors.follower.{k}": v for k, v in backend.items()}}
+        | (changes or {}),
     )
-    return path
 
 
-TELEOP = '[actors.leader]\nkind = "leader"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+def teleop(path: Path, out: Path, backend: dict) -> Path:
+    """sim-teleop without its camera."""
+    no_camera = {"actors.follower.camera_rate_hz": 0.0}
+    return rig_config(path, out, "sim-teleop", backend, no_camera)
 
 
-def refine(session: Path, out: Path) -> str:
-    return (
-        f'[actors.scheduler]\nkind = "scheduler"\nsession = "{session}"\nspeeds = [{SPEED}]\niterations = 2\nheldout = 0\n'
-        f'methods = ["irlc"]\nout = "{out}"\nwait_for = ["follower", "recorder"]\nrestart = "never"\n'
+def refine(path: Path, out: Path, backend: dict, session: Path, results: Path) -> Path:
+    """sim-refine: IRLC alone at SPEED, 2 iterations, no held-out replays; the scheduler not restarted."""
+    s = "actors.scheduler."
+    return rig_config(
+        path,
+        out,
+        "sim-refine",
+        backend,
+        {
+            f"{s}session": str(session),
+            f"{s}speeds": [SPEED],
+            f"{s}iterations": 2,
+            f"{s}heldout": 0,
+            f"{s}methods": ["irlc"],
+            f"{s}out": str(results),
+            f"{s}restart": "never",
+        },
     )
 
 
@@ -70,12 +91,12 @@ def emu():
 
 
 def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path, emu):
-    ur = f'backend = "ur_rtde"\nrobot_ip = "{emu.host}"\n'
-    sim = 'backend = "sim"\n'
+    ur = {"backend": "ur_rtde", "robot_ip": emu.host}
+    sim = {"backend": "sim"}
     # 1. teleop: the simulated operator on the leader, the follower on the emulated UR, then the sim backend
     runs = {}
     for name, follower in (("ur", ur), ("sim", sim)):
-        cfg = rig_config(tmp_path / f"teleop-{name}.toml", tmp_path / name, follower + 'source = "leader"\n', TELEOP, "leader")
+        cfg = teleop(tmp_path / f"teleop-{name}.toml", tmp_path / name, follower)
         launch_to_end(cfg, "demo", timeout=240)
         runs[name] = paths(tmp_path / name / "demo" / "session.mcap")
         if name == "ur":
@@ -95,8 +116,7 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
     results = {}
     for name, follower in (("ur", ur), ("sim", sim)):
         out = tmp_path / f"refine-{name}"
-        cfg = rig_config(tmp_path / f"refine-{name}.toml", tmp_path / f"rr-{name}", follower + 'source = "pose"\n',
-                         refine(demo, out), "scheduler")  # fmt: skip
+        cfg = refine(tmp_path / f"refine-{name}.toml", tmp_path / f"rr-{name}", follower, demo, out)
         launch_to_end(cfg, "refine", timeout=300)
         results[name] = json.loads((out / "results.json").read_text())["methods"]
         rec = read_recording(tmp_path / f"rr-{name}" / "refine" / "session.mcap", keep_messages=True)
