@@ -74,9 +74,13 @@ def _pid(log: Path, actor: str) -> int | None:
     return pids[-1] if pids else None
 
 
+PRODUCERS = ("scheduler", "rollouts")  # the refinement's and the rollouts' actors (their names in the deploy configs)
+ROLLOUT_KILLS = ("rollouts", "follower", "recorder")  # what `random_kills` kills in a rollouts run
+
+
 def _started(log: Path) -> bool:
-    """The scheduler has begun its first playback (its first episode is in the journal)."""
-    return any(e.get("actor") == "scheduler" and e.get("event") in ("iteration", "rollout") for e in log_events(log)) or any(
+    """The producer has begun its first playback (its first episode is in the journal)."""
+    return any(e.get("actor") in PRODUCERS and e.get("event") in ("iteration", "rollout") for e in log_events(log)) or any(
         e.get("actor") == "follower" and e.get("event") == "scene_reset" for e in log_events(log)
     )
 
@@ -190,20 +194,19 @@ class ChaosRig:
         )
 
     def rollouts_config(self, name: str, references: Path) -> Path:
-        # sim-rollouts without its dataset writer (the tests build the dataset from the recording), its
-        # rollouts' noise at the scheduler's defaults, small frames
-        s = "actors.scheduler."
+        # sim-rollouts without its dataset writer (the tests build the dataset from the recording), small frames
+        s = "actors.rollouts."
         return self._config(
             "sim-rollouts",
             name,
-            actors=("recorder", "follower", "scheduler"),
-            remove=(f"{s}noise_m", f"{s}noise_rad", f"{s}fade_fraction"),
+            quick=ROLLOUT_KILLS,
+            actors=("recorder", "follower", "rollouts"),
             changes={
                 "actors.follower.camera_width": 32,
                 "actors.follower.camera_height": 32,
                 f"{s}references": str(references),
                 f"{s}out": str(self.root / name),
-                f"{s}rollouts": self.rollouts,
+                f"{s}count": self.rollouts,
                 f"{s}start_noise_m": 0.01,
             },
         )
@@ -221,10 +224,10 @@ def playback_span_s(log: Path) -> float:
     which made kills drawn over it land after the end."""
     events = log_events(log)
     start = next((e["t"] for e in events if e.get("actor") == "follower" and e.get("event") == "scene_reset"), None)
-    ends = [e["t"] for e in events if e.get("actor") == "scheduler" and "t" in e]  # its last line: it finished
+    ends = [e["t"] for e in events if e.get("actor") in PRODUCERS and "t" in e]  # its last line: it finished
     end = ends[-1] if ends else None
     if start is None or end is None or end <= start:
-        raise ValueError(f"{log}: no scene reset and scheduler end to time the playbacks by")
+        raise ValueError(f"{log}: no scene reset and producer end to time the playbacks by")
     return end - start
 
 
