@@ -1,7 +1,7 @@
 """The real UR5e follower through RTDE (SDU's `ur_rtde`): servoJ at 500 Hz. UNTESTED ON HARDWARE.
 
 No robot is reachable from where this project is developed: the backend runs against
-`tools/emulators/ur.py`, a UR e-Series controller whose robot is the simulated UR5e, through the
+`tools/emulators/ur/`, a UR e-Series controller whose robot is the simulated UR5e, through the
 real ur_rtde 1.6.5 client (tests/test_ur_emulator.py); a real controller has never driven it. Try it
 first with the robot in reduced mode and a hand on the e-stop.
 
