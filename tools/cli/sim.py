@@ -102,6 +102,8 @@ def cmd_refine(args: argparse.Namespace) -> int:
             print(result.table_md)
     if args.json:
         print(json.dumps(summary if len(tasks) > 1 else summary[tasks[0]]))
+    else:
+        print(written_md(out))
     return 0
 
 
