@@ -16,7 +16,7 @@ from pathlib import Path
 from actors.runtime import Actor
 from core.config import DatasetWriterParams
 from core.dataset_writer import EpisodeAssembler, EpisodeError, episode_features
-from core.lerobot import LeRobotAppender
+from core.io.lerobot import LeRobotAppender
 from core.messages import CameraFrame, Episode, FollowerState, FollowerSteps, PoseCommand, end_of_tick_state
 from core.timing import REFERENCE_RATE_HZ  # one episode row per reference tick
 

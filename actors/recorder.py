@@ -55,6 +55,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from actors.runtime import Actor, StartupRefused
 from core.config import RecorderParams
 from core.inbox import Counts
+from core.io.mcap import next_part_path, part_paths, session_metadata
 from core.messages import (
     KEY_CARRIES,
     CameraFrame,
@@ -68,7 +69,7 @@ from core.messages import (
     decode_sync,
     max_payload_bytes,
 )
-from core.recording import REJECTED_TOPIC, next_part_path, part_paths, session_metadata
+from core.recording import REJECTED_TOPIC
 from core.timing import ends_tick
 
 LIBRARY = "hasten-recorder/0.2"

@@ -34,6 +34,7 @@ from actors.refine_files import CheckpointedExecute, load_reference, write_refin
 from actors.runtime import Actor, RpcError, StartupRefused, follower_tcp
 from core.config import SchedulerParams
 from core.follower import Execution
+from core.io.mcap import read_recording
 from core.messages import (
     STOPPED_STATUS,
     Episode,
@@ -45,7 +46,7 @@ from core.messages import (
     encode,
     end_of_tick_state,
 )
-from core.recording import decoded, read_recording
+from core.recording import decoded
 from core.refine import (
     Demonstration,
     Playback,

@@ -16,9 +16,10 @@ import zenoh
 
 from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
+from core.io.mcap import read_recording
 from core.keys import RigKeys
 from core.messages import FollowerState, Header, LeaderJoints, PoseCommand, decode, encode
-from core.recording import decoded, read_recording
+from core.recording import decoded
 from core.robot import Kinematics
 from core.sim.scenes import build_scene
 from tools.adversarial.chaos import log_events, wait_for_event

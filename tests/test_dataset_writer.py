@@ -11,7 +11,7 @@ pytest.importorskip("pyarrow")
 pytest.importorskip("av")
 
 from core.dataset_writer import EpisodeAssembler, EpisodeError, episode_features, replay  # noqa: E402
-from core.lerobot import EPISODES_PATH, LeRobotAppender, read_lerobot  # noqa: E402
+from core.io.lerobot import EPISODES_PATH, LeRobotAppender, read_lerobot  # noqa: E402
 from core.messages import CameraFrame, Episode, FollowerState, Header, PoseCommand  # noqa: E402
 from core.timing import STEPS_PER_TICK  # noqa: E402
 

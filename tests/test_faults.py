@@ -21,10 +21,11 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from actors.runtime import REFUSED_EXIT, free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
+from core.io.mcap import read_recording
+from core.io.mcap_recover import MAGIC, NotRecoverable, default_output, recover
 from core.keys import RigKeys
-from core.mcap_recover import MAGIC, NotRecoverable, default_output, recover
 from core.messages import ActorStatus, CameraFrame, Episode, Header, LeaderJoints, decode, encode
-from core.recording import REJECTED_TOPIC, read_recording
+from core.recording import REJECTED_TOPIC
 from tools.adversarial.chaos import log_events, wait_for_event
 from tools.cli.recover import add_parser
 from tools.cli.rig_configs import derive_config

@@ -19,6 +19,7 @@ import zenoh
 
 from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
+from core.io.mcap import part_paths, read_recording
 from core.keys import RigKeys
 from core.messages import (
     CameraFrame,
@@ -31,7 +32,7 @@ from core.messages import (
     decode,
     encode,
 )
-from core.recording import REJECTED_TOPIC, part_paths, read_recording
+from core.recording import REJECTED_TOPIC
 from core.safety import SafetyLimits
 from core.sim.demos import tool_down_rotation
 from core.sim.scenes import build_scene

@@ -9,8 +9,8 @@ from mcap.writer import Writer
 
 from actors.journal import RunJournal
 from core.inbox import Inbox
+from core.io.mcap import next_part_path, part_paths, read_recording, session_metadata
 from core.messages import Episode, FollowerState, Header, PoseCommand, encode
-from core.recording import next_part_path, part_paths, read_recording, session_metadata
 from core.safety import FeedbackGuard, FeedbackLimits
 from tools.adversarial.fuzz import FAR_TICK, Fuzzer
 

@@ -18,8 +18,8 @@ import zenoh
 
 from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
+from core.io.mcap import read_recording
 from core.keys import RigKeys
-from core.recording import read_recording
 from tools.adversarial.chaos import ChaosRig, episode_report, final_counts, log_events, playback_span_s, random_kills
 from tools.adversarial.fuzz import FAR_TICK, Fuzzer
 from tools.cli.dataset import build_dataset

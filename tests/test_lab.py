@@ -16,8 +16,9 @@ import pytest
 from lab_net import LabNet, lab_config
 
 from core.config import load_config
+from core.io.mcap import read_recording
 from core.messages import FollowerState
-from core.recording import decoded, read_recording
+from core.recording import decoded
 from tools.lab.keys import init as keys_init
 
 HOSTS = ["robot", "leader", "gpu"]

@@ -121,11 +121,10 @@ FILE_ATTRS |= {"iterdir", "glob", "rglob", "exists", "stat"}
 FILE_CALLS = {("np", "save"), ("np", "savez"), ("np", "savez_compressed"), ("np", "load"), ("os", "replace"), ("os", "remove")}
 FILE_CALLS |= {("torch", "save"), ("torch", "load"), ("shutil", "rmtree"), ("json", "dump"), ("json", "load")}
 FILE_CALLS |= {("tomllib", "load")}
-# core/ modules that still read or write files (datasets, recordings, checkpoints, the config): this
-# set may only shrink. Refinement, rollouts, sessions and the journal do none (actors/refine_files.py,
-# actors/journal.py hold their files).
-CORE_FILE_IO = {"core.act.data", "core.act.policy", "core.act.train", "core.config", "core.lerobot", "core.mcap_recover"}
-CORE_FILE_IO |= {"core.recording"}
+# core/ modules outside core/io/ that still read or write files (datasets, checkpoints, the config):
+# this set may only shrink. Refinement, rollouts, sessions and the journal do none
+# (actors/refine_files.py, actors/journal.py hold their files).
+CORE_FILE_IO = {"core.act.data", "core.act.policy", "core.act.train", "core.config"}
 
 
 def file_io_of(module: str) -> set[str]:
@@ -144,12 +143,12 @@ def file_io_of(module: str) -> set[str]:
     return found
 
 
-def test_core_does_no_file_io_outside_the_modules_known_to():
-    doing = {m: sorted(file_io_of(m)) for m in MODULES if _within(m, "core")}
+def test_core_does_no_file_io_outside_core_io():
+    doing = {m: sorted(file_io_of(m)) for m in MODULES if _within(m, "core") and not _within(m, "core.io")}
     doing = {m: calls for m, calls in doing.items() if calls}
     bad = {m: calls for m, calls in doing.items() if m not in CORE_FILE_IO}
-    assert not bad, f"core/ must do no file I/O (put it in actors/ or tools/): {bad}"
-    assert not file_io_of("core.refine.comparison") and "open()" in file_io_of("core.recording")  # the check sees calls
+    assert not bad, f"core/ must do no file I/O outside core/io/ (put it there, or in actors/ or tools/): {bad}"
+    assert not file_io_of("core.refine.comparison") and "open()" in file_io_of("core.io.mcap")  # the check sees calls
 
 
 def test_the_cycle_check_sees_function_level_imports():

@@ -1,4 +1,4 @@
-"""core/lerobot.py: a hasten Dataset written as LeRobot v3.0 and read back; the layout the notes give;
+"""core/io/lerobot.py: a hasten Dataset written as LeRobot v3.0 and read back; the layout the notes give;
 timestamps refused when not k/fps; and, where a lerobot venv exists, LeRobot's own loader on it."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ pytest.importorskip("av")
 import pyarrow.parquet as pq  # noqa: E402
 
 from core.act.data import Dataset, Episode, Stats  # noqa: E402
-from core.lerobot import read_lerobot, write_lerobot  # noqa: E402
+from core.io.lerobot import read_lerobot, write_lerobot  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CAM = "observation.images.front"

@@ -18,8 +18,9 @@ from core.act.data import Stats, pose_features
 from core.act.model import Act, ActConfig
 from core.act.train import save_checkpoint
 from core.config import ZenohConfig
+from core.io.mcap import read_recording
 from core.messages import CameraFrame, FollowerState, PoseCommand
-from core.recording import decoded, read_recording
+from core.recording import decoded
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 from tools.adversarial.fuzz import FAR_TICK, Fuzzer

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core.recording import read_recording
+from core.io.mcap import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_IP, GPU_IP = "10.231.7.1", "10.231.7.2"  # addresses of our own namespaces only

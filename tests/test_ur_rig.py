@@ -24,9 +24,10 @@ from rig import launch_to_end  # noqa: E402
 from ur_emu import start_emulator  # noqa: E402
 
 from actors.runtime import free_local_port  # noqa: E402
+from core.io.mcap import read_recording  # noqa: E402
 from core.messages import FollowerState, PoseCommand  # noqa: E402
 from core.metrics import dtw  # noqa: E402
-from core.recording import decoded, read_recording  # noqa: E402
+from core.recording import decoded  # noqa: E402
 from tools.cli.rig_configs import derive_config  # noqa: E402
 
 NS = "lab/ur"

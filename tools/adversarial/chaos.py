@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from core.recording import read_recording
+from core.io.mcap import read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -322,7 +322,7 @@ def bench_lockstep(recorder: bool = True) -> float:
 
 
 def bench_recorder(seconds: float = 10.0) -> dict:
-    from core.recording import read_recording
+    from core.io.mcap import read_recording
 
     port = free_local_port()
     with tempfile.TemporaryDirectory() as d:
@@ -550,7 +550,7 @@ def _security_loop(cfg: Path, duration_s: float) -> dict:
                 session.close()
             _stop(sup, signal.SIGINT, timeout_s=60)
     _, out = _period_stats(np.array(t))
-    from core.recording import read_recording
+    from core.io.mcap import read_recording
 
     recording = cfg.parent / "runs" / "s" / "session.mcap"
     if not recording.exists():

@@ -6,7 +6,7 @@ the camera frame of that tick (`follower/camera/<name>`), joined on the 50 Hz ti
 a tick missing its state or frame is an error naming the file, the episode and the tick.
 
 The recording is replayed in the recorder's order through the live dataset writer's code
-(core/dataset_writer.py `EpisodeAssembler`; `--format lerobot`: core/lerobot.py `LeRobotAppender`), so
+(core/dataset_writer.py `EpisodeAssembler`; `--format lerobot`: core/io/lerobot.py `LeRobotAppender`), so
 `hasten dataset --format lerobot` of a session gives the dataset its `dataset_writer` actor wrote.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 
 from core.act.data import Dataset, Stats
 from core.dataset_writer import EpisodeAssembler, EpisodeError, episode_features, replay
-from core.recording import part_paths, read_recording
+from core.io.mcap import part_paths, read_recording
 from core.timing import REFERENCE_RATE_HZ
 
 
@@ -30,8 +30,8 @@ def recorded_messages(path: Path, camera: str):
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
 
+    from core.io.mcap import part_paths
     from core.messages import MessageError, decode
-    from core.recording import part_paths
 
     suffixes = ("/follower/cmd/pose", "/follower/state", f"/follower/camera/{camera}", "/episodes")
     for part in part_paths(path):
@@ -105,13 +105,13 @@ FORMATS = ("npz", "lerobot")
 
 
 def save_dataset(ds: Dataset, out: Path, fmt: str = "npz", ticks: list[np.ndarray] | None = None) -> Path:
-    """npz: hasten's data.npz + stats.json + info.json; lerobot: a LeRobot v3.0 dataset (core/lerobot.py),
+    """npz: hasten's data.npz + stats.json + info.json; lerobot: a LeRobot v3.0 dataset (core/io/lerobot.py),
     its frame timestamps taken from the ticks (a gap in an episode's ticks is refused there)."""
     if fmt == "npz":
         return ds.save(out)
     if fmt != "lerobot":
         raise ValueError(f"unknown dataset format {fmt!r} (one of {', '.join(FORMATS)})")
-    from core.lerobot import LeRobotAppender, is_lerobot
+    from core.io.lerobot import LeRobotAppender, is_lerobot
 
     if is_lerobot(out):
         raise ValueError(f"{out}: already a LeRobot dataset (remove it, or let a dataset writer actor append to it)")

@@ -59,7 +59,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from core.act.data import Dataset
     from core.act.train import train
-    from core.lerobot import is_lerobot, read_lerobot
+    from core.io.lerobot import is_lerobot, read_lerobot
 
     ds = read_lerobot(args.dataset) if is_lerobot(args.dataset) else Dataset.load(args.dataset)
     recipe = RECIPES[args.recipe]

@@ -1,13 +1,13 @@
 """`hasten inspect FILE.mcap`: channels (topic, count, rate), episodes, aborted episodes, and the
 recording's parts (a restarted recorder writes one more) with whether each was finished. Reads with
-the streaming reader (core/recording.py), so a part without a footer (a killed recorder) yields
+the streaming reader (core/io/mcap.py), so a part without a footer (a killed recorder) yields
 every complete message."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from core.recording import read_recording
+from core.io.mcap import read_recording
 
 
 def inspect_report(path: str | Path) -> dict:

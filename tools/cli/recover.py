@@ -1,5 +1,5 @@
 """`hasten recover FILE.mcap [-o OUT.mcap] [--force] [--json]`: a complete, indexed MCAP from a
-truncated one (a recorder killed mid-write, or stopped by a full disk); core/mcap_recover.py.
+truncated one (a recorder killed mid-write, or stopped by a full disk); core/io/mcap_recover.py.
 
 Exit codes, as the official `mcap recover`'s: 0 nothing lost (the input was complete, or ended on
 a record boundary), 3 lossy (cut in the middle of a record: that record's bytes are dropped), 1
@@ -54,7 +54,7 @@ def _error(args: argparse.Namespace, code: int, message: str) -> int:
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
-    from core.mcap_recover import EXIT_NOTHING, NotRecoverable, default_output, recover
+    from core.io.mcap_recover import EXIT_NOTHING, NotRecoverable, default_output, recover
 
     src = Path(args.file)
     dst = Path(args.out) if args.out else default_output(src)

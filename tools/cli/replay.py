@@ -46,9 +46,10 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
+from core.io.mcap import part_paths, read_recording, session_metadata
 from core.keys import RigKeys
 from core.messages import ENCODING, Episode, MessageError, decode
-from core.recording import REJECTED_TOPIC, part_paths, read_recording, session_metadata
+from core.recording import REJECTED_TOPIC
 
 if TYPE_CHECKING:
     from core.config import LaunchConfig

@@ -50,8 +50,9 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
+from core.io.mcap import read_recording
 from core.messages import STOPPED_STATUS, CameraFrame, Episode, FollowerState, LeaderJoints, PoseCommand
-from core.recording import REJECTED_TOPIC, decoded, read_recording
+from core.recording import REJECTED_TOPIC, decoded
 from tools.cli.common import print_json
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"

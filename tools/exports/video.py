@@ -32,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core.io.mcap import read_recording
 from core.messages import CameraFrame
-from core.recording import decoded, read_recording
+from core.recording import decoded
 from tools.cli.common import print_json
 
 CAMERA_INFIX = "/follower/camera/"

@@ -26,7 +26,7 @@ from core.act.data import Dataset, Stats, pose_from_features
 from core.act.model import ActConfig
 from core.act.policy import Observation, Policy
 from core.act.train import Recipe, train
-from core.lerobot import read_lerobot
+from core.io.lerobot import read_lerobot
 from tools.exports.lerobot_env import ROOT, ensure
 
 

@@ -30,8 +30,9 @@ import zenoh
 
 from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
+from core.io.mcap import read_recording
 from core.messages import FollowerState
-from core.recording import decoded, read_recording
+from core.recording import decoded
 from tools.adversarial.chaos import (
     ChaosRig,
     episode_report,

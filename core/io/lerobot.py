@@ -19,7 +19,7 @@ timestamp k / fps; `write_lerobot` refuses timestamps that are not (naming the e
 dataset writer, live and `hasten dataset --format lerobot`) grows a dataset one episode at a time, one
 data file and one video per episode (`file-{e:03d}`), episode-atomic (see there); `read_lerobot` reads both.
 
-Pure: numpy, pyarrow, PyAV.
+Needs numpy, pyarrow and PyAV (`av`).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ writes every schema, channel, message (same log_time, publish_time, sequence and
 and attachment read into a new file with a summary, indexes and footer.
 
 One file at a time: a recording of several parts (`session.mcap`, `session.1.mcap`, ...; see
-core/recording.py) is recovered part by part. The input is never written to.
+core/io/mcap.py) is recovered part by part. The input is never written to.
 
 Outcome, as the official `mcap recover` reports it by exit code (`RecoverReport.exit_code`):
 - 0: nothing was lost: the input was complete (it had its footer), or it ended on a record
