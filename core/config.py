@@ -25,6 +25,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from core.io.config_files import file_exists, read_toml
 from core.keys import validate_namespace
 from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, RefinementConfig, TaskBound
 from core.rollouts import RolloutConfig
@@ -596,7 +597,7 @@ def check_paths(config: LaunchConfig, names: list[str] | None = None) -> None:
     for name in config.actors if names is None else names:
         actor = config.actors[name]
         for key, value in ACTOR_KINDS[actor.kind].paths(actor.params):
-            if not Path(value).exists():
+            if not file_exists(value):
                 raise ConfigError(f"{config.path}: actors.{name}.{key}: {value}: no such file")
 
 
@@ -606,7 +607,7 @@ def check_key_files(config: LaunchConfig, host: str | None) -> None:
     from core.network import files_needed
 
     for what, path in files_needed(config, host):
-        if not path.exists():
+        if not file_exists(path):
             raise ConfigError(
                 f"{config.path}: zenoh.keys: {path}: no such file ({what}); "
                 f"create the lab's keys with `hasten keys init {config.zenoh.keys} --config {config.path}`"
@@ -634,7 +635,7 @@ def load_config(
     `paths`, the files read by the actors on `host` (None: every actor) must exist."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = read_toml(path)
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except tomllib.TOMLDecodeError as exc:

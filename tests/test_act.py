@@ -9,7 +9,9 @@ from core.act.data import Dataset, Episode, Stats, pose_features, pose_from_feat
 from core.act.ensemble import ChunkQueue, TemporalEnsembler
 from core.act.model import Act, ActConfig, act_loss
 from core.act.policy import Observation, Policy, PolicyRunner
-from core.act.train import Recipe, save_checkpoint, train
+from core.act.train import Recipe, train
+from core.io.checkpoints import save_checkpoint
+from core.io.datasets import load_dataset, save_dataset
 from core.rollouts import RolloutNoise, noisy_reference
 from core.se3 import PoseTrajectory
 
@@ -81,13 +83,13 @@ def test_chunks_are_the_next_references_padded_past_the_end():
 
 def test_dataset_save_load_round_trip(tmp_path):
     ds = synthetic_dataset()
-    ds.save(tmp_path / "d")
-    back = Dataset.load(tmp_path / "d")
+    save_dataset(ds, tmp_path / "d")
+    back = load_dataset(tmp_path / "d")
     assert len(back) == len(ds) and back.image_shape == (32, 32)
     np.testing.assert_array_equal(back.episodes[2].image, ds.episodes[2].image)
     np.testing.assert_allclose(back.stats.action_std, ds.stats.action_std)
     with pytest.raises(FileNotFoundError, match="not a dataset"):
-        Dataset.load(tmp_path)
+        load_dataset(tmp_path)
 
 
 def test_a_few_training_steps_lower_the_loss(tmp_path):

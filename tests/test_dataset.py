@@ -11,6 +11,7 @@ from rig import ROOT, launch_to_end
 from actors.refine_files import save_references
 from actors.runtime import free_local_port
 from core.act.data import pose_features
+from core.io.datasets import save_dataset
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
 from tools.cli.dataset import build_dataset
@@ -59,7 +60,7 @@ def test_rollouts_are_recorded_and_become_training_samples(tmp_path):
     assert ds.episodes[0].image.dtype == np.uint8 and ds.episodes[0].image.std() > 1.0
     rv = pin.log3(origin.T @ pin.exp3(np.zeros(3)))  # the origin is a real rotation, the tool's
     assert np.isfinite(rv).all() and np.allclose(origin @ origin.T, np.eye(3), atol=1e-9)
-    saved = ds.save(tmp_path / "ds")
+    saved = save_dataset(ds, tmp_path / "ds")
     assert json.loads((saved / "info.json").read_text())["samples"] == len(ds)
 
 

@@ -1,5 +1,5 @@
-"""Layering you can see: core/ imports nothing from actors/ or tools/ and does no Zenoh, actors/
-import nothing from tools/, no module of the project imports itself back through others, and
+"""Layering you can see: core/ imports nothing from actors/ or tools/, does no Zenoh and no file I/O
+outside core/io/, actors/ import nothing from tools/, no module of the project imports itself back through others, and
 `hasten --help` loads no simulator, pinocchio, torch or Zenoh. Imports inside functions count (they
 run too), except under `if TYPE_CHECKING:`."""
 
@@ -121,10 +121,9 @@ FILE_ATTRS |= {"iterdir", "glob", "rglob", "exists", "stat"}
 FILE_CALLS = {("np", "save"), ("np", "savez"), ("np", "savez_compressed"), ("np", "load"), ("os", "replace"), ("os", "remove")}
 FILE_CALLS |= {("torch", "save"), ("torch", "load"), ("shutil", "rmtree"), ("json", "dump"), ("json", "load")}
 FILE_CALLS |= {("tomllib", "load")}
-# core/ modules outside core/io/ that still read or write files (datasets, checkpoints, the config):
-# this set may only shrink. Refinement, rollouts, sessions and the journal do none
-# (actors/refine_files.py, actors/journal.py hold their files).
-CORE_FILE_IO = {"core.act.data", "core.act.policy", "core.act.train", "core.config"}
+# core/io/ is the one place in core/ that reads or writes files (the formats: recordings, datasets,
+# checkpoints, the config file); refinement, rollouts, sessions and the journal keep theirs in
+# actors/ (actors/refine_files.py, actors/journal.py).
 
 
 def file_io_of(module: str) -> set[str]:
@@ -145,8 +144,7 @@ def file_io_of(module: str) -> set[str]:
 
 def test_core_does_no_file_io_outside_core_io():
     doing = {m: sorted(file_io_of(m)) for m in MODULES if _within(m, "core") and not _within(m, "core.io")}
-    doing = {m: calls for m, calls in doing.items() if calls}
-    bad = {m: calls for m, calls in doing.items() if m not in CORE_FILE_IO}
+    bad = {m: calls for m, calls in doing.items() if calls}
     assert not bad, f"core/ must do no file I/O outside core/io/ (put it there, or in actors/ or tools/): {bad}"
     assert not file_io_of("core.refine.comparison") and "open()" in file_io_of("core.io.mcap")  # the check sees calls
 

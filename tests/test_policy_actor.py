@@ -16,8 +16,8 @@ from rig import launch_to_end
 from actors.runtime import free_local_port, zenoh_config
 from core.act.data import Stats, pose_features
 from core.act.model import Act, ActConfig
-from core.act.train import save_checkpoint
 from core.config import ZenohConfig
+from core.io.checkpoints import save_checkpoint
 from core.io.mcap import read_recording
 from core.messages import CameraFrame, FollowerState, PoseCommand
 from core.recording import decoded

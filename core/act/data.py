@@ -11,13 +11,14 @@ references, what the policy must command after seeing t), padded past the episod
 Rotation vectors are taken relative to a fixed origin rotation R0 (the first pose of the dataset):
 the tool points down, which is a rotation by exactly pi from the base frame, where the rotation
 vector flips sign; relative to R0 the values stay near zero and continuous.
+
+Pure: the dataset's folder (data.npz, stats.json, info.json) is core/io/datasets.py's.
 """
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -134,42 +135,3 @@ class Dataset:
         idx = np.arange(t + 1, t + 1 + k)
         pad = idx >= len(a)
         return a[np.minimum(idx, len(a) - 1)], pad
-
-    def save(self, folder: str | Path) -> Path:
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        arrays = {}
-        for i, e in enumerate(self.episodes):
-            for name in ("image", "pose", "wrench", "action"):
-                arrays[f"{i}.{name}"] = getattr(e, name)
-        tmp = folder / "data.tmp.npz"
-        np.savez(tmp, **arrays)
-        tmp.replace(folder / "data.npz")
-        (folder / "stats.json").write_text(self.stats.to_json())
-        info = {**self.info, "episodes": [e.meta | {"ticks": len(e.pose)} for e in self.episodes], "samples": len(self)}
-        (folder / "info.json").write_text(json.dumps(info, indent=1))
-        return folder
-
-    @staticmethod
-    def load(folder: str | Path) -> Dataset:
-        folder = Path(folder)
-        for name in ("data.npz", "stats.json", "info.json"):
-            if not (folder / name).exists():
-                raise FileNotFoundError(
-                    f"{folder}: not a dataset (no {name}); make one with `hasten dataset SESSION.mcap --out {folder}`"
-                )
-        info = json.loads((folder / "info.json").read_text())
-        metas = info.get("episodes", [])
-        with np.load(folder / "data.npz") as data:
-            n = len({name.split(".")[0] for name in data.files})
-            episodes = [
-                Episode(
-                    image=data[f"{i}.image"],
-                    pose=data[f"{i}.pose"],
-                    wrench=data[f"{i}.wrench"],
-                    action=data[f"{i}.action"],
-                    meta={k: v for k, v in (metas[i] if i < len(metas) else {}).items() if k != "ticks"},
-                )
-                for i in range(n)
-            ]
-        return Dataset(episodes, Stats.from_json((folder / "stats.json").read_text()), info)

@@ -18,6 +18,7 @@ from core.act.data import Stats, pose_features, pose_from_features
 from core.act.ensemble import ChunkQueue, TemporalEnsembler
 from core.act.model import Act, ActConfig
 from core.act.train import Normaliser, device
+from core.io.checkpoints import load_policy_file
 
 
 @dataclass
@@ -39,13 +40,8 @@ class Policy:
 
     @staticmethod
     def load(path: str | Path) -> Policy:
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: no such checkpoint (train one with `hasten train DATASET --out DIR`)")
-        ck = torch.load(path, map_location=device(), weights_only=False)
-        for key in ("config", "model", "stats"):
-            if key not in ck:
-                raise ValueError(f"{path}: not a hasten ACT checkpoint (no {key!r})")
+        """The policy in a checkpoint `hasten train` wrote (core/io/checkpoints.py reads the file)."""
+        ck = load_policy_file(path, device())
         model = Act(ActConfig.from_dict(ck["config"])).to(device())
         model.load_state_dict(ck["model"])
         return Policy(model, Stats.from_json(ck["stats"]), int(ck.get("episode_ticks", 0)))

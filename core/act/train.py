@@ -2,13 +2,12 @@
 
 A checkpoint holds the model, the optimiser, the step, the sampler's RNG state and torch's RNG
 state, so a run interrupted after a checkpoint and resumed from it ends with the same weights as a
-run that was never interrupted (tested). Checkpoints are written atomically (tmp file + rename).
+run that was never interrupted (tested). core/io/checkpoints.py writes and reads the files
+(atomically: tmp file + rename).
 """
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -20,6 +19,7 @@ import torch
 from core.act.data import Dataset, Stats
 from core.act.model import Act, ActConfig, act_loss, count_parameters
 from core.act.recipes import RECIPES, Recipe  # noqa: F401  (RECIPES: re-exported for the trainers' callers)
+from core.io.checkpoints import load_checkpoint, save_checkpoint, write_train_summary
 
 
 def device() -> torch.device:
@@ -73,16 +73,6 @@ def make_batch(ds: Dataset, rows: np.ndarray, k: int, norm: Normaliser, dev: tor
     }
 
 
-def save_checkpoint(path: Path, model: Act, stats: Stats, extra: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(
-        {"config": model.config.to_dict(), "model": model.state_dict(), "stats": stats.to_json(), **extra},
-        tmp,
-    )
-    os.replace(tmp, path)
-
-
 def train(
     dataset: Dataset,
     out: str | Path,
@@ -112,8 +102,8 @@ def train(
     step = 0
     history: list[dict] = []
     ckpt_path = out / "checkpoint.pt"
-    if resume and ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location=dev, weights_only=False)
+    ck = load_checkpoint(ckpt_path, dev) if resume else None
+    if ck is not None:
         if ck["recipe"] != asdict(recipe) or ck["config"] != config.to_dict():
             raise ValueError(f"{ckpt_path}: was trained with another recipe or model config; use a new --out or --no-resume")
         model.load_state_dict(ck["model"])
@@ -168,5 +158,5 @@ def train(
     if step >= recipe.steps:
         ticks = int(np.median([len(e.pose) for e in dataset.episodes]))
         save_checkpoint(out / "policy.pt", model, dataset.stats, {"summary": summary, "episode_ticks": ticks})
-        (out / "train.json").write_text(json.dumps({**summary, "history": history[:: max(1, len(history) // 500)]}, indent=1))
+        write_train_summary(out / "train.json", {**summary, "history": history[:: max(1, len(history) // 500)]})
     return summary

@@ -19,6 +19,7 @@ import numpy as np
 
 from core.act.data import Dataset, Stats
 from core.dataset_writer import EpisodeAssembler, EpisodeError, episode_features, replay
+from core.io import datasets
 from core.io.mcap import part_paths, read_recording
 from core.timing import REFERENCE_RATE_HZ
 
@@ -108,7 +109,7 @@ def save_dataset(ds: Dataset, out: Path, fmt: str = "npz", ticks: list[np.ndarra
     """npz: hasten's data.npz + stats.json + info.json; lerobot: a LeRobot v3.0 dataset (core/io/lerobot.py),
     its frame timestamps taken from the ticks (a gap in an episode's ticks is refused there)."""
     if fmt == "npz":
-        return ds.save(out)
+        return datasets.save_dataset(ds, out)
     if fmt != "lerobot":
         raise ValueError(f"unknown dataset format {fmt!r} (one of {', '.join(FORMATS)})")
     from core.io.lerobot import LeRobotAppender, is_lerobot

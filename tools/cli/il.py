@@ -57,11 +57,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from core.act.data import Dataset
     from core.act.train import train
+    from core.io.datasets import load_dataset
     from core.io.lerobot import is_lerobot, read_lerobot
 
-    ds = read_lerobot(args.dataset) if is_lerobot(args.dataset) else Dataset.load(args.dataset)
+    ds = read_lerobot(args.dataset) if is_lerobot(args.dataset) else load_dataset(args.dataset)
     recipe = RECIPES[args.recipe]
     changes = {k: v for k, v in (("steps", args.steps), ("seed", args.seed), ("batch_size", args.batch_size)) if v is not None}
     recipe = replace(recipe, **changes)

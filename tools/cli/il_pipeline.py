@@ -30,11 +30,11 @@ ERASE_SPEED = ERASE_ROLLOUTS.speed  # the erasing IL's speed: refined up to it, 
 
 
 def _train(dataset_dir: Path, policy_dir: Path, recipe_name: str) -> dict:
-    from core.act.data import Dataset
     from core.act.recipes import RECIPES
     from core.act.train import train
+    from core.io.datasets import load_dataset
 
-    ds = Dataset.load(dataset_dir)
+    ds = load_dataset(dataset_dir)
     recipe = RECIPES[recipe_name]
     t0 = time.perf_counter()
 
@@ -90,10 +90,11 @@ def _refined(references: Path, method: str, speed: int = 0) -> bool:
 
 def _learn(args: argparse.Namespace, task: str, method: str, mcaps: list[Path], task_dir: Path) -> dict:
     """One method's rollouts -> `dataset_<method>` -> ACT `policy_<method>` -> `eval_<method>.json`."""
+    from core.io.datasets import save_dataset
     from tools.cli.dataset import build_dataset
 
     ds = build_dataset(mcaps, method=method)
-    ds.save(task_dir / f"dataset_{method}")
+    save_dataset(ds, task_dir / f"dataset_{method}")
     print(f"[{task} {method}] dataset: {len(ds.episodes)} episodes, {len(ds)} samples", flush=True)
     _train(task_dir / f"dataset_{method}", task_dir / f"policy_{method}", args.recipe)
     rep = evaluate(
