@@ -132,7 +132,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     summary: dict = {"out": str(out), "profile": profile.name, "tasks": {}, "policy": None, "il_tables": None, "exit_code": 0}
     print(
         f"hasten demo: {', '.join(tasks)} recorded in the simulator and refined through the actors"
-        f" ({DEMO_MINUTES_PER_TASK} min a task at the default settings on a 2-core machine); output in {out}/",
+        f" (about {DEMO_MINUTES_PER_TASK} min a task at the default settings on a 2-core machine); output in {out}/",
         file=sys.stderr,
     )
     with stdout_to_stderr(args.json):  # the actors' progress and tables
@@ -168,8 +168,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return summary["exit_code"]
 
 
-# Measured with `time hasten demo --task T` (default settings) on the 2-core development machine.
-DEMO_MINUTES_PER_TASK = "about 2"
+# Measured: `hasten demo --task all` (default settings) took 2.5, 3.1 and 1.6 min for flat-erase, curved-erase
+# and peg-in-hole on the 2-core development machine, loaded by other work.
+DEMO_MINUTES_PER_TASK = "2-3"
 WRITTEN = {
     "session.mcap": "the demonstration as recorded (hasten inspect, hasten export foxglove)",
     "refine.mcap": "every playback of the refinement, as the actors exchanged it",
