@@ -23,6 +23,7 @@ from core.timing import REFERENCE_RATE_HZ  # one episode row per reference tick
 
 class DatasetWriterActor(Actor):
     kind = "dataset_writer"
+    announce_when_ready = True  # subscribed before anyone sees it alive (producers start after it)
 
     def run(self) -> int:
         p: DatasetWriterParams = self.config.actors[self.name].params
@@ -42,6 +43,7 @@ class DatasetWriterActor(Actor):
             ),
             self.inbox(self.keys.follower_camera(p.camera), CameraFrame, capacity=p.queue),
         ]
+        self.announce()
         self.log("writing", out=str(out), episodes=self.appender.episodes, kinds=list(p.kinds), camera=p.camera)
         while not self.stopping.is_set():
             batch = []
@@ -50,7 +52,7 @@ class DatasetWriterActor(Actor):
                     box.accept()
                     batch.append(msg)
             if not batch:
-                time.sleep(0.02)
+                time.sleep(0.02)  # pacing an idle poll of four inboxes, no synchronisation
                 continue
             # Across keys, the arrival order within a batch is lost: by tick, markers of a tick
             # after its data (a start's first tick is the episode's, an end's is one past its last).

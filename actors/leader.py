@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from actors.runtime import Actor, follower_tcp
+from actors.runtime import Actor, RpcError, follower_tcp
 from core.config import LeaderParams
 from core.inbox import Inbox
 from core.messages import (
@@ -82,7 +82,7 @@ class LeaderActor(Actor):
         joints_pub = self.publisher(self.keys.leader_joints, realtime=not lockstep)
         feedback_pub = self.publisher(self.keys.leader_feedback, realtime=not lockstep)
         episode_pub = self.publisher(self.keys.episodes, realtime=False)
-        time.sleep(0.3)  # let the subscriptions of the other actors reach this session's routes
+        self.wait_routes((joints_pub, feedback_pub, episode_pub), params.wait_for)
 
         def t_ns(tick: int) -> int:
             return tick_t_ns(tick) if lockstep else time.time_ns()
@@ -156,8 +156,10 @@ class LeaderActor(Actor):
         )
         episode_pub.put(encode(end))
         self.log("demo_done", ticks=len(demo), preroll_ticks=first, wall_s=round(time.perf_counter() - start, 3))
-        time.sleep(0.5)  # let the recorder take the last messages before the rig is stopped
-        return 0
+        # Lockstep: every tick's joints and follower state are recorded (none is dropped; the
+        # recorder counts by tick what carries the tick's pose).
+        keys = (self.keys.leader_joints, self.keys.follower_state)
+        return self._confirm_recorded(first, tick, dict.fromkeys(keys, tick - first) if lockstep else {})
 
     def _run_dynamixel(self, params: LeaderParams) -> int:
         """The real leader: read the servos, render gravity/friction compensation and the force
@@ -174,7 +176,7 @@ class LeaderActor(Actor):
             joints_pub = self.publisher(self.keys.leader_joints)
             feedback_pub = self.publisher(self.keys.leader_feedback)
             episode_pub = self.publisher(self.keys.episodes, realtime=False)
-            time.sleep(0.3)  # let the subscriptions of the other actors reach this session's routes
+            self.wait_routes((joints_pub, feedback_pub, episode_pub), params.wait_for)
             # A real operator's session is one demonstration: from the first joints sent until the
             # leader is stopped (Ctrl-C on its host); the scheduler refines what lies between.
             episode_pub.put(encode(self._demo_marker("start", 0)))
@@ -195,9 +197,23 @@ class LeaderActor(Actor):
                 timer.wait()
             episode_pub.put(encode(self._demo_marker("end", k)))
             self.log("demo_done", ticks=k)
-            time.sleep(0.5)  # let the recorder take the last messages
+            # Realtime: the joints may drop, the markers never. The episode ends because the leader
+            # is stopped: its recorder (on another host, or stopped after it) is asked all the same.
+            return self._confirm_recorded(0, k, {}, interruptible=False)
         finally:
             arm.close()
+
+    def _confirm_recorded(self, first: int, end: int, want: dict[str, int], interruptible: bool = True) -> int:
+        """Before the leader exits (which ends a teleop rig: `exit_with`; stops the supervisor's
+        recorder after it), every recorder says it has the demonstration on disk (both markers,
+        and `want` per key over its ticks): no recorder is stopped, and no session closed, with
+        the last messages still on their way. 1 if one cannot say so (gone, a full disk,
+        something missing), with a `not_recorded` line naming it."""
+        try:
+            self.wait_recorded(0, first, end, want, interruptible=interruptible)
+        except (RpcError, TimeoutError) as exc:
+            self.log("not_recorded", error=str(exc))
+            return 1
         return 0
 
     def _demo_marker(self, event: str, tick: int) -> Episode:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from actors.runtime import Actor
+from actors.runtime import Actor, RpcError, wait_until
 from core.act.policy import Observation, Policy, PolicyRunner
 from core.config import PolicyParams
 from core.messages import (
@@ -64,7 +64,9 @@ class PolicyActor(Actor):
         self.frames = self.inbox(self.keys.follower_camera(params.camera), CameraFrame, capacity=256)
         self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
         self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
-        time.sleep(0.3)
+        # Its own subscriptions need no wait: the scene reset (lockstep) or the first command that
+        # makes the follower publish for it is sent after them, and Zenoh keeps that order.
+        self.wait_routes((self.cmd_pub, self.episode_pub), params.wait_for)
         self.latest_state: FollowerState | None = None
         self.latest_frame: CameraFrame | None = None
         self.log("ready", checkpoint=params.checkpoint, mode=params.mode, ticks=ticks, clock=rig.clock)
@@ -83,6 +85,8 @@ class PolicyActor(Actor):
         self.episode_pub.put(marker("start"))
         published = self._run_lockstep(start, ticks) if self.lockstep else self._run_realtime(ticks)
         self.episode_pub.put(marker("end"))
+        # Lockstep: each tick's command and follower state are recorded (none is dropped).
+        want = dict.fromkeys((self.keys.follower_cmd_pose, self.keys.follower_state), published) if self.lockstep else {}
         outcome = self.sim_outcome()
         for box in self.inboxes.values():  # the run is over: what is still queued is dropped, so the report adds up
             box.close()
@@ -91,6 +95,17 @@ class PolicyActor(Actor):
         if params.out:
             Path(params.out).parent.mkdir(parents=True, exist_ok=True)
             Path(params.out).write_text(json.dumps(report, indent=1))
+        return self._confirm_recorded(published, want)
+
+    def _confirm_recorded(self, end: int, want: dict[str, int]) -> int:
+        """The policy's exit ends the rig (`exit_with`): before it exits, every recorder says it has
+        the episode on disk (both markers, and `want` per key over its ticks), so that the rig is
+        never stopped with its last messages still on their way. 1 if one cannot say so."""
+        try:
+            self.wait_recorded(0, 0, end, want)
+        except (RpcError, TimeoutError) as exc:
+            self.log("not_recorded", error=str(exc))
+            return 1
         return 0
 
     # --- set-up (sim) ----------------------------------------------------------------------------
@@ -128,16 +143,16 @@ class PolicyActor(Actor):
         )
 
     def _wait_tick(self, tick: int) -> None:
-        """Lockstep: until the state and the frame of `tick` are in."""
-        deadline = time.monotonic() + TICK_TIMEOUT_S
-        while time.monotonic() < deadline and not self.stopping.is_set():
+        """Lockstep: until the state and the frame of `tick` are in (looked for every 0.5 ms: a
+        tick's wait is the loop's whole latency)."""
+
+        def arrived() -> bool:
             self._drain()
             s, f = self.latest_state, self.latest_frame
-            if s is not None and f is not None and s.header.tick == tick and f.header.tick == tick:
-                return
-            time.sleep(0.0005)
-        if not self.stopping.is_set():
-            raise TimeoutError(f"no follower state and camera frame for tick {tick} within {TICK_TIMEOUT_S} s")
+            return s is not None and f is not None and s.header.tick == tick and f.header.tick == tick
+
+        what = f"no follower state and camera frame for tick {tick}"
+        wait_until(arrived, what, TICK_TIMEOUT_S, stopping=self.stopping, poll_s=0.0005)
 
     # --- loops -------------------------------------------------------------------------------------
     def _t_ns(self) -> int:

@@ -203,23 +203,28 @@ class RecorderActor(Actor):
         self._syncs: list[tuple[int, threading.Event, list]] = []
         self._syncs_lock = threading.Lock()
         sub = self.session.declare_subscriber(self.keys.all_data, zenoh.handlers.FifoChannel(params.queue))
+        received = sub.handler  # still readable once `sub` is undeclared
         self.serve("sync", self._rpc_sync)
         self.announce()
         self.log("recording", path=str(path), part=part)
         last_flush = time.monotonic()
         try:
             while not self.stopping.is_set():
-                sample = sub.try_recv()
+                sample = received.try_recv()
                 if sample is None:
                     self._answer_syncs()  # everything received so far is written
-                    time.sleep(0.001)
+                    time.sleep(0.001)  # pacing an idle poll (syncs and flushes come between samples), no synchronisation
                 else:
                     self._take(sample)
                 if time.monotonic() - last_flush >= params.flush_s:
                     self._flush()
                     last_flush = time.monotonic()
-            while (sample := sub.try_recv()) is not None:  # drain what already arrived
-                self._take(sample)
+            # Undeclared before the session closes (see actors/runtime.py undeclare_inputs); then
+            # what already arrived is drained.
+            sub.undeclare()
+            with contextlib.suppress(zenoh.ZError):  # "empty and closed": all of it is taken
+                while (sample := received.try_recv()) is not None:
+                    self._take(sample)
             self._answer_syncs()
         finally:
             if self.stopped_writing is None:

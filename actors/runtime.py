@@ -5,12 +5,29 @@ Inputs: each subscribed key is a `core.inbox.Inbox` fed from the Zenoh callback 
 validation there, never on the actor's loop); each RPC verb is served on one worker thread, its
 request decoded by core/messages and counted. The counts go out as an `actor_status` message on
 `<ns>/<actor>/status` about once a second and in the `stopped` log line at exit.
+
+Waiting: an actor never sleeps hoping another process got somewhere; it waits on the condition
+itself with `wait_until` (one helper, with a timeout and an error naming what did not come):
+- another actor is up and its inputs exist: `wait_alive` (its liveliness token, which the follower,
+  the recorder and the dataset writer declare only after their subscriptions and RPCs);
+- the actors an actor was started after (the supervisor names them in HASTEN_START_AFTER: data sinks
+  before producers) are up, before `run()`;
+- this session can reach the subscribers of what it publishes: `wait_routes` (Zenoh's matching
+  status of each publisher);
+- the recorder has an episode on disk, its markers and its ticks: `wait_recorded` (the recorder's
+  own `@rpc/sync` answer), before a producer that ends the rig exits.
+At exit, `close()` undeclares the actor's subscribers and queryables before closing the session:
+a session closed under a live stream logs Zenoh's `Received Data for unknown expr_id` (it forgets
+its key expressions first, while the stream still arrives); undeclared first, nothing is routed to
+it any more.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
+import os
 import queue
 import signal
 import socket
@@ -18,7 +35,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import msgpack
@@ -30,10 +47,14 @@ from core.config import LaunchConfig, ZenohConfig
 from core.inbox import Counts, Inbox
 from core.keys import RigKeys
 from core.messages import ENCODING, ActorStatus, Header, Message, MessageError, encode, error_reply, ok_reply
-from core.network import Identity, ca_path, session_zenoh_config
+from core.network import SUBSCRIBE, Identity, ca_path, permissions, session_zenoh_config
 
 STATUS_PERIOD_S = 1.0
 RPC_WAIT_S = 15.0
+ROUTE_WAIT_S = 10.0  # the subscribers' routes reach a new publisher in milliseconds; this is a fault
+RECORDED_WAIT_S = 30.0  # the recorder's account of an episode trails its last messages by a moment
+START_AFTER_ENV = "HASTEN_START_AFTER"  # the actors the supervisor started this one after (names, comma-separated)
+START_AFTER_WAIT_S = 60.0  # for an actor without a start_timeout_s of its own
 
 # Command streams: newest wins, a late one is useless, so DROP under back-pressure.
 REALTIME_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP)
@@ -48,19 +69,57 @@ def write_log_line(stream: Any, line: dict) -> None:
     stream.flush()
 
 
+def wait_until(
+    ready: Callable[[], bool],
+    what: str | Callable[[], str],
+    timeout_s: float,
+    *,
+    changed: threading.Event | None = None,
+    stopping: threading.Event | None = None,
+    poll_s: float = 0.05,
+) -> bool:
+    """Block until `ready()` holds: the one way an actor waits for another process to get somewhere.
+
+    `ready` is checked at once, again as soon as `changed` is set (by a callback that saw the
+    condition move: a matching listener) and at the latest every `poll_s` (for what only a query
+    can see: a liveliness get, the recorder's sync). True once ready; False once `stopping` is
+    set (`ready` is then not asked again); after `timeout_s`, TimeoutError with `what` (a
+    callable: computed then, e.g. who is still missing) and the time waited."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if changed is not None:
+            changed.clear()  # before the check: a change during it wakes the next wait
+        if stopping is not None and stopping.is_set():
+            return False
+        if ready():
+            return True
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError(f"{what() if callable(what) else what} (waited {timeout_s:g} s)")
+        pause = min(poll_s, left)
+        if changed is not None:
+            changed.wait(pause)
+        elif stopping is not None:
+            stopping.wait(pause)
+        else:
+            time.sleep(pause)
+
+
 def wait_listening(port: int, proc: subprocess.Popen | None, what: str, timeout_s: float = 15.0) -> None:
     """Until something accepts TCP connections on 127.0.0.1:`port` (a router the actors will be
     clients of); raises if `proc` (what should open it) exits first or nothing listens in time."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+
+    def listening() -> bool:
         if proc is not None and proc.poll() is not None:
             raise RuntimeError(f"{what} exited (code {proc.returncode}) before anything listened on port {port}")
         with socket.socket() as s:
             s.settimeout(0.2)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise RuntimeError(f"{what}: nothing listens on port {port} after {timeout_s:g} s")
+            return s.connect_ex(("127.0.0.1", port)) == 0
+
+    try:
+        wait_until(listening, f"{what}: nothing listens on port {port}", timeout_s)
+    except TimeoutError as exc:
+        raise RuntimeError(str(exc)) from None
 
 
 def free_local_port() -> int:
@@ -157,6 +216,12 @@ class RpcError(RuntimeError):
     """An RPC that failed: no reply, or the actor replied with an error (the message names it)."""
 
 
+def _complete(reply: dict, want: dict[str, int]) -> bool:
+    """Whether a recorder's sync answer holds an episode whole: both markers, `want` per key."""
+    counts = reply.get("counts", {})
+    return bool(reply.get("started") and reply.get("ended")) and all(counts.get(k, 0) >= n for k, n in want.items())
+
+
 class BoundedWriter:
     """Publishes messages on its own thread from a bounded queue, so a slow subscriber (the
     recorder, a viewer: the stream never drops, so Zenoh blocks the publisher) stalls this thread
@@ -240,6 +305,7 @@ class Actor:
         self._rpc_queue: queue.Queue = queue.Queue()
         self._status_seq = 0
         self.writers: dict[str, BoundedWriter] = {}
+        self._declared: list[zenoh.Subscriber | zenoh.Queryable] = []  # undeclared before the session closes
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -267,6 +333,7 @@ class Actor:
     def close(self) -> None:
         for inbox in self.inboxes.values():
             inbox.close()
+        self.undeclare_inputs()
         for writer in self.writers.values():
             writer.close()
         final = self.input_counts()
@@ -283,11 +350,22 @@ class Actor:
             self.session = None
         self.log("stopped", inputs=final, **({"outputs": self.output_counts()} if self.writers else {}))
 
+    def undeclare_inputs(self) -> None:
+        """Undeclare this actor's subscribers and queryables (Zenoh stops routing to them; what is
+        already on its way is dropped by the session quietly). Closing a session that still
+        subscribes to a live stream logs `Received Data for unknown expr_id` for each message
+        arriving while it closes: it forgets its key expressions before its links."""
+        declared, self._declared = self._declared, []
+        for entity in declared:
+            with contextlib.suppress(zenoh.ZError):  # the session is closed already
+                entity.undeclare()
+
     def main(self) -> int:
-        """Start, run, close; the process exit code."""
+        """Start, wait for the actors started before this one, run, close; the process exit code."""
         code = 0
         try:
             self.start()
+            self._wait_started_before()
             code = self.run() or 0
         except StartupRefused as exc:
             self.log("refused", error=str(exc))
@@ -305,6 +383,18 @@ class Actor:
 
     def run(self) -> int:
         raise NotImplementedError
+
+    def _wait_started_before(self) -> None:
+        """The supervisor starts all of a host's actors at once and names, in HASTEN_START_AFTER,
+        the ones this actor comes after (data sinks before producers: core/config.py's start
+        order); their liveliness tokens, each declared once its inputs exist, are awaited here,
+        so that nothing this actor publishes misses a sink. Started by hand: nothing to wait for."""
+        names = tuple(n for n in os.environ.get(START_AFTER_ENV, "").split(",") if n)
+        if not names:
+            return
+        actor = self.config.actors.get(self.name)
+        timeout_s = getattr(actor.params, "start_timeout_s", START_AFTER_WAIT_S) if actor else START_AFTER_WAIT_S
+        self.wait_alive(names, timeout_s)
 
     # --- helpers ------------------------------------------------------------------------------
     def log(self, event: str, **fields: Any) -> None:
@@ -354,7 +444,7 @@ class Actor:
                 return
             box.offer(sample.payload.to_bytes())
 
-        self.session.declare_subscriber(key, on_sample)
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
         self.inboxes[key] = box
         return box
 
@@ -370,7 +460,7 @@ class Actor:
                 counts.received += 1
             self._rpc_queue.put((query, key, handler, counts))
 
-        self.session.declare_queryable(key, on_query)
+        self._declared.append(self.session.declare_queryable(key, on_query))
 
     def _serve_rpcs(self) -> None:
         while True:
@@ -473,14 +563,87 @@ class Actor:
         return reply
 
     def wait_alive(self, actors: tuple[str, ...], timeout_s: float) -> None:
-        """Block until every named actor's liveliness token is seen; raises on timeout."""
-        deadline = time.monotonic() + timeout_s
-        while not self.stopping.is_set():
+        """Block until every named actor's liveliness token is seen (asked again every 50 ms);
+        returns early if this actor is stopping; raises TimeoutError naming the missing ones."""
+        missing = list(actors)
+
+        def alive() -> bool:
             replies = self.session.liveliness().get(self.keys.alive_all, timeout=1.0)
             seen = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
-            missing = [a for a in actors if a not in seen]
-            if not missing:
-                return
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"actors not alive after {timeout_s} s: {', '.join(missing)}")
-            time.sleep(0.05)
+            missing[:] = [a for a in actors if a not in seen]
+            return not missing
+
+        wait_until(alive, lambda: f"actors not alive: {', '.join(missing)}", timeout_s, stopping=self.stopping)
+
+    def wait_routes(
+        self, publishers: Iterable[zenoh.Publisher], readers: tuple[str, ...], timeout_s: float = ROUTE_WAIT_S
+    ) -> bool:
+        """Block until this session knows a subscriber of each publisher whose key one of `readers`
+        subscribes to (the rig's access rules say who reads what: core/network.py), so that what
+        is published next reaches them. Zenoh's matching status is one bit per publisher (some
+        subscriber is known); awaited after `wait_alive(readers)`, whose tokens each reader
+        declares after its subscriptions, it means their routes reached this session. False if
+        stopping first; TimeoutError naming the keys without a route."""
+        wanted = [p for p in publishers if self._read_by(str(p.key_expr), readers)]
+        changed = threading.Event()
+        listeners = [p.declare_matching_listener(lambda _status: changed.set()) for p in wanted]
+        try:
+            return wait_until(
+                lambda: all(p.matching_status.matching for p in wanted),
+                lambda: (
+                    "no subscriber reachable for "
+                    + ", ".join(str(p.key_expr) for p in wanted if not p.matching_status.matching)
+                    + f" (read by {', '.join(readers)})"
+                ),
+                timeout_s,
+                changed=changed,
+                stopping=self.stopping,
+            )
+        finally:
+            for listener in listeners:
+                listener.undeclare()
+
+    def _read_by(self, key: str, readers: tuple[str, ...]) -> bool:
+        """Whether one of `readers` subscribes to `key`."""
+        subscribed = (
+            expr for name in readers for grants, expr in permissions(self.config, Identity("actor", name)) if grants == SUBSCRIBE
+        )
+        return any(zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(expr)) for expr in subscribed)
+
+    def recorders(self) -> list[str]:
+        """The rig's recorders, by name."""
+        return [a.name for a in self.config.actors.values() if a.kind == "recorder"]
+
+    def wait_recorded(
+        self,
+        episode: int,
+        first_tick: int,
+        end_tick: int,
+        want: dict[str, int],
+        timeout_s: float = RECORDED_WAIT_S,
+        interruptible: bool = True,
+    ) -> bool:
+        """Block until every recorder of the rig says, in its `@rpc/sync` answer (given once what it
+        received is flushed to disk), that it recorded episode `episode`'s start and end markers
+        and at least `want[key]` messages of each key over ticks first_tick .. end_tick - 1. A
+        producer whose end stops the rig waits so before it exits: the rig is then stopped only
+        once the recording holds the episode. False if stopping first (unless not `interruptible`:
+        an episode that ends because the actor is stopped); RpcError if a recorder does not answer
+        or refuses (a full disk); TimeoutError with what it recorded."""
+        request = {"episode": episode, "first_tick": first_tick, "end_tick": end_tick}
+        replies: dict[str, dict] = {}
+
+        def recorded() -> bool:
+            for name in self.recorders():
+                reply = replies.get(name)
+                if reply is None or not _complete(reply, want):
+                    replies[name] = reply = self.call(name, "sync", request)
+                    if not _complete(reply, want):
+                        return False
+            return True
+
+        def account() -> str:
+            got = {name: {k: r.get(k) for k in ("started", "ended", "counts")} for name, r in replies.items()}
+            return f"episode {episode} not recorded whole: {got}, want {want}"
+
+        return wait_until(recorded, account, timeout_s, stopping=self.stopping if interruptible else None)

@@ -3,6 +3,11 @@ policy, stops them all on Ctrl-C (SIGTERM, then SIGKILL), and runs the host's Ze
 process for a single-host config (`[zenoh] embedded_router`), or, on a rig with [hosts], as a child
 process (actors/router.py, its audit log in the same log) started before the actors and restarted
 whenever it exits.
+
+All of a host's actors are started at once; each runs only once the actors of an earlier start
+order (core/config.py ACTOR_KINDS: data sinks first, producers last) are up, which the supervisor
+tells it in HASTEN_START_AFTER and the actor awaits by their liveliness tokens (actors/runtime.py):
+a producer's first message finds the recorder and the dataset writer subscribed.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from pathlib import Path
 
 import zenoh
 
-from actors.runtime import REFUSED_EXIT, free_local_port, router_config, wait_listening, write_log_line
+from actors.runtime import REFUSED_EXIT, START_AFTER_ENV, free_local_port, router_config, wait_listening, write_log_line
 from core.config import ACTOR_KINDS, ActorConfig, LaunchConfig
 from core.network import endpoint_port, endpoint_with_port
 
@@ -80,9 +85,16 @@ class Supervisor:
     def _spawn(self, child: Child) -> None:
         cmd = [sys.executable, "-m", "tools.cli", "actor", child.actor.name, "--config", str(self.config.path)]
         cmd += ["--session", self.session_id, "--launch", self.launch_id, *self.extra_args]
-        child.proc = subprocess.Popen(cmd, env=dict(os.environ), stderr=self._log_file)
+        env = dict(os.environ, **{START_AFTER_ENV: ",".join(self._started_before(child))})
+        child.proc = subprocess.Popen(cmd, env=env, stderr=self._log_file)
         child.restart_at = None
         self.log("spawned", name=child.actor.name, pid=child.proc.pid, restarts=child.restarts)
+
+    def _started_before(self, child: Child) -> list[str]:
+        """The actors of this host that `child` runs after: those of an earlier start order that
+        have not finished for good (one in its restart back-off comes back)."""
+        order = ACTOR_KINDS[child.actor.kind].start_order
+        return [c.actor.name for c in self.children if ACTOR_KINDS[c.actor.kind].start_order < order and not c.done]
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         self.log("stopping", signal=signal.Signals(signum).name)
@@ -108,9 +120,8 @@ class Supervisor:
         try:
             if self.config.hosts:
                 self._spawn_router()
-            for child in self.children:
+            for child in self.children:  # each waits for the ones it comes after (_started_before)
                 self._spawn(child)
-                time.sleep(0.2)  # sinks subscribe before producers start
             exit_code = self._watch()
         finally:
             self._stop_all()
@@ -208,7 +219,7 @@ class Supervisor:
                         return rc
             if self.children and all(c.done for c in self.children):  # a router-only host runs until stopped
                 return 0
-            time.sleep(sup.poll_s)
+            time.sleep(sup.poll_s)  # pacing the poll of the children's exit codes
         return 0
 
     def _stop_all(self) -> None:

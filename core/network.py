@@ -279,6 +279,8 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
             out.append((SUBSCRIBE, k.follower_camera(p.camera)))
         else:
             out += [(CALL, k.rpc(r.name, "sync")) for r in config.actors.values() if r.kind == "recorder"]
+    if actor.kind in ("leader", "policy"):  # before it exits (and ends the rig): is its episode recorded whole?
+        out += [(CALL, k.rpc(r.name, "sync")) for r in config.actors.values() if r.kind == "recorder"]
     return out
 
 

@@ -56,6 +56,9 @@ class CameraThread:
                 while self._pending is None and not self._stop:
                     self._ready.wait()
                 if self._stop:
+                    # Its GL context is current on this thread: freed here (from another thread,
+                    # EGL refuses with EGL_BAD_ACCESS and the follower's exit crashed).
+                    self.arm.close()
                     return
                 header = self._pending
             img = self.arm.render(p.camera, size=(p.camera_width, p.camera_height), data=self._snap)
