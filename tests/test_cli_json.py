@@ -7,6 +7,7 @@ actors (lockstep, 32x32 camera), `hasten dataset --json` turns them into trainin
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -17,6 +18,22 @@ import pytest
 from actors.runtime import free_local_port
 
 ROOT = Path(__file__).resolve().parents[1]
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+# An actor's or the supervisor's failure, as its log line names it.
+FAILURE_EVENTS = ("crashed", "close_failed", "status_failed", "rpc_failed", "write_failed", "not_recorded", "killing", "gave_up")
+
+
+def error_lines(text: str) -> list[str]:
+    """The lines of a run's output that say something went wrong: Zenoh's ERROR lines (coloured,
+    on an actor's stdout, which --json sends to stderr), a Python traceback, an actor's failure
+    event. A successful run has none."""
+    out = []
+    for line in text.splitlines():
+        plain = _ANSI.sub("", line)
+        failed = any(f'"event": "{e}"' in plain for e in FAILURE_EVENTS)
+        if failed or re.search(r"\sERROR\s", plain) or plain.startswith("Traceback"):
+            out.append(line)
+    return out
 
 
 def hasten_json(*args: str, timeout: float = 300) -> dict:
@@ -25,6 +42,7 @@ def hasten_json(*args: str, timeout: float = 300) -> dict:
         [sys.executable, "-m", "tools.cli", *args, "--json"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout
     )
     assert run.returncode == 0, run.stderr[-3000:]
+    assert not error_lines(run.stderr), error_lines(run.stderr)[:20]  # the actors' output included
     lines = run.stdout.strip().splitlines()
     assert len(lines) == 1, run.stdout[-2000:]  # exactly one JSON object, nothing else on stdout
     return json.loads(lines[0])
@@ -138,3 +156,5 @@ def test_demo_json_is_a_summary_of_the_main_job(tmp_path):
     assert all(Path(task[k]).exists() for k in ("session", "refine_recording", "references"))
     assert task["results"]["speeds"] == [2] and set(task["results"]["methods"]) == {"playback", "irlc", "i2rlc", "lirlc"}
     assert task["results"] == json.loads((out / "peg-in-hole" / "results.json").read_text())
+    logs = sorted((out / "logs").glob("*.jsonl"))
+    assert logs and not [line for log in logs for line in error_lines(log.read_text())]  # its actors' logs
