@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 from core.io.config_files import file_exists, read_toml
 from core.keys import validate_namespace
 from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, RefinementConfig, TaskBound
-from core.rollouts import RolloutConfig
+from core.rollouts import RolloutConfig, RolloutNoise
 from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
 from core.timing import CONTROL_RATE_HZ, REFERENCE_RATE_HZ
@@ -183,7 +183,7 @@ class DatasetWriterParams:
 
 @dataclass(frozen=True)
 class SchedulerParams:
-    # The refinement's and the rollouts' defaults are core.refine.settings' and core.rollouts' (one home each).
+    # The refinement; its defaults are core.refine.settings' (one home).
     session: str = ""  # the demonstration's session MCAP ("" = the newest under rig.out_dir)
     episode: int = 0
     speeds: tuple[float, ...] = SPEEDS  # fractional ones too (2.5: resampled on SE(3))
@@ -198,18 +198,25 @@ class SchedulerParams:
     start_timeout_s: float = 60.0
     methods: tuple[str, ...] = METHODS
     heldout: int = RefinementConfig.heldout  # fresh-noise replays of each method's final reference at each speed (0: none)
-    # mode "rollouts": noisy executions of a refined reference, the IL dataset (core/rollouts.py)
-    mode: str = "refine"  # refine | rollouts
+
+
+@dataclass(frozen=True)
+class RolloutParams:
+    # Noisy executions of a refined reference, the IL dataset; the defaults are core.rollouts' (one home).
     references: str = ""  # references.npz of a refinement ("" = <session dir>/<task>/references.npz)
+    session: str = ""  # with references "": the session whose refinement it is ("" = the newest under rig.out_dir)
+    out: str = ""  # rollouts.json and the journal ("" = next to the references)
     method: str = _ROLLOUTS.method
-    rollout_speed: float = _ROLLOUTS.speed  # 0 = the highest speed refined; fractional ones (7.5) too
-    rollouts: int = _ROLLOUTS.count
+    speed: float = _ROLLOUTS.speed  # 0 = the highest speed refined; fractional ones (7.5) too
+    count: int = _ROLLOUTS.count
     noise_m: float = _ROLLOUTS.noise.sigma_m
     noise_rad: float = _ROLLOUTS.noise.sigma_rad
     noise_cutoff_hz: float = _ROLLOUTS.noise.cutoff_hz
     start_noise_m: float = _ROLLOUTS.noise.start_sigma_m
     fade_fraction: float = _ROLLOUTS.noise.fade_fraction
     seed: int = _ROLLOUTS.seed
+    wait_for: tuple[str, ...] = ("follower",)
+    start_timeout_s: float = 60.0
 
 
 @dataclass(frozen=True)
@@ -428,30 +435,35 @@ def _check_dataset_writer(p: DatasetWriterParams, rig: RigConfig, where: str) ->
 
 
 def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
-    _choice(p.mode, ("refine", "rollouts"), f"{where}.mode")
-    _choice(p.method, METHODS, f"{where}.method")
     _choice(p.bound_shape, ("sphere", "task"), f"{where}.bound_shape")
     _positive(p.max_normal_deviation_m, f"{where}.max_normal_deviation_m")
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")
     for key in ("max_deviation_m", "max_deviation_rad"):
         _non_negative(getattr(p, key), f"{where}.{key}")
     try:
-        from core.refine import RefinementConfig
-        from core.rollouts import RolloutNoise
-
         RefinementConfig(speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods, heldout=p.heldout)
-        RolloutNoise(p.noise_m, p.noise_rad, p.noise_cutoff_hz, p.start_noise_m, p.fade_fraction)
-        if p.rollouts < 1:
-            raise ValueError(f"rollouts must be >= 1, got {p.rollouts}")
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _check_rollouts(p: RolloutParams, rig: RigConfig, where: str) -> None:
+    _choice(p.method, METHODS, f"{where}.method")
+    _positive(p.start_timeout_s, f"{where}.start_timeout_s")
+    try:
+        noise = RolloutNoise(p.noise_m, p.noise_rad, p.noise_cutoff_hz, p.start_noise_m, p.fade_fraction)
+        RolloutConfig(p.method, p.speed, p.count, noise, p.seed)
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
 
 def _scheduler_paths(p: SchedulerParams) -> list[tuple[str, str]]:
-    paths = [("session", p.session)] if p.session else []
-    if p.mode == "rollouts" and p.references:
-        paths.append(("references", p.references))
-    return paths
+    return [("session", p.session)] if p.session else []
+
+
+def _rollouts_paths(p: RolloutParams) -> list[tuple[str, str]]:
+    if p.references:
+        return [("references", p.references)]
+    return [("session", p.session)] if p.session else []
 
 
 def _check_policy(p: PolicyParams, rig: RigConfig, where: str) -> None:
@@ -484,6 +496,7 @@ ACTOR_KINDS: dict[str, ActorKind] = {
     "dataset_writer": ActorKind(DatasetWriterParams, "actors.dataset_writer:DatasetWriterActor", 1, _check_dataset_writer),
     "leader": ActorKind(LeaderParams, "actors.leader:LeaderActor", 2, _check_leader, _leader_paths),
     "scheduler": ActorKind(SchedulerParams, "actors.scheduler:SchedulerActor", 2, _check_scheduler, _scheduler_paths),
+    "rollouts": ActorKind(RolloutParams, "actors.rollouts:RolloutsActor", 2, _check_rollouts, _rollouts_paths),
     "policy": ActorKind(PolicyParams, "actors.policy:PolicyActor", 2, _check_policy, lambda p: [("checkpoint", p.checkpoint)]),
 }
 

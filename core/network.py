@@ -221,9 +221,9 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
     - follower: obeys its configured source only; alone publishes follower state and camera and
       answers the follower's RPCs;
     - leader: publishes joints, feedback and episodes, reads follower state;
-    - scheduler / policy: command the pose key, publish episodes, read state (the policy: camera),
+    - scheduler / rollouts / policy: command the pose key, publish episodes, read state (the policy: camera),
       call the follower's scene reset (a real arm: it moves to the start pose), its outcome
-      RPC (sim) and the scheduler the recorder's sync; a protective-stop reset only with a
+      RPC (sim) and the scheduler and the rollouts the recorder's sync; a protective-stop reset only with a
       simulated follower (a real arm: operators only);
     - recorder: reads every data key, answers its sync RPC;
     - dataset_writer: reads the command, state, its camera and the episodes; serves nothing;
@@ -270,7 +270,7 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
         out += [(SUBSCRIBE, k.all_data), (SERVE, k.rpc(actor.name, "*"))]
     elif actor.kind == "dataset_writer":  # reads like the recorder, serves nothing
         out += [(SUBSCRIBE, key) for key in (k.follower_cmd_pose, k.follower_state, k.follower_camera(p.camera), k.episodes)]
-    elif actor.kind in ("scheduler", "policy"):
+    elif actor.kind in ("scheduler", "rollouts", "policy"):
         out += [(SUBSCRIBE, k.follower_state), (PUBLISH, k.episodes)]
         out += [(CALL, key) for key in producer_rpcs]
         if obeyed == k.follower_cmd_pose:

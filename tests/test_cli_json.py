@@ -63,8 +63,8 @@ def rollouts(tmp_path_factory) -> tuple[Path, dict]:
         "rig.profile": '"ideal"',  # the commands' JSON, on rollouts that all run to the end
         "zenoh.embedded_router": f'"tcp/127.0.0.1:{free_local_port()}"',
         "actors.recorder.path": f'"{mcap}"',
-        "actors.scheduler.references": f'"{references}"',
-        "actors.scheduler.rollouts": "2",
+        "actors.rollouts.references": f'"{references}"',
+        "actors.rollouts.count": "2",
         "actors.follower.camera_rate_hz": "50.0",
         "actors.follower.camera_width": "32",
         "actors.follower.camera_height": "32",

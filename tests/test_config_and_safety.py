@@ -118,7 +118,7 @@ DXL = "[rig]\nclock = 'realtime'\n" + FOLLOWER + "[actors.l]\nkind = 'leader'\nb
             "actors.s.session: nowhere/session.mcap",
         ),
         (
-            FOLLOWER + "[actors.s]\nkind = 'scheduler'\nmode = 'rollouts'\nreferences = 'nowhere/r.npz'\n",
+            FOLLOWER + "[actors.s]\nkind = 'rollouts'\nreferences = 'nowhere/r.npz'\n",
             "actors.s.references: nowhere/r.npz: no such file",
         ),
         (FOLLOWER + "[actors.p]\nkind = 'policy'\ncheckpoint = 'nowhere/policy.pt'\n", "actors.p.checkpoint: nowhere/policy.pt"),
@@ -131,6 +131,7 @@ DXL = "[rig]\nclock = 'realtime'\n" + FOLLOWER + "[actors.l]\nkind = 'leader'\nb
         ("[supervisor]\npoll_s = 0\n" + FOLLOWER, "supervisor.poll_s: must be > 0"),
         (FOLLOWER + "max_restarts = -1\n", "actors.follower.max_restarts: must be >= 0"),
         (FOLLOWER + "[actors.s]\nkind = 'scheduler'\nstart_timeout_s = 0\n", "actors.s.start_timeout_s: must be > 0"),
+        (FOLLOWER + "[actors.s]\nkind = 'rollouts'\ncount = 0\n", "actors.s: rollouts must be >= 1"),
     ],
 )
 def test_config_refusals_name_the_file_and_key(tmp_path, text, where):

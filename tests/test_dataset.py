@@ -26,8 +26,8 @@ def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:
         "rig.profile": '"ideal"',  # the dataset's mechanics; the rig's rollouts: hasten demo --with-policy
         "zenoh.embedded_router": f'"tcp/127.0.0.1:{free_local_port()}"',
         "actors.recorder.path": f'"{mcap}"',
-        "actors.scheduler.references": f'"{references}"',
-        "actors.scheduler.rollouts": "2",
+        "actors.rollouts.references": f'"{references}"',
+        "actors.rollouts.count": "2",
         "actors.follower.camera_rate_hz": str(camera_rate_hz),
         "actors.follower.camera_width": "32",
         "actors.follower.camera_height": "32",

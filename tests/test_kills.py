@@ -20,7 +20,15 @@ from actors.runtime import free_local_port, zenoh_config
 from core.config import ZenohConfig
 from core.io.mcap import read_recording
 from core.keys import RigKeys
-from tools.adversarial.chaos import ChaosRig, episode_report, final_counts, log_events, playback_span_s, random_kills
+from tools.adversarial.chaos import (
+    ROLLOUT_KILLS,
+    ChaosRig,
+    episode_report,
+    final_counts,
+    log_events,
+    playback_span_s,
+    random_kills,
+)
 from tools.adversarial.fuzz import FAR_TICK, Fuzzer
 from tools.cli.dataset import build_dataset
 
@@ -72,7 +80,7 @@ def test_refinement_killed_at_random_moments_gives_the_same_results(rig, baselin
 
 def test_rollouts_killed_at_random_moments_give_the_same_dataset(rig, baseline):
     base = baseline["rollouts"]
-    kills = random_kills(21, 0.8 * playback_span_s(base["log"]))
+    kills = random_kills(21, 0.8 * playback_span_s(base["log"]), ROLLOUT_KILLS)
     references = baseline["refine"]["out"] / "references.npz"
     killed = run(rig, rig.rollouts_config("rkill", references), "rkill", kills)
     assert len(killed["report"].kills) == 3

@@ -21,6 +21,7 @@ from core.refine import (
     limit_shaped,
     lirlc,
     measure_lag,
+    planned_playbacks,
     replay_of,
     results_table_md,
     sensor_session,
@@ -160,6 +161,7 @@ def test_compare_methods_with_lirlc_and_heldout_replays():
 
     result = compare_methods(Labelled(), demo, config, "arc", clock=SessionClock(5.0))
     labels = [(p.method, p.speed, p.iteration) for p in playbacks]
+    assert len(playbacks) == planned_playbacks(config)  # what the scheduler announces for progress
     m = result.results["methods"]
     assert m["lirlc"]["playbacks_to_top_speed"] == 4 and m["i2rlc"]["playbacks_to_top_speed"] == 6
     assert m["playback"]["playbacks_to_top_speed"] == 1

@@ -30,7 +30,7 @@ _HOMES = {
         "task_bound",
     ),
     "bounds": ("back_off", "bounded", "contact_normals", "limit_deviation", "limit_shaped"),
-    "comparison": ("RefinementResult", "compare_methods", "heldout", "results_table_md"),
+    "comparison": ("RefinementResult", "compare_methods", "heldout", "planned_playbacks", "results_table_md"),
     "methods": (
         "Demonstration",
         "Execute",

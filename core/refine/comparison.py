@@ -160,6 +160,20 @@ def compare_methods(
     return RefinementResult(results, finals)
 
 
+def planned_playbacks(config: RefinementConfig) -> int:
+    """How many playbacks `compare_methods` runs with `config` (none stopped early): each method's
+    own, then its held-out replays (every final in its sitting, the top one in new sittings)."""
+    speeds, lead = config.speeds, config.lead_schedule
+    own = {
+        "playback": len(speeds),
+        "i2rlc": config.iterations * len(i2rlc_stages(speeds)),
+        "irlc": sum(matched_irlc_iterations(n, config.iterations, speeds) for n in speeds),
+        "lirlc": lead.playbacks,
+    }
+    finals = {"playback": len(speeds), "i2rlc": len(i2rlc_stages(speeds)), "irlc": len(speeds), "lirlc": len(lead.speeds)}
+    return sum(own[m] + config.heldout * (finals[m] + 1) for m in config.methods)
+
+
 def _bound_json(bound: Bound) -> dict | list | None:
     if bound is None:
         return None

@@ -56,7 +56,7 @@ def _rollouts(
     offset: tuple[float, float] = (0.0, 0.0),
 ) -> int:
     """`rollouts` of `references` through sim-rollouts.toml, recorded to `mcap`."""
-    s = "actors.scheduler."
+    s = "actors.rollouts."
     noise = rollouts.noise
     sets = [
         f'rig.task="{task}"',
@@ -65,8 +65,8 @@ def _rollouts(
         f'{s}references="{references}"',
         f'{s}out="{mcap.parent / mcap.stem}"',
         f'{s}method="{rollouts.method}"',
-        f"{s}rollout_speed={rollouts.speed}",
-        f"{s}rollouts={rollouts.count}",
+        f"{s}speed={rollouts.speed}",
+        f"{s}count={rollouts.count}",
         f"{s}seed={rollouts.seed}",
         f"{s}noise_m={noise.sigma_m}",
         f"{s}noise_rad={noise.sigma_rad}",

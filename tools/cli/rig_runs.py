@@ -9,6 +9,7 @@ from pathlib import Path
 
 from core.config import SchedulerParams
 from core.tasks import format_offset
+from tools.cli.progress import LogProgress
 
 ROOT_DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 
@@ -41,7 +42,8 @@ def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
     print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
     config = load_config(config_path, parse_set(sets))
     extra = [x for item in sets for x in ("--set", item)]
-    code = Supervisor(config, None, out.name, extra, log_path=log).run()
+    with LogProgress(log, label):  # the producer's playbacks, from its log lines
+        code = Supervisor(config, None, out.name, extra, log_path=log).run()
     if code != 0:
         print(f"hasten: {config_path.name} for {label} failed (exit {code}); see {log}", file=sys.stderr)
     return code
@@ -85,4 +87,5 @@ def record_and_refine(
     from tools.cli.plots import write_plots  # matplotlib loads only when a refinement has ended
 
     write_plots(task_dir)
+    print((task_dir / "table.md").read_text(), flush=True)
     return 0

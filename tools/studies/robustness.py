@@ -34,6 +34,7 @@ from core.io.mcap import read_recording
 from core.messages import FollowerState
 from core.recording import decoded
 from tools.adversarial.chaos import (
+    ROLLOUT_KILLS,
     ChaosRig,
     episode_report,
     final_counts,
@@ -271,7 +272,7 @@ def bench_kills(seeds: int, rollout_seeds: int) -> dict:
         rollouts = []
         for seed in range(rollout_seeds):
             name = f"rk{seed}"
-            kills = random_kills(2000 + seed, 0.8 * playback_span_s(rbase["log"]))
+            kills = random_kills(2000 + seed, 0.8 * playback_span_s(rbase["log"]), ROLLOUT_KILLS)
             r = rig.run(rig.rollouts_config(name, references), name, kills)
             other = build_dataset([r["mcap"]])
             same = all(
