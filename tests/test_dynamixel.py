@@ -154,6 +154,7 @@ def test_dynamixel_leader_actor_drives_the_simulated_follower(tmp_path):
             [sys.executable, "-m", "tools.cli", "actor", name, "--config", str(cfg)],
             cwd=root,
             env=env,
+            stdout=subprocess.PIPE,  # Zenoh's own log lines
             stderr=subprocess.PIPE,
             text=True,
         )
@@ -183,9 +184,12 @@ def test_dynamixel_leader_actor_drives_the_simulated_follower(tmp_path):
         assert last is not None and moved, "the follower never settled at the leader's start pose"
         assert np.linalg.norm(np.array(last.position) - target) < 0.002, f"follower at {last.position}, leader at {target}"
     finally:
-        for p in procs:
+        ended = {}
+        for p in reversed(procs):  # the leader first, as a supervisor stops them: the follower streams on
             p.send_signal(signal.SIGTERM)
-        logs = [p.communicate(timeout=30)[1] for p in procs]
+            ended[p] = p.communicate(timeout=30)
+        outputs = [ended[p] for p in procs]
+        logs = [err for _, err in outputs]
         markers = []
         while (sample := episodes.try_recv()) is not None:
             markers.append(decode(sample.payload.to_bytes()))
@@ -199,6 +203,8 @@ def test_dynamixel_leader_actor_drives_the_simulated_follower(tmp_path):
     assert not [
         line for log in logs for line in log.splitlines() if line.startswith("{") and json.loads(line)["event"] == "crashed"
     ]
+    # Stopped while the other streams (500 Hz states, 50 Hz joints): no session closes under a live stream.
+    assert not [line for out, _ in outputs for line in out.splitlines() if "ERROR" in line]
 
 
 def test_the_leader_never_renders_a_forged_wrench(tmp_path):
