@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from core.config import ACTOR_KINDS
@@ -24,6 +25,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     from core.config import load_config
 
     args = with_router_port(args)
+    started = time.time()
     config = load_config(args.config, config_overrides(args), host=args.host)
     session = args.session or new_session_id(config.rig.out_dir)
     with stdout_to_stderr(args.json):  # the actors' own output
@@ -45,7 +47,32 @@ def cmd_launch(args: argparse.Namespace) -> int:
             from tools.cli.recording import cmd_inspect
 
             cmd_inspect(argparse.Namespace(file=str(path), json=False))
+    if not args.json and not args.quiet:
+        _show_refinements(config, args.host, session, started)
     return code
+
+
+def _show_refinements(config, host: str | None, session: str, since: float) -> None:
+    """After a refinement rig: the tables and plots of what it wrote since `since` (the actors draw nothing)."""
+    from actors.producer import newest_session
+
+    for actor in config.actors_on(host):
+        if actor.kind != "scheduler":
+            continue
+        p = actor.params
+        try:
+            demo = Path(p.session) if p.session else newest_session(config.rig.out_dir, config.rig.task, exclude=session)
+        except FileNotFoundError:
+            continue
+        out = Path(p.out) if p.out else demo.parent / config.rig.task
+        results = out / "results.json"
+        if not results.exists() or results.stat().st_mtime < since:
+            continue
+        from tools.cli.plots import write_plots
+
+        write_plots(out)
+        print((out / "table.md").read_text())
+        print(f"{actor.name}: results, references and plots in {out}/")
 
 
 def cmd_actor(args: argparse.Namespace) -> int:
