@@ -720,3 +720,12 @@ def test_a_newcomer_finds_it_from_the_readme(task):
     for needle in needles:
         assert needle in section, f"{link} ({task}) holds no {needle!r}"
     assert "make demo" in readme and "make test" in readme
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=_name)
+def test_every_file_it_names_exists(doc):
+    """A source file or config named in a document (`core/...py`, `deploy/...toml`) is in the repository."""
+    named = set(re.findall(r"(?<![\w/.-])((?:core|actors|tools|tests|deploy)/[\w/.-]*\w\.(?:py|toml|html))", _text(doc)))
+    written = set(_toml_blocks(doc)[0])  # files the document asks the reader to write
+    missing = sorted(p for p in named - written if not (ROOT / p).exists())
+    assert not missing, f"{_name(doc)} names files that do not exist: {missing}"
