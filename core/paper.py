@@ -31,7 +31,7 @@ PAPER_PEG_RMS_FORCE_N: dict[str, tuple[float, ...]] = {
     "i2rlc": (5.59, 5.60, 5.56, 5.78, 5.50, 5.95, 5.59, 5.54),
 }
 
-# Calibration targets of the plant (issue 11): playback DTW within these ratios of the paper's.
+# Calibration targets of the plant: playback DTW within these ratios of the paper's (docs/simulated-rig.md).
 PLAYBACK_RATIO_BOUNDS: dict[str, tuple[float, float]] = {
     "flat-erase": (0.5, 2.0),
     "curved-erase": (0.5, 2.0),

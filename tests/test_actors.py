@@ -246,7 +246,7 @@ def test_protective_stop_is_reported_and_cleared_only_by_reset(tmp_path):
 
 def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_checkpoint(tmp_path):
     port = free_local_port()
-    # The scheduler's mechanics on the ideal plant (the rig's comparison: hasten demo, README).
+    # The scheduler's mechanics on the ideal plant (the rig's comparison: hasten demo, docs/refinement.md).
     teleop = write_config(tmp_path, "lockstep", port, "test/ref", profile="ideal")
     proc = launch(teleop, tmp_path / "teleop.jsonl")
     proc.communicate(timeout=240)

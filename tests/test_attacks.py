@@ -1,6 +1,6 @@
-"""tools/adversarial/attacks/ against the OPEN profile (today's configs): a realtime sim follower with a camera
-on a router on 127.0.0.1, an attacker that is just another client of it. What the issue says an
-outsider could do, it does; what the follower already refuses (a scene reset outside its
+"""tools/adversarial/attacks/ against the OPEN profile (the sim configs'): a realtime sim follower with a camera
+on a router on 127.0.0.1, an attacker that is just another client of it. What an outsider could do
+on an open rig, it does; what the follower already refuses (a scene reset outside its
 workspace box, garbage), it refuses."""
 
 import json

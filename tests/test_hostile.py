@@ -1,6 +1,6 @@
 """The rig probed from outside, as an outsider on the lab network would: a client that knows only
 docs/wire-format.md floods, forges and garbles, kills the recorder; the actors run as processes on
-127.0.0.1. Each test reproduces a defect found that way (issue 9)."""
+127.0.0.1. Each test reproduces a defect found that way."""
 
 import json
 import os

@@ -86,7 +86,7 @@ def test_keep_skips_valid_messages_as_accepted():
 def test_feedback_guard_refuses_implausible_wrenches_and_clips_torques():
     guard = FeedbackGuard(FeedbackLimits())
     assert guard.offer(np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.1]), 0.0) is None
-    forged = np.array([1e4, 0.0, 0.0, 0.0, 0.0, 0.0])  # the forged follower_state of the issue
+    forged = np.array([1e4, 0.0, 0.0, 0.0, 0.0, 0.0])  # a forged follower_state of 10 kN
     assert "implausible" in guard.offer(forged, 0.01)
     assert np.allclose(guard.wrench(0.02), [0.0, 0.0, 5.0, 0.0, 0.0, 0.1])  # the last plausible one stays
     assert np.allclose(guard.wrench(0.5), 0.0)  # and goes once stale

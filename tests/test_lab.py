@@ -41,7 +41,7 @@ def refine_actors(session: Path, out: Path) -> str:
 
 
 def single_host(actors: str) -> str:
-    """The same actors on one host, open profile on loopback (today's sim configs)."""
+    """The same actors on one host, open profile on loopback (as the sim configs)."""
     return "\n".join(line for line in actors.splitlines() if not line.startswith("host = "))
 
 
@@ -228,9 +228,9 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
         r = hold_after_cut(states, joints_ns, cut_ns, restore_ns, until)
         print(f"leader link cut {n + 1}:", r)
         assert r["detect_ms"] < 100
-        # Held still: the issue's bar is 1 mm, measured 0.49-0.97 mm over these cuts; FDCC's wander
-        # under the simulated 1 N F/T noise in contact is most of it, so the test allows 1.5 mm (the
-        # hold of the last target, before, carried the tool on by 5 mm here).
+        # Held still: the bar is 1 mm, measured 0.49-0.97 mm over these cuts; FDCC's wander under the
+        # simulated 1 N F/T noise in contact is most of it, so the test allows 1.5 mm (holding the
+        # last target instead carries the tool on by 5 mm here).
         assert r["travel_mm"] < HELD_MM
         assert r["held_s"] > (restore_ns - cut_ns) / 1e9 - 0.5  # it held for the cut, not a blip
         assert r["ok_after"] > 0.9  # and followed the leader again

@@ -147,7 +147,7 @@ def test_lerobot_own_act_trains_on_the_export(tmp_path, lerobot_python):
     """LeRobot's ACTPolicy, configured from the export's features as LeRobot's training example does, trains
     on it: its L1 loss falls, and it scores a held-out episode. The episodes are learnable: the tool moves
     along a line at a constant speed and the command leads it by 5 mm. (How well it does on a real export,
-    beside hasten's ACT: `hasten study act-lerobot`, in the README.)"""
+    beside hasten's ACT: `hasten study act-lerobot`, in docs/imitation.md.)"""
     eps = []
     for i in range(4):
         n = 40

@@ -55,7 +55,7 @@ def toml(value: object) -> str:
 
 
 def test_every_profile_field_is_covered():
-    """The parametrized fields are the profile's own (27 today): a field added to the profile is tested too."""
+    """The parametrized fields are the profile's own (27): a field added to the profile is tested too."""
     assert len(FIELDS) == 27 and "ft.noise_force_std_n" in FIELDS and "seed" in FIELDS
 
 

@@ -1,5 +1,5 @@
 """`hasten view`: a running rig (router + realtime sim follower, real processes on 127.0.0.1) seen
-through the Foxglove WebSocket protocol by a plain `websockets` client (issue 14)."""
+through the Foxglove WebSocket protocol by a plain `websockets` client."""
 
 import asyncio
 import base64

@@ -1,6 +1,6 @@
 """`hasten view --page`: a running rig (router + realtime sim follower with camera, real processes on
 127.0.0.1) seen through the browser page in a real headless Chromium, driven over the DevTools
-protocol: once the page says data arrived, a screenshot (checked with Pillow) and its DOM (issue 14).
+protocol: once the page says data arrived, a screenshot (checked with Pillow) and its DOM.
 
 Needs Debian's Chromium (`apt-get install -y chromium`); skipped without /usr/bin/chromium."""
 

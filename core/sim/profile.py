@@ -3,14 +3,15 @@
 `rig` (the default of every command and config) is the paper's rig as far as public sources
 describe it: UR's servoj as the ROS driver drives it, FZI's solver as configured by default, the
 UR5e's built-in F/T sensor with its bias and drift, OMRON's F/T filter and zeroing, ink that wears
-off by Preston's law, and a human operator. `ideal` is the simulator as it was before (ideal
-servos, one solver iteration, a perfect sensor tare, ink cleared at >= 1 N, scripted demos), kept
-for comparison and for the earlier results (`--profile ideal`).
+off by Preston's law, and a human operator. `ideal` is the plant without those failures (ideal
+servos, one solver iteration, a perfect sensor tare, ink cleared at >= 1 N, scripted demos), for
+comparison and for unit tests of one effect (`--profile ideal`).
 
 Every parameter has a unit in its name and a source in `SOURCES`; `profile_table_md()` is the
-README's table. `with_overrides({"ft.bias_force_std_n": 2.0})` gives a variant (the sweep's grid
-points, a config's `[rig.plant]` table). Library classes (`SimArm`, `SimFollower`) default to
-`ideal` so that unit tests of one effect are not disturbed by the others; commands pass a profile.
+table in docs/simulated-rig.md (`hasten docs tables` renders it there).
+`with_overrides({"ft.bias_force_std_n": 2.0})` gives a variant (the sweep's grid
+points, a config's `[rig.plant]` table). `DEFAULT_PROFILE` is the one default (every command's, the UR
+emulator's robot's); `SimArm` and the evaluation take the profile they simulate, with no default.
 """
 
 from __future__ import annotations
@@ -217,7 +218,7 @@ def get_profile(name: str | RigProfile | None = None, overrides: dict[str, objec
     return prof.with_overrides(overrides) if overrides else prof
 
 
-# Where each rig value comes from (the README's table is made from this).
+# Where each rig value comes from (docs/simulated-rig.md's table is made from this).
 SOURCES: dict[str, str] = {
     "servo.command_latency_s": "one 500 Hz controller cycle for the command to reach servoj: UR Client Library "
     "issue #86 measured a 4-6 ms network round trip (~2-3 ms one way)",

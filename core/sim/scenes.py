@@ -46,7 +46,7 @@ PEG_HOLDER_TRAVEL = 0.015
 # The peg's lateral give at its tip: the arm's own joint compliance (the MJCF's position servos are
 # rigid), the holder's bushing and the printed peg, in series. Without it a seated peg pressed
 # against the hole's wall is a rigid lateral contact, and FDCC with FZI's 10 solver iterations and
-# servoj's lag chatters on it into the protective stop (README: the peg's plant).
+# servoj's lag chatters on it into the protective stop (docs/simulated-rig.md: the peg's plant).
 PEG_MOUNT_LATERAL_N_PER_M = 20000.0
 PEG_MOUNT_LATERAL_DAMPING = 20.0
 

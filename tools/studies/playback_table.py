@@ -1,6 +1,6 @@
 """`hasten sim` over tasks, speeds and plant seeds: the playback table beside the paper's.
 
-Playback is the method-free measurement the plant is calibrated on (issue 11): per task, the
+Playback is the method-free measurement the plant is calibrated on (docs/simulated-rig.md): per task, the
 median over seeds of DTW per speed, its ratio to the paper's playback row, and whether the ratio is
 inside the target band; the 1x demonstration's outcome and the 10x playback's erased fraction.
 """
