@@ -25,7 +25,7 @@ import pinocchio as pin
 import zenoh
 
 from actors.journal import RunJournal
-from actors.runtime import Actor, RpcError, StartupRefused
+from actors.runtime import Actor, RpcError, StartupRefused, wait_until
 from core.follower import Execution
 from core.io.mcap import read_recording
 from core.messages import (
@@ -44,7 +44,7 @@ from core.timing import STEPS_PER_TICK, tick_t_ns
 
 TICK_TIMEOUT_S = 10.0
 MAX_ATTEMPTS = 5  # runs of one playback that lost the follower or the recorder, before giving up
-SYNC_TRIES = 10  # the recorder's answer may trail the last messages by a moment
+SYNC_WAIT_S = 2.0  # the recorder's answer may trail the last messages by a moment
 
 
 def newest_session(out_dir: str, task: str, exclude: str = "") -> Path:
@@ -91,7 +91,7 @@ class ReferenceProducer(Actor):
         )
         self.cmd_pub = self.publisher(self.keys.follower_cmd_pose, realtime=not self.lockstep)
         self.episode_pub = self.publisher(self.keys.episodes, realtime=False)
-        time.sleep(0.3)
+        self.wait_routes((self.cmd_pub, self.episode_pub), wait_for)
         self.journal = RunJournal(journal, self.launch_id)
         self.done_keys: set[str] = set()  # the journal keys whose results are saved (`resume`)
 
@@ -119,7 +119,7 @@ class ReferenceProducer(Actor):
     def _recover(self, playback: Playback) -> None:
         """After a loss: wait until the rig is back, then abort the episode left unfinished."""
         self.wait_alive(self.watched, self.start_timeout_s)
-        time.sleep(0.3)  # the restarted actors' subscriptions reach this session's routes
+        self.wait_routes((self.cmd_pub, self.episode_pub), self.watched)  # the restarted actors' subscriptions
         self._abort_open(playback)
 
     def _abort_open(self, playback: Playback | None = None) -> None:
@@ -143,21 +143,26 @@ class ReferenceProducer(Actor):
         self.journal.finish()
 
     def _sync(self, episode: int, first_tick: int, end_tick: int, complete) -> dict:
-        """The recorder's account of an episode, asked until `complete(reply)` (it may trail the
-        last messages by a moment); raises ActorLost if it never is."""
+        """The recorder's account of an episode, asked (every 50 ms, for up to SYNC_WAIT_S) until
+        `complete(reply)` (it may trail the last messages by a moment); raises ActorLost if it never is."""
         reply = {}
-        for _ in range(SYNC_TRIES):
+        request = {"episode": episode, "first_tick": first_tick, "end_tick": end_tick}
+
+        def recorded() -> bool:
+            nonlocal reply
             try:
-                request = {"episode": episode, "first_tick": first_tick, "end_tick": end_tick}
                 reply = self.call(self.recorder, "sync", request, timeout_s=10.0)
             except RpcError as exc:
                 if "recording has stopped" in str(exc):  # disk full: running the episode again cannot help
                     raise StartupRefused(f"{self.recorder}: {exc}; free space, then run again") from None
                 raise ActorLost(f"{self.recorder} ({exc})") from None
-            if complete(reply):
-                return reply
-            time.sleep(0.05)
-        raise ActorLost(f"{self.recorder} (recorded {reply.get('counts')} of episode {episode})")
+            return complete(reply)
+
+        try:
+            wait_until(recorded, "", SYNC_WAIT_S)
+        except TimeoutError:
+            raise ActorLost(f"{self.recorder} (recorded {reply.get('counts')} of episode {episode})") from None
+        return reply
 
     def _expected_counts(self, first: int, ticks: int) -> dict[str, int]:
         """What a complete recording of ticks first .. first+ticks-1 holds, per key."""
@@ -184,7 +189,7 @@ class ReferenceProducer(Actor):
                 except ActorLost as exc:  # the recorder went away too while this one restarted
                     self.log("resume_lost", lost=str(exc), attempt=attempt)
                     self.wait_alive(self.watched, self.start_timeout_s)
-                    time.sleep(0.3)
+                    self.wait_routes((self.cmd_pub, self.episode_pub), self.watched)
             raise RuntimeError(f"could not abort the open episode: the recorder was lost {MAX_ATTEMPTS} times in a row")
 
     # --- one playback ---------------------------------------------------------------------------------
