@@ -2,7 +2,7 @@
 
 Subscribes to the pose commands, the follower state, one camera and the episode markers (validated
 and counted by its inboxes), feeds them in arrival order to core/dataset_writer.py's EpisodeAssembler
-and appends each finished episode to `out` with core/lerobot.py's LeRobotAppender (episode-atomic; a
+and appends each finished episode to `out` with core/io/lerobot.py's LeRobotAppender (episode-atomic; a
 restarted writer continues the numbering). `hasten dataset --format lerobot` replays a recording
 through the same code. Logs `episode_written`, `episode_skipped` (a protective stop) and
 `episode_failed` (a tick without its state or frame; the writer goes on).

@@ -37,9 +37,7 @@ from core.messages import (
 )
 from core.sim.demos import demo_reference
 from core.sim.scenes import build_scene
-from core.timing import REFERENCE_RATE_HZ, CycleTimer, tick_t_ns
-
-TICK_TIMEOUT_S = 10.0
+from core.timing import REFERENCE_RATE_HZ, TICK_TIMEOUT_S, CycleTimer, tick_t_ns
 
 
 class PolicyActor(Actor):

@@ -40,9 +40,8 @@ from core.messages import (
 )
 from core.refine import Playback
 from core.se3 import PoseTrajectory
-from core.timing import STEPS_PER_TICK, tick_t_ns
+from core.timing import STEPS_PER_TICK, TICK_TIMEOUT_S, tick_t_ns
 
-TICK_TIMEOUT_S = 10.0
 MAX_ATTEMPTS = 5  # runs of one playback that lost the follower or the recorder, before giving up
 SYNC_WAIT_S = 2.0  # the recorder's answer may trail the last messages by a moment
 

@@ -6,7 +6,7 @@ the receive time; `publish_time` and `sequence` are the sender's `t_ns` and `seq
 
 Nothing a process sends can erase or corrupt the recording:
 - a restart never truncates: the file is created exclusively, and a recorder restarted within the
-  same launch writes the next part (`session.1.mcap`, ...; core/recording.py reads them as one). A
+  same launch writes the next part (`session.1.mcap`, ...; core/io/mcap.py reads them as one). A
   recording of another launch at the same path is an error, never overwritten;
 - every message is validated as the type its key carries (size first, then core/messages) before it
   is written; what fails goes to the `_rejected` channel (key, reason, the first bytes) instead, and
@@ -18,7 +18,7 @@ Nothing a process sends can erase or corrupt the recording:
 A full disk (ENOSPC, EDQUOT, EFBIG from a write, flush or fsync; any other OSError alike, as
 `storage_failed`) stops the writing, not the recorder: one `disk_full` event and one line on stderr
 name the file; the writer is never used again (no finish: it could not be written), the file is
-closed and stays a valid truncated MCAP (core/recording.py reads it, `hasten recover` finishes it);
+closed and stays a valid truncated MCAP (core/io/mcap.py reads it, `hasten recover` finishes it);
 the messages of the chunk that never reached the disk move from accepted to dropped (the file is
 read back from the last flush to count them), every later message is counted as dropped, and
 `@rpc/sync` answers an error naming the full disk, so no producer takes an episode for recorded.

@@ -20,6 +20,9 @@ STEPS_PER_TICK = CONTROL_RATE_HZ // REFERENCE_RATE_HZ
 CONTROL_DT = 1.0 / CONTROL_RATE_HZ  # s
 CONTROL_PERIOD_NS = 1_000_000_000 // CONTROL_RATE_HZ
 TICK_PERIOD_NS = 1_000_000_000 // REFERENCE_RATE_HZ
+# Lockstep: a producer waits this long for the follower's state of the tick it sent (a follower
+# stepping a tick takes milliseconds; far longer is a lost follower, not a slow one).
+TICK_TIMEOUT_S = 10.0
 
 
 def step_t_ns(step: int) -> int:
