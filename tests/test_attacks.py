@@ -71,7 +71,7 @@ def open_rig(tmp_path_factory):
         router.close()
 
 
-def test_on_the_open_profile_an_outsider_achieves_what_the_issue_says(open_rig):
+def test_on_the_open_profile_an_outsider_achieves_what_an_open_rig_allows(open_rig):
     c = client_config(open_rig)
     t0 = time.monotonic()
     results = run_attacks(NS, attacker_config=c, observer_config=c)
