@@ -7,9 +7,16 @@ Clock modes (DESIGN.md §3):
   recorder) costs dropped states (counted; a gap in `seq`), never a late control step.
 - lockstep (sim only): for the command of tick k it runs `FollowerController.run_tick` (10 control
   steps of 2 ms, t_ns = step x 2 ms) and publishes the tick's states as one follower_steps message,
-  lossless; the producer sends tick k+1 after it. Only a valid command for the expected tick (the
-  one after the last stepped, or the `tick` a scene reset named) advances the simulation: anything
-  else is rejected and changes nothing.
+  lossless. Only a valid command for the expected tick (the one after the last stepped, or the
+  `tick` a scene reset named) advances the simulation: anything else is rejected and changes
+  nothing. Credit: a stream started by a scene reset that asked for a window (`window` in
+  `reset_scene`) is granted up to `lockstep_window` ticks ahead: the producer may send the commands
+  of ticks k+1 .. k+W-1 before the state of tick k arrives, and the follower queues them (a tick
+  outside the window is refused on arrival) and steps through them in order, as fast as it can.
+  Nothing the follower computes depends on when a command arrived, so the results are those of a
+  window of 1. A protective stop ends a windowed stream: the commands already in flight are refused
+  (counted) and not executed, until the next scene reset. Without a reset that asked (the leader,
+  the policy: they need each state before the next command) the window is 1.
 
 Commands are decoded and validated off the control thread (core/inbox.py); every RPC (`reset`,
 `reset_scene`, `outcome`) is run by the control loop between steps, its caller waiting.
@@ -34,7 +41,7 @@ import pinocchio as pin
 from actors.backends import open_follower_backend
 from actors.runtime import Actor
 from core.config import FollowerParams
-from core.follower import controller_for
+from core.follower import StepLog, controller_for
 from core.messages import (
     CameraFrame,
     FollowerState,
@@ -47,13 +54,14 @@ from core.messages import (
     encode,
 )
 from core.safety import StreamOrder
-from core.timing import CycleTimer, step_t_ns
+from core.timing import MAX_LOCKSTEP_WINDOW, CycleTimer, step_t_ns
 
 REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
 # Realtime: within a live stream a command's tick is 1..25 ticks (up to 0.5 s) after the last
 # accepted one. A tick further ahead is not this stream (a second producer, a forgery): refused.
 MAX_TICK_ADVANCE = 25
 STATE_QUEUE = 250  # realtime: 0.5 s of states may wait for a slow subscriber before any is dropped
+COMMAND_QUEUE = 2 * MAX_LOCKSTEP_WINDOW  # validated commands waiting for the control thread: a whole window and more
 
 
 class FollowerActor(Actor):
@@ -70,16 +78,19 @@ class FollowerActor(Actor):
             self.backend.arm, params.safety, 0.0 if self.lockstep else time.monotonic(), rate_hz=params.rate_hz
         )
         self.ref_tick = 0
-        # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0).
+        # Lockstep: the tick whose command may advance the simulation next (a fresh follower: 0),
+        # and the credit of the stream: how many ticks from it a producer may have in flight.
         self.expected_tick: int | None = 0 if self.lockstep else None
+        self.window = 1
+        self.stream_stopped = False  # lockstep, windowed: a protective stop ended the stream
         self.order = StreamOrder(MAX_TICK_ADVANCE)  # realtime: the live stream's ticks
         self.seq = 0
         self.cam_seq = 0
         self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
         self.command_type = LeaderJoints if params.source == "leader" else PoseCommand
-        self.commands = self.inbox(self.source_key, self.command_type, capacity=64, admit=self._tick_problem)
+        self.commands = self.inbox(self.source_key, self.command_type, capacity=COMMAND_QUEUE, admit=self._admit)
         if self.lockstep:
-            self.state_pub = self.publisher(self.keys.follower_state, recorded=True)  # lossless, in step
+            self.state_pub = self.publisher(self.keys.follower_state, lockstep=True)  # lossless, batched
         else:
             self.state_writer = self.writer(self.keys.follower_state, capacity=STATE_QUEUE)
         self.camera_pub = self.publisher(self.keys.follower_camera(params.camera), realtime=False)
@@ -162,11 +173,15 @@ class FollowerActor(Actor):
         self.order.reset()
         self.log("reset")
 
-    def restart_stream(self, tick: int | None) -> None:
-        """End the reference stream: the next command starts a new one (lockstep: at `tick`, None = any)."""
+    def restart_stream(self, tick: int | None, window: int = 1) -> int:
+        """End the reference stream: the next command starts a new one (lockstep: at `tick`, None =
+        any, with up to `window` ticks in flight, capped at `lockstep_window`). Returns the window granted."""
         if self.lockstep:
             self.expected_tick = tick
+            self.window = max(1, min(window, self.params.lockstep_window))
+            self.stream_stopped = False
         self.order.reset()
+        return self.window
 
     def _rpc_reset_scene(self, payload: bytes | None) -> dict:
         """The arm at the given TCP pose for a new playback (the backend's scene reset: a simulated
@@ -182,9 +197,8 @@ class FollowerActor(Actor):
 
     # --- commands ---------------------------------------------------------------------------------
     def _tick_problem(self, msg: LeaderJoints | PoseCommand) -> str | None:
-        """Why a command's tick does not belong to the stream the follower follows, or None.
-        Checked when it arrives (so a flood of valid commands for other ticks never takes a queue
-        slot from the stream) and again on the control thread, which decides."""
+        """Why a command's tick does not belong to the stream the follower follows, or None; the
+        control thread's check, which decides (lockstep: exactly the expected tick)."""
         tick = msg.header.tick
         if self.lockstep:
             expected = self.expected_tick
@@ -192,6 +206,20 @@ class FollowerActor(Actor):
                 return f"tick {tick} is not the expected tick {expected}"
             return None
         return self.order.problem(tick, live=not self.controller.gate.stale)
+
+    def _admit(self, msg: LeaderJoints | PoseCommand) -> str | None:
+        """Checked when a command arrives, so that a flood of valid commands for other ticks never
+        takes a queue slot from the stream: lockstep, a tick within the granted window of the
+        expected one (the producer sends tick t only after the state of t - W, and the follower
+        moves the expected tick on before it publishes a state, so the stream's own are never refused)."""
+        if not self.lockstep:
+            return self._tick_problem(msg)
+        tick, expected, window = msg.header.tick, self.expected_tick, self.window
+        if expected is None or window == 1:
+            return self._tick_problem(msg)
+        if not expected <= tick < expected + window:
+            return f"tick {tick} is outside the granted window {expected}..{expected + window - 1}"
+        return None
 
     def _reference(self, msg: LeaderJoints | PoseCommand) -> tuple[np.ndarray, np.ndarray]:
         """A valid command as a TCP pose (leader joints through the shared kinematics)."""
@@ -235,47 +263,54 @@ class FollowerActor(Actor):
 
     # --- the loops --------------------------------------------------------------------------------
     def _run_lockstep(self) -> None:
-        block: list[FollowerState] = []
+        block = StepLog(self.controller)
+        # Where the loop's time goes (logged at its end, read by `hasten bench lockstep`): waiting
+        # for commands, stepping (control, physics, the states), publishing the tick's block.
+        wait_s = step_s = publish_s = 0.0
+        ticks = 0
 
         def on_step() -> None:
-            block.append(self._state())
+            block.capture()
             self._after_step()
 
         while not self.stopping.is_set():
             self._serve_requests()
+            t0 = time.perf_counter()
             msg = self.commands.get(timeout=0.1)
+            wait_s += time.perf_counter() - t0
             if msg is None:
                 continue
             tick = msg.header.tick
+            if self.stream_stopped:
+                self.commands.reject(f"tick {tick} not executed: a protective stop ended the stream (in flight)")
+                continue
             problem = self._tick_problem(msg)
             if problem is not None:
                 self.commands.reject(problem)
                 continue
             position, rotation = self._reference(msg)
-            self.ref_tick, self.expected_tick = tick, tick + 1
+            self.ref_tick, self.expected_tick = tick, tick + 1  # before the state goes out: see _admit
             block.clear()
+            t0 = time.perf_counter()
             reason = self.controller.run_tick(tick, position, rotation, on_step=on_step)
             if reason is None:
                 self.commands.accept()
             else:
                 self.commands.reject(reason)  # the producer's tick still passes, holding the last target
-            self.state_pub.put(encode(self._block(block)))
+            if self.window > 1 and self.controller.gate.stopped:
+                self.stream_stopped = True  # the producer ends the playback at this tick's state
+            t1 = time.perf_counter()
+            self.state_pub.put(encode(self._block(block, tick)))
             self.seq += 1
+            ticks += 1
+            step_s += t1 - t0
+            publish_s += time.perf_counter() - t1
+        self.log("loop_done", ticks=ticks, wait_s=round(wait_s, 3), step_s=round(step_s, 3), publish_s=round(publish_s, 3))
 
-    def _block(self, states: list[FollowerState]) -> FollowerSteps:
-        first = states[0]
-        return FollowerSteps(
-            first_step=first.step,
-            q=[s.q for s in states],
-            position=[s.position for s in states],
-            rotvec=[s.rotvec for s in states],
-            wrench=[s.wrench for s in states],
-            ref_position=[s.ref_position for s in states],
-            ref_rotvec=[s.ref_rotvec for s in states],
-            status=[s.status for s in states],
-            rejected=self.commands.counts.rejected,
-            header=Header(seq=self.seq, t_ns=first.header.t_ns, tick=first.header.tick),
-        )
+    def _block(self, block: StepLog, tick: int) -> FollowerSteps:
+        columns = block.columns()
+        header = Header(seq=self.seq, t_ns=self._t_ns(columns["first_step"]), tick=tick)
+        return FollowerSteps(**columns, rejected=self.commands.counts.rejected, header=header)
 
     def _run_realtime(self) -> None:
         c = self.controller

@@ -4,8 +4,12 @@ rollouts (actors/rollouts.py): playing a reference on the follower as one record
 For each playback: the scene reset through the follower's `@rpc/reset_scene` (fresh ink, peg back,
 arm at the reference's first pose; the playback's sensor session, noise realisation and session
 time, as its `core.refine.Playback` names them), an episode marked for the recorder, the reference
-streamed tick by tick (lockstep: each tick waits for the follower's last state of it), and a stop at
-a protective stop.
+streamed, and a stop at a protective stop. Lockstep: the reference is known before the playback
+starts, so the producer keeps up to the window the follower granted in flight (credit: the command of
+tick k+W goes out once the state of tick k is in) and reads the states in order; the follower steps
+the same commands in the same order whatever the window, so the results are those of a window of 1.
+At a protective stop the playback ends at that tick: the commands already in flight are refused by
+the follower, not executed, and lie outside the episode (its end marker is one past the stopped tick).
 
 Killed at any moment, a producer gives the same results: its run journal (actors/journal.py) keeps
 the tick and episode counters and the episode in progress, so a restarted producer continues the
@@ -40,7 +44,7 @@ from core.messages import (
 )
 from core.refine import Playback
 from core.se3 import PoseTrajectory
-from core.timing import STEPS_PER_TICK, TICK_TIMEOUT_S, tick_t_ns
+from core.timing import MAX_LOCKSTEP_WINDOW, STEPS_PER_TICK, TICK_TIMEOUT_S, tick_t_ns
 
 MAX_ATTEMPTS = 5  # runs of one playback that lost the follower or the recorder, before giving up
 SYNC_WAIT_S = 2.0  # the recorder's answer may trail the last messages by a moment
@@ -93,6 +97,8 @@ class ReferenceProducer(Actor):
         self.wait_routes((self.cmd_pub, self.episode_pub), wait_for)
         self.journal = RunJournal(journal, self.launch_id)
         self.done_keys: set[str] = set()  # the journal keys whose results are saved (`resume`)
+        # Where the streaming's time goes (logged with `done`, read by `hasten bench lockstep`).
+        self.stream_profile = {"ticks": 0, "send_s": 0.0, "state_wait_s": 0.0}
 
     # --- the rig's actors -------------------------------------------------------------------------
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -214,19 +220,21 @@ class ReferenceProducer(Actor):
         first = reference.pose(0)
         # the sensor noise of this reference, as in-process; the follower steps from tick ep.first_tick
         try:
-            self.reset_sim_scene(
+            reply = self.reset_sim_scene(
                 first.translation,
                 first.rotation,
                 noise_run=reference.noise_run(playback.replay),
                 tick=ep.first_tick,
                 session=playback.session,
                 session_time_s=playback.session_time_s,
+                window=MAX_LOCKSTEP_WINDOW if self.lockstep else 1,
             )
         except RpcError as exc:
             if "no reply" not in str(exc):
                 raise  # the follower refused the reset: running it again would not help
             raise ActorLost(f"follower ({exc})") from None
         self._check_rig(rig_state)
+        window = _granted_window(reply) if self.lockstep else 1
         self.states.accept(len(self.states.take_all()))  # states from before the reset are not this playback's
         header = Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick)
         task = self.config.rig.task
@@ -237,28 +245,27 @@ class ReferenceProducer(Actor):
         period = 1.0 / reference.rate_hz
         t0 = time.perf_counter()
         sent = 0
+        profile = self.stream_profile
         for k in range(n):
-            tick = ep.first_tick + k
-            rv = pin.log3(reference.rotations[k])
-            self.cmd_pub.put(
-                encode(
-                    PoseCommand(
-                        position=reference.positions[k].tolist(),
-                        rotvec=rv.tolist(),
-                        header=Header(seq=tick, t_ns=self._t_ns(tick), tick=tick),
-                    )
-                )
-            )
-            sent += 1
+            t_send = time.perf_counter()
+            while sent < min(n, k + window):  # the credit: up to `window` ticks beyond the last state in
+                self._send(reference, sent, ep.first_tick + sent)
+                sent += 1
             if not self.lockstep:
                 delay = t0 + (k + 1) * period - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            state = self._state_of(tick, rig_state)
+            t_wait = time.perf_counter()
+            state = self._state_of(ep.first_tick + k, rig_state)
+            profile["send_s"] += t_wait - t_send
+            profile["state_wait_s"] += time.perf_counter() - t_wait
             states.append(state)
             if state.status in STOPPED_STATUS:
                 break
-        end_tick = ep.first_tick + sent
+        profile["ticks"] += len(states)
+        if sent > len(states):
+            self.log("in_flight_at_stop", tick=ep.first_tick + len(states) - 1, refused=sent - len(states))
+        end_tick = ep.first_tick + len(states)  # the episode's commands: the ticks that were executed
         end = Episode(
             event="end",
             episode=ep.episode,
@@ -270,11 +277,16 @@ class ReferenceProducer(Actor):
         self.episode_pub.put(encode(end))
         outcome = self.sim_outcome()
         if self.recorder is not None and self.lockstep:
-            want = self._expected_counts(ep.first_tick, sent)
+            want = self._expected_counts(ep.first_tick, len(states))
             complete = lambda r: r["started"] and r["ended"] and all(r["counts"].get(k, 0) >= v for k, v in want.items())  # noqa: E731
             self._sync(ep.episode, ep.first_tick, end_tick, complete)
         self._check_rig(rig_state)
         return Execution.from_tick_states(states, reference.rate_hz, outcome)
+
+    def _send(self, reference: PoseTrajectory, k: int, tick: int) -> None:
+        rv = pin.log3(reference.rotations[k])
+        header = Header(seq=tick, t_ns=self._t_ns(tick), tick=tick)
+        self.cmd_pub.put(encode(PoseCommand(position=reference.positions[k].tolist(), rotvec=rv.tolist(), header=header)))
 
     def _t_ns(self, tick: int) -> int:
         return tick_t_ns(tick) if self.lockstep else time.time_ns()
@@ -296,6 +308,14 @@ class ReferenceProducer(Actor):
                 return s
         self._check_rig(rig_state)
         raise TimeoutError(f"no follower state for tick {tick} within {TICK_TIMEOUT_S} s")
+
+
+def _granted_window(reply: dict) -> int:
+    """The credit a follower's scene-reset reply grants (a follower that grants none: 1)."""
+    window = reply.get("window", 1)
+    if not isinstance(window, int) or isinstance(window, bool) or not 1 <= window <= MAX_LOCKSTEP_WINDOW:
+        raise RpcError(f"follower reset_scene: window must be 1..{MAX_LOCKSTEP_WINDOW}, got {window!r}")
+    return window
 
 
 def _episode_label(playback: Playback | None) -> dict:

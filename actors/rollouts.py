@@ -63,4 +63,5 @@ class RolloutsActor(ReferenceProducer):
         (out / "rollouts.json").write_text(
             json.dumps({"task": rig.task, "method": params.method, "speed": speed, "rollouts": summary}, indent=1)
         )
+        self.log("done", out=str(out), stream=self.stream_profile)
         return 0

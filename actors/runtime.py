@@ -60,6 +60,10 @@ START_AFTER_WAIT_S = 60.0  # for an actor without a start_timeout_s of its own
 REALTIME_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.DROP)
 # Streams that are also the recording (follower state): same priority, but never dropped.
 RECORDED_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+# Lockstep's follower states: lossless too, but batched (not express): with a window of commands in
+# flight several blocks may share one write (measured `hasten bench lockstep`: ~7 % faster), and no
+# wall clock waits on any one of them.
+LOCKSTEP_QOS = dict(priority=zenoh.Priority.REAL_TIME, express=False, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 def write_log_line(stream: Any, line: dict) -> None:
@@ -348,7 +352,8 @@ class Actor:
         if self.session is not None:
             self.session.close()
             self.session = None
-        self.log("stopped", inputs=final, **({"outputs": self.output_counts()} if self.writers else {}))
+        outputs = {"outputs": self.output_counts()} if self.writers else {}
+        self.log("stopped", inputs=final, cpu_s=round(time.process_time(), 3), **outputs)  # cpu: the rig's profile
 
     def undeclare_inputs(self) -> None:
         """Undeclare this actor's subscribers and queryables (Zenoh stops routing to them; what is
@@ -409,8 +414,10 @@ class Actor:
             self._last_reject_log = now
             self.log("rejected", key=key, error=str(error)[:300])
 
-    def publisher(self, key: str, realtime: bool = True, recorded: bool = False) -> zenoh.Publisher:
-        if recorded:
+    def publisher(self, key: str, realtime: bool = True, recorded: bool = False, lockstep: bool = False) -> zenoh.Publisher:
+        if lockstep:
+            qos = LOCKSTEP_QOS
+        elif recorded:
             qos = RECORDED_QOS
         else:
             qos = REALTIME_QOS if realtime else dict(congestion_control=zenoh.CongestionControl.BLOCK)
@@ -530,10 +537,13 @@ class Actor:
         tick: int | None = None,
         session: int | None = None,
         session_time_s: float | None = None,
-    ) -> None:
+        window: int = 1,
+    ) -> dict:
         """Sim: fresh scene, arm settled at this TCP pose, this F/T noise realisation; `tick` = the
-        next tick this producer will send; `session` = the F/T sensor session. A protective stop
-        left by the last run is cleared first (the scene reset itself refuses to clear one)."""
+        next tick this producer will send; `session` = the F/T sensor session; `window` = the ticks
+        this producer would have in flight (lockstep). A protective stop left by the last run is
+        cleared first (the scene reset itself refuses to clear one). The follower's reply: its
+        `window` is the credit granted (absent: 1)."""
         request = {
             "position": np.asarray(position, float).tolist(),
             "rotvec": pin.log3(rotation).tolist(),
@@ -545,13 +555,15 @@ class Actor:
             request["session"] = session
         if session_time_s is not None:
             request["session_time_s"] = session_time_s
+        if window != 1:
+            request["window"] = window
         try:
-            self.call("follower", "reset_scene", request)
+            return self.call("follower", "reset_scene", request)
         except RpcError as exc:
             if "protective stop" not in str(exc):
                 raise
             self.call("follower", "reset")
-            self.call("follower", "reset_scene", request)
+            return self.call("follower", "reset_scene", request)
 
     def sim_outcome(self) -> dict | None:
         """Sim: the task's result now (the follower's outcome RPC), None if it has none."""

@@ -108,5 +108,11 @@ class SchedulerActor(ReferenceProducer):
         progress = lambda it: self.log("iteration", **it.summary())  # noqa: E731
         result = compare_methods(execute, demo, config, rig.task, progress=progress, clock=clock)
         files = write_refinement(result, out)
-        self.log("done", out=str(out), replayed_from_checkpoint=execute.replayed, files=[p.name for p in files])
+        self.log(
+            "done",
+            out=str(out),
+            replayed_from_checkpoint=execute.replayed,
+            files=[p.name for p in files],
+            stream=self.stream_profile,
+        )
         return 0

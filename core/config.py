@@ -31,7 +31,7 @@ from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, RefinementConfig
 from core.rollouts import RolloutConfig, RolloutNoise
 from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
-from core.timing import CONTROL_RATE_HZ, REFERENCE_RATE_HZ
+from core.timing import CONTROL_RATE_HZ, MAX_LOCKSTEP_WINDOW, REFERENCE_RATE_HZ
 
 if TYPE_CHECKING:
     from core.safety import FeedbackLimits, SafetyLimits
@@ -133,6 +133,8 @@ class FollowerParams:
     backend: str = "sim"  # sim | ur_rtde
     source: str = "leader"  # which stream it obeys: leader (joints) | pose (cmd/pose)
     rate_hz: float = float(CONTROL_RATE_HZ)  # sim and lockstep: exactly this (the scene and the F/T filter)
+    # lockstep: the ticks a producer that asks may have in flight (1 = tick by tick; results are the same)
+    lockstep_window: int = 8
     camera_rate_hz: float = 0.0
     camera_width: int = 160
     camera_height: int = 120
@@ -369,6 +371,8 @@ def _check_follower(p: FollowerParams, rig: RigConfig, where: str) -> None:
             f"{where}.rate_hz: {what} runs at {CONTROL_RATE_HZ} Hz (the scene, the F/T filter and the"
             f" {CONTROL_RATE_HZ // REFERENCE_RATE_HZ} steps per tick are built for it), got {p.rate_hz:g}"
         )
+    if not 1 <= p.lockstep_window <= MAX_LOCKSTEP_WINDOW:
+        raise ConfigError(f"{where}.lockstep_window: must be 1..{MAX_LOCKSTEP_WINDOW} ticks, got {p.lockstep_window}")
     _non_negative(p.camera_rate_hz, f"{where}.camera_rate_hz")
     if p.camera_rate_hz > 0:
         every = p.rate_hz / p.camera_rate_hz

@@ -374,6 +374,44 @@ class FollowerController:
         )
 
 
+class StepLog:
+    """A tick's control steps as `FollowerController.state()` gives each, gathered for a lockstep
+    block: `capture()` after each step keeps the step's own arrays (about a microsecond; asking for
+    `state()` ten times a tick cost ~100 us, a quarter of the tick), `columns()` converts them once
+    per tick with the same arithmetic, so every row equals `state()` of its step to the bit."""
+
+    def __init__(self, controller: FollowerController) -> None:
+        self.controller = controller
+        self.rows: list[tuple] = []
+
+    def clear(self) -> None:
+        self.rows.clear()
+
+    def capture(self) -> None:
+        c = self.controller
+        # the arrays a step leaves are its own (each step makes new ones); q is copied as the arm may reuse it
+        self.rows.append((c.step_index - 1, c.q.copy(), c._pose_h, c._filtered, c.gate.target_p, c.gate.target_r, c.status))
+
+    def columns(self) -> dict[str, list]:
+        """The steps as columns: first_step, q, position, rotvec, wrench, ref_position, ref_rotvec, status."""
+        steps, q, pose_h, filtered, target_p, target_r, status = zip(*self.rows, strict=True)
+        h = np.array(pose_h)
+        rot = h[:, :3, :3]
+        s = self.controller.to_tcp.sensor_to_tcp
+        w = (s[None] @ np.array(filtered)[:, :, None])[..., 0]  # per row: WrenchAtTcp.base's arithmetic
+        wrench = np.concatenate(((rot @ w[:, :3, None])[..., 0], (rot @ w[:, 3:, None])[..., 0]), axis=1)
+        return {
+            "first_step": steps[0],
+            "q": np.array(q).tolist(),
+            "position": h[:, :3, 3].tolist(),
+            "rotvec": [pin.log3(r).tolist() for r in rot],
+            "wrench": wrench.tolist(),
+            "ref_position": np.array(target_p).tolist(),
+            "ref_rotvec": [pin.log3(r).tolist() for r in target_r],
+            "status": list(status),
+        }
+
+
 @dataclass
 class Execution:
     measured: PoseTrajectory  # TCP pose per reference sample (up to a protective stop)

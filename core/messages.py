@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import msgpack
 
 from core.timing import CONTROL_PERIOD_NS as STEP_PERIOD_NS
-from core.timing import ends_tick
+from core.timing import MAX_LOCKSTEP_WINDOW, ends_tick
 
 # The one version on the wire, checked by `decode`. docs/wire-format.md numbers its own revisions
 # (each added fields or values that older recordings read the same); no message carries that number.
@@ -422,7 +422,8 @@ class ResetSceneRequest:
     """Sim: fresh scene, arm settled at this TCP pose, F/T noise realisation `noise_run`; `tick`, when
     given, is the next tick the producer will send (the follower steps for that tick and on only);
     `session`, when given, the F/T sensor session (a new one is zeroed and draws its bias), and
-    `session_time_s` the time since that session's zeroing (what its drift has had)."""
+    `session_time_s` the time since that session's zeroing (what its drift has had); `window` (lockstep)
+    the ticks the producer would have in flight: the reply's `window` is what the follower grants."""
 
     position: list[float]
     rotvec: list[float]
@@ -430,6 +431,7 @@ class ResetSceneRequest:
     tick: int | None = None
     session: int | None = None
     session_time_s: float | None = None
+    window: int = 1
 
 
 @dataclass(frozen=True)
@@ -465,7 +467,7 @@ def decode_empty_request(verb: str, payload: bytes | None) -> None:
 
 
 def decode_reset_scene(payload: bytes | None) -> ResetSceneRequest:
-    raw = _request_map("reset_scene", payload, {"position", "rotvec", "noise_run", "tick", "session", "session_time_s"})
+    raw = _request_map("reset_scene", payload, {"position", "rotvec", "noise_run", "tick", "session", "session_time_s", "window"})
     for name in ("position", "rotvec"):
         if name not in raw:
             raise MessageError("reset_scene", name, "missing")
@@ -478,6 +480,7 @@ def decode_reset_scene(payload: bytes | None) -> ResetSceneRequest:
         tick=None if tick is None else _int("reset_scene", "tick", tick),
         session=None if session is None else _int("reset_scene", "session", session, 0, 2**32 - 1),
         session_time_s=_session_time(raw.get("session_time_s")),
+        window=_int("reset_scene", "window", raw.get("window", 1), 1, MAX_LOCKSTEP_WINDOW),
     )
 
 

@@ -23,6 +23,9 @@ TICK_PERIOD_NS = 1_000_000_000 // REFERENCE_RATE_HZ
 # Lockstep: a producer waits this long for the follower's state of the tick it sent (a follower
 # stepping a tick takes milliseconds; far longer is a lost follower, not a slow one).
 TICK_TIMEOUT_S = 10.0
+# Lockstep credit: the most ticks a producer may have in flight to a follower (the follower's
+# `lockstep_window` grants at most this; its command queue holds them).
+MAX_LOCKSTEP_WINDOW = 32
 
 
 def step_t_ns(step: int) -> int:

@@ -100,6 +100,7 @@ def test_teleop_demo_is_recorded_with_full_rate_streams(tmp_path):
     assert np.percentile(err, 95) < 0.008
 
 
+@pytest.mark.wallclock
 def test_killed_follower_is_restarted_and_the_gap_is_recorded(tmp_path):
     config = write_config(tmp_path, "realtime", free_local_port(), "test/kill")
     log = tmp_path / "log.jsonl"
@@ -132,6 +133,7 @@ def test_killed_follower_is_restarted_and_the_gap_is_recorded(tmp_path):
     assert len(states) - restarts[0] > 500  # it ran on after the restart
 
 
+@pytest.mark.wallclock
 def test_bad_commands_are_rejected_counted_and_the_arm_holds(tmp_path):
     port = free_local_port()
     # The ideal plant: on the rig the arm also settles onto its sensor's bias (b / Kc) by itself.
@@ -182,6 +184,7 @@ def test_bad_commands_are_rejected_counted_and_the_arm_holds(tmp_path):
     assert any(e["event"] == "rejected" and "position" in e["error"] for e in logged)
 
 
+@pytest.mark.wallclock
 def test_protective_stop_is_reported_and_cleared_only_by_reset(tmp_path):
     port = free_local_port()
     stop_at_3_n = {"rig.task": "flat-erase", "actors.follower.source": "pose", "actors.follower.safety": {"force_limit_n": 3.0}}

@@ -18,6 +18,8 @@ from actors.runtime import free_local_port, router_config
 from tools.adversarial.attacks import ALL, MOVED_MM, client_config, open_session, results_table_md, run_attacks
 from tools.cli.rig_configs import derive_config
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 ROOT = Path(__file__).resolve().parents[1]
 NS = "test/attacks"
 

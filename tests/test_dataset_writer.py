@@ -15,6 +15,8 @@ from core.io.lerobot import EPISODES_PATH, LeRobotAppender, read_lerobot  # noqa
 from core.messages import CameraFrame, Episode, FollowerState, Header, PoseCommand  # noqa: E402
 from core.timing import STEPS_PER_TICK  # noqa: E402
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 W = H = 16
 
 

@@ -26,6 +26,8 @@ from tools.emulators.dynamixel import ADDR_CURRENT_LIMIT, ADDR_HW_ERROR, leader_
 from tools.emulators.ur import EmulatorProcess  # noqa: E402
 from tools.lab import doctor  # noqa: E402
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = {
     "robot_reachable",

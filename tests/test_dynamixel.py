@@ -34,6 +34,8 @@ from tools.emulators.dynamixel import (
     unstuff,
 )
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 
 def test_crc_and_stuffing_match_the_e_manual():
     assert crc16(bytes.fromhex("FFFFFD000103000 1".replace(" ", ""))) == 0x4E19  # ping ID 1 -> 19 4E

@@ -30,6 +30,8 @@ from tools.adversarial.chaos import log_events, wait_for_event
 from tools.cli.recover import add_parser
 from tools.cli.rig_configs import derive_config
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")
 

@@ -154,6 +154,7 @@ def pose_cmd(position, rotvec, tick: int) -> bytes:
 # --- the follower --------------------------------------------------------------------------------
 
 
+@pytest.mark.wallclock
 def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_process):
     """Once, its input ring silently overwrote commands under load and a flood from another session
     starved the 50 Hz stream; a 10 MB payload stalled the control loop while it was decoded."""
@@ -215,6 +216,7 @@ def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_p
     assert any(np.allclose(s.ref_position, target, atol=1e-9) for s in states)
 
 
+@pytest.mark.wallclock
 def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_process):
     port, ns = free_local_port(), "test/wire"
     cfg = config(tmp_path, ns, port, "realtime", ["follower"])
@@ -254,6 +256,7 @@ def test_commands_and_rpcs_are_checked_as_the_wire_doc_says(tmp_path, actor_proc
     assert inputs[f"{ns}/follower/@rpc/reset_scene"] == [1, 0, 1, 0]
 
 
+@pytest.mark.wallclock
 def test_reset_scene_does_not_clear_a_protective_stop(tmp_path, actor_process):
     port, ns = free_local_port(), "test/stopscene"
     safety = {"actors.follower.safety": {"force_limit_n": 3.0}}
@@ -338,6 +341,7 @@ def test_lockstep_results_do_not_depend_on_the_follower_s_history(tmp_path, acto
 RECORDER_RIG = {"supervisor.stop_timeout_s": 5.0, "actors.recorder.backoff_s": 0.2}  # and sim-refine's follower
 
 
+@pytest.mark.wallclock
 def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp_path):
     """Once, a restarted recorder opened its file from scratch: a 74 MB session became 0.22 MB."""
     port, ns = free_local_port(), "test/rec"
@@ -383,6 +387,7 @@ def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp
     assert path.stat().st_size == size and len(part_paths(path)) == 2
 
 
+@pytest.mark.wallclock
 def test_nothing_a_process_sends_can_crash_or_corrupt_the_recorder(tmp_path, actor_process):
     """Once, one episode with t_ns = 1e30 overflowed the MCAP writer and killed the recorder."""
     port, ns = free_local_port(), "test/evil"

@@ -21,6 +21,8 @@ from core.messages import FollowerState
 from core.recording import decoded
 from tools.lab.keys import init as keys_init
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 HOSTS = ["robot", "leader", "gpu"]
 HELD_MM = 1.5  # tool travel allowed while the follower holds through a cut (see the link-cut test)
 

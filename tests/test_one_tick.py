@@ -21,7 +21,7 @@ from rig import ROOT
 
 from actors.runtime import free_local_port, router_config, zenoh_config
 from core.config import ZenohConfig
-from core.follower import Execution
+from core.follower import Execution, StepLog
 from core.keys import RigKeys
 from core.messages import FollowerSteps, Header, PoseCommand, decode, encode
 from core.safety import SafetyLimits
@@ -140,3 +140,30 @@ def test_a_reference_outside_the_workspace_box_is_refused_in_process():
     assert fol.controller.offer(positions[60], rot, 0.0).startswith("position")  # the gate's reason
     with pytest.raises(ValueError, match="outside the workspace box"):
         fol.start_at(PoseTrajectory(positions[50:100], ref.rotations[50:100], ref.rate_hz))
+
+
+def test_a_lockstep_block_holds_each_step_s_state_to_the_bit():
+    """The follower's block of a tick (StepLog: cheap captures, converted once per tick) equals
+    `state()` asked after each step, every field of every step, through contact."""
+    ref = reference()
+    follower = SimFollower(arm_for(TASK, (0.0, 0.0), RIG, FtNoise(1.0, 0.05)))
+    c = follower.controller
+    follower.start_at(ref)
+    log, asked = StepLog(c), []
+
+    def on_step() -> None:
+        log.capture()
+        asked.append(c.state())
+
+    pressed = 0.0
+    for k in range(len(ref)):
+        log.clear()
+        asked.clear()
+        c.run_tick(k, ref.positions[k], ref.rotations[k], on_step=on_step)
+        cols = log.columns()
+        assert cols["first_step"] == asked[0].step
+        for name in ("q", "position", "rotvec", "wrench", "ref_position", "ref_rotvec"):
+            assert np.array_equal(np.array(cols[name]), np.array([getattr(s, name) for s in asked])), (k, name)
+        assert cols["status"] == [s.status for s in asked]
+        pressed = max(pressed, abs(asked[-1].wrench[2]))
+    assert pressed > 2.0  # through contact with the board: the wrench's conversion was exercised

@@ -35,6 +35,8 @@ from core.messages import (
 from core.recording import REJECTED_TOPIC
 from tools.cli.rig_configs import derive_config
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, MUJOCO_GL="egl")
 NS = "test/replay"

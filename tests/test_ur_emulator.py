@@ -16,6 +16,8 @@ rtde_receive = pytest.importorskip("rtde_receive", reason="ur-rtde is not instal
 
 from ur_emu import NOISELESS, start_emulator  # noqa: E402
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 
 @pytest.fixture(scope="module")
 def emu():

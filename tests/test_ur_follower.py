@@ -22,6 +22,8 @@ from actors.runtime import free_local_port  # noqa: E402
 from tools.adversarial.chaos import log_events  # noqa: E402
 from tools.emulators.ur import DT  # noqa: E402
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 CMD_SERVOJ = 11
 
 

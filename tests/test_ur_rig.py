@@ -30,6 +30,8 @@ from core.metrics import dtw  # noqa: E402
 from core.recording import decoded  # noqa: E402
 from tools.cli.rig_configs import derive_config  # noqa: E402
 
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+
 NS = "lab/ur"
 # The refinement's speed: at 4x the playback's error (2-3 mm) stands well above what the wall clock
 # varies between runs; at 2x it is at the noise floor (0.45-0.6 mm) and an iteration need not lower it.

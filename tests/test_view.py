@@ -11,6 +11,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import websockets
 import zenoh
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -19,6 +20,8 @@ from test_hostile import ENV, ROOT, Outsider, actor_process, config  # noqa: F40
 from actors.runtime import free_local_port, wait_listening, zenoh_config
 from core.config import ZenohConfig, load_config
 from tools.adversarial.chaos import log_events
+
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
 
 # sim-refine's follower with a small camera at 10 Hz
 FOLLOWER = {"actors.follower.camera_rate_hz": 10, "actors.follower.camera_width": 64, "actors.follower.camera_height": 48}

@@ -8,6 +8,7 @@ import asyncio
 import base64
 import io
 import json
+import os
 import re
 import signal
 import subprocess
@@ -31,6 +32,8 @@ from core.keys import RigKeys
 from core.messages import Episode, FollowerState, Header, encode
 from tools.adversarial.chaos import log_events
 from tools.view.page import PageFeed
+
+pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
 
 CHROMIUM = Path("/usr/bin/chromium")
 STATUS_RGB = {"ok": (0x2E, 0x7D, 0x32), "holding": (0xEF, 0x8F, 0x00)}  # the page's COLORS
@@ -122,7 +125,11 @@ def ink(region: np.ndarray) -> int:
     return int((saturated | dark).sum())
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's Chromium at /usr/bin/chromium (apt-get install -y chromium)")
+# CI installs Chromium (.ci/run) and sets HASTEN_REQUIRE_CHROMIUM: there a missing browser fails the test.
+@pytest.mark.skipif(
+    not CHROMIUM.exists() and not os.environ.get("HASTEN_REQUIRE_CHROMIUM"),
+    reason="needs Debian's Chromium at /usr/bin/chromium (apt-get install -y chromium)",
+)
 def test_page_shows_the_rig_live_in_a_headless_browser(tmp_path, actor_process):  # noqa: F811
     port, ws_port, page_port, ns = free_local_port(), free_local_port(), free_local_port(), "test/viewpage"
     cfg = config(tmp_path, ns, port, "realtime", ["follower"], FOLLOWER)

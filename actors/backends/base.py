@@ -46,8 +46,9 @@ class FollowerHost(Protocol):
         """Controller time in seconds: simulated in lockstep, monotonic wall clock in realtime."""
         ...
 
-    def restart_stream(self, tick: int | None) -> None:
-        """End the reference stream: the next command starts a new one (lockstep: at `tick`, None = any)."""
+    def restart_stream(self, tick: int | None, window: int = 1) -> int:
+        """End the reference stream: the next command starts a new one (lockstep: at `tick`, None =
+        any, with up to `window` ticks in flight); returns the window granted."""
         ...
 
 

@@ -105,16 +105,16 @@ class SimFollowerBackend:
     def reset_scene(self, pose: pin.SE3, request: ResetSceneRequest) -> dict:
         """Fresh ink / peg back, the arm settled at the TCP pose (inside the workspace box), the F/T
         noise realisation and sensor session of the request, the next tick. Refused during a protective stop."""
-        self.host.on_control_thread(lambda: self._reset_scene(pose, request))
-        return {}
+        return {"window": self.host.on_control_thread(lambda: self._reset_scene(pose, request))}
 
-    def _reset_scene(self, pose: pin.SE3, request: ResetSceneRequest) -> None:
+    def _reset_scene(self, pose: pin.SE3, request: ResetSceneRequest) -> int:
         host, tick = self.host, request.tick
         # Lockstep: the scene restarts at the named tick's first step (its states are stamped from there).
         now = first_step(tick) * host.controller.dt if host.lockstep and tick is not None else host.now()
         host.controller.reset_scene(pose, request.noise_run, now, session=request.session, session_time_s=request.session_time_s)
-        host.restart_stream(tick)
-        host.log("scene_reset", position=np.round(pose.translation, 4).tolist(), tick=tick)
+        window = host.restart_stream(tick, request.window)
+        host.log("scene_reset", position=np.round(pose.translation, 4).tolist(), tick=tick, window=window)
+        return window
 
     def outcome(self) -> dict:
         """The task's result now (erased fraction, or insertion depth), read between two steps."""

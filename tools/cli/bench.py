@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from core.refine.settings import METHODS
+from core.tasks import TASKS
 from tools.cli.common import given, positive_int, print_json, stdout_to_stderr
 from tools.cli.il import cmd_bench_act
 
@@ -46,6 +48,22 @@ def cmd_bench_refine(args: argparse.Namespace) -> int:
             f" for {r['schedule_sim_s']:.1f} s simulated = {r['realtime_factor']:.1f}x real time (in-process)"
         )
         print(f"DTW of two 3,000-sample trajectories: {r['dtw_3000_ms']:.1f} ms (median of {max(repeats, 3)})")
+    return 0
+
+
+def cmd_bench_lockstep(args: argparse.Namespace) -> int:
+    from tools.bench.lockstep import bench_lockstep, lockstep_table
+
+    with stdout_to_stderr(args.json):
+        result = bench_lockstep(**given(args, "task", "repeats", "methods"))
+    if args.json:
+        print_json(result)
+    else:
+        print(lockstep_table(result), end="")
+        same = "identical" if result["identical_to_window_1"] else "DIFFERENT"
+        print(f"results.json and finals.npz of every actor run vs the first window-1 run: {same}")
+        print(f"actor results equal to in-process: {result['same_as_in_process']}")
+        print("profile (first run of each):", json.dumps(result["profile"]))
     return 0
 
 
@@ -118,6 +136,14 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         "--security", action="store_true", help="only the cost of security: open vs mtls through the host router, interleaved"
     )
     bench_zenoh_p.set_defaults(func=cmd_bench_zenoh)
+    bench_lock_p = bench_sub.add_parser(
+        "lockstep", help="the same refinement in-process and through the actors (window 1, default window, no recorder)"
+    )
+    bench_lock_p.add_argument("--json", action="store_true", help=json_help)
+    bench_lock_p.add_argument("--task", choices=TASKS, help="(default flat-erase)")
+    bench_lock_p.add_argument("--repeats", type=positive_int, help="interleaved runs of each path (default 3)")
+    bench_lock_p.add_argument("--methods", nargs="+", choices=METHODS, help="refined besides playback (default i2rlc)")
+    bench_lock_p.set_defaults(func=cmd_bench_lockstep)
     bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
     bench_act_p.add_argument("--json", action="store_true", help=json_help)
     bench_act_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
