@@ -95,6 +95,8 @@ DXL = "[rig]\nclock = 'realtime'\n" + FOLLOWER + "[actors.l]\nkind = 'leader'\nb
         (FOLLOWER + "rate_hz = 0\n", "actors.follower.rate_hz: must be > 0"),
         (RT_UR + "rate_hz = 333\n", "actors.follower.rate_hz: the follower runs at 500 Hz"),
         (RT_UR.replace("realtime", "lockstep"), "actors.follower.backend: lockstep clock needs the sim backend"),
+        (FOLLOWER + "lockstep_window = 0\n", "actors.follower.lockstep_window: must be 1..32 ticks, got 0"),
+        (FOLLOWER + "lockstep_window = 33\n", "actors.follower.lockstep_window: must be 1..32 ticks, got 33"),
         (FOLLOWER + "camera_rate_hz = 30\n", "actors.follower.camera_rate_hz: must divide the control rate"),
         (FOLLOWER + "camera_rate_hz = 1000\n", "actors.follower.camera_rate_hz: must divide the control rate"),
         (FOLLOWER + "camera_rate_hz = -1\n", "actors.follower.camera_rate_hz: must be >= 0"),

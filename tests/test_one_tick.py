@@ -36,6 +36,7 @@ from tools.cli.rig_configs import derive_config
 
 TASK = "flat-erase"
 NS = "test/onetick"
+FORCE_LIMIT_N = 15.0
 
 
 def reference() -> PoseTrajectory:
@@ -48,7 +49,7 @@ def follower_actor(tmp_path_factory):
     d = tmp_path_factory.mktemp("onetick")
     port = free_local_port()
     # sim-refine's follower alone, on the default rig profile (servo model, 10 iterations, sensor bias
-    # of session 0, Preston ink)
+    # of session 0, Preston ink); its protective stop at 15 N (the demonstration presses 5 N at most)
     cfg = derive_config(
         "sim-refine",
         d / "rig.toml",
@@ -57,7 +58,7 @@ def follower_actor(tmp_path_factory):
         clock="lockstep",
         out_dir=d / "runs",
         actors=["follower"],
-        changes={"rig.task": TASK},
+        changes={"rig.task": TASK, "actors.follower.safety.force_limit_n": FORCE_LIMIT_N},
     )
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
     proc = subprocess.Popen(
@@ -79,37 +80,51 @@ def follower_actor(tmp_path_factory):
     router.close()
 
 
-def play_through_actor(session: zenoh.Session, keys: RigKeys, ref: PoseTrajectory, first_tick: int) -> Execution:
+def play_through_actor(
+    session: zenoh.Session, keys: RigKeys, ref: PoseTrajectory, first_tick: int, window: int = 1
+) -> tuple[Execution, list[FollowerSteps], int]:
+    """`ref` played as the wire doc says: a scene reset (asking for `window` ticks in flight), then
+    commands sent up to the granted window ahead of the last block received, until a protective stop.
+    Returns the execution, every block received (until 0.5 s after the last) and the window granted."""
     first = ref.pose(0)
     request = {"position": first.translation.tolist(), "rotvec": pin.log3(first.rotation).tolist()}
-    request |= {"noise_run": ref.noise_run(), "tick": first_tick}
+    request |= {"noise_run": ref.noise_run(), "tick": first_tick} | ({"window": window} if window > 1 else {})
     replies = list(session.get(keys.rpc("follower", "reset_scene"), payload=msgpack.packb(request), timeout=10.0))
     assert replies and replies[0].ok is not None, "reset_scene failed"
+    granted = msgpack.unpackb(replies[0].ok.payload.to_bytes()).get("window", 1)
     blocks = session.declare_subscriber(keys.follower_state, zenoh.handlers.FifoChannel(1 << 12))
     cmd = session.declare_publisher(keys.follower_cmd_pose, congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.3)  # the routes of the new subscriber and publisher
-    states = []
+    states, received, sent = [], [], 0
     for k in range(len(ref)):
+        while sent < min(len(ref), k + granted):
+            position, rotvec = ref.positions[sent].tolist(), pin.log3(ref.rotations[sent]).tolist()
+            header = Header(seq=sent, t_ns=0, tick=first_tick + sent)
+            cmd.put(encode(PoseCommand(position=position, rotvec=rotvec, header=header)))
+            sent += 1
         tick = first_tick + k
-        position, rotvec = ref.positions[k].tolist(), pin.log3(ref.rotations[k]).tolist()
-        cmd.put(encode(PoseCommand(position=position, rotvec=rotvec, header=Header(seq=k, t_ns=0, tick=tick))))
         while True:
             msg = decode(blocks.recv().payload.to_bytes())
-            if isinstance(msg, FollowerSteps) and msg.header.tick == tick:
-                break
+            if isinstance(msg, FollowerSteps):
+                received.append(msg)
+                if msg.header.tick == tick:
+                    break
         assert len(msg.status) == 10 and msg.first_step == 10 * tick
         states.append(msg.state(-1))
         if states[-1].status == "protective_stop":
             break
+    time.sleep(0.5)  # anything the follower still sends (it must not, after a stop)
+    while (sample := blocks.try_recv()) is not None:
+        received.append(decode(sample.payload.to_bytes()))
     blocks.undeclare()
     cmd.undeclare()
-    return Execution.from_tick_states(states, ref.rate_hz)
+    return Execution.from_tick_states(states, ref.rate_hz), received, granted
 
 
 def test_in_process_and_through_the_actors_are_bit_identical(follower_actor):
     session, keys = follower_actor
     ref = reference()
-    through = play_through_actor(session, keys, ref, first_tick=1000)
+    through, _, _ = play_through_actor(session, keys, ref, first_tick=1000)
     # A fresh in-process follower on the same profile, with the profile's sensor noise (1 N, 0.05 Nm), as the actor has it.
     local = SimFollower(arm_for(TASK, (0.0, 0.0), RIG, FtNoise(1.0, 0.05))).execute(ref)
     assert len(through.measured) == len(local.measured) == len(ref)
@@ -167,3 +182,40 @@ def test_a_lockstep_block_holds_each_step_s_state_to_the_bit():
         assert cols["status"] == [s.status for s in asked]
         pressed = max(pressed, abs(asked[-1].wrench[2]))
     assert pressed > 2.0  # through contact with the board: the wrench's conversion was exercised
+
+
+def pressing(ref: PoseTrajectory, depth_m: float) -> PoseTrajectory:
+    """`ref` pushed ever deeper into the board, to `depth_m` below it at the end: 22 N at 8 cm."""
+    positions = ref.positions.copy()
+    positions[:, 2] -= np.linspace(0.0, depth_m, len(ref))
+    return PoseTrajectory(positions, ref.rotations, ref.rate_hz)
+
+
+def test_a_window_of_ticks_in_flight_gives_the_results_of_one_at_a_time(follower_actor):
+    """Credit: the follower grants its lockstep_window to a producer that asks; with 8 commands in
+    flight the blocks are those of tick by tick, bit for bit; a protective stop ends both at the same
+    tick, the commands in flight behind it refused (counted in `rejected`) and never executed."""
+    session, keys = follower_actor
+    ref = reference()
+    one, _, granted_one = play_through_actor(session, keys, ref, first_tick=5000)
+    eight, _, granted = play_through_actor(session, keys, ref, first_tick=6000, window=8)
+    assert (granted_one, granted) == (1, 8)  # FollowerParams.lockstep_window's default
+    assert np.array_equal(one.measured.positions, eight.measured.positions)
+    assert np.array_equal(one.forces, eight.forces)
+
+    deep = pressing(ref, 0.08)  # over FORCE_LIMIT_N halfway
+    stops = {}
+    for window, first_tick in ((1, 7000), (8, 8000)):
+        ex, blocks, _ = play_through_actor(session, keys, deep, first_tick, window)
+        assert ex.protective_stop
+        stops[window] = (ex, blocks)
+        replies = list(session.get(keys.rpc("follower", "reset"), timeout=10.0))  # clear it for the next run
+        assert replies and replies[0].ok is not None
+    (ex1, blocks1), (ex8, blocks8) = stops[1], stops[8]
+    assert ex1.stop_index == ex8.stop_index < len(deep) - 8  # the stop came with commands still to send
+    assert np.array_equal(ex1.measured.positions, ex8.measured.positions)
+    # After the stop's block nothing more was stepped: the 7 commands in flight were refused.
+    assert blocks8[-1].header.tick == 8000 + ex8.stop_index and blocks8[-1].status[-1] == "protective_stop"
+    # Window 1 sent nothing behind its stop; the next run's first block counts window 8's refusals.
+    _, blocks_next, _ = play_through_actor(session, keys, ref.downsample(10), first_tick=9000)
+    assert blocks_next[0].rejected - blocks8[-1].rejected == 7
