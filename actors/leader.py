@@ -68,7 +68,7 @@ class LeaderActor(Actor):
         # The rig profile's simulated person (their encoders' quantisation included, and their eyes:
         # slow offsets of the follower they see are corrected), or the script played blind.
         profile = rig.rig_profile()
-        demo = demo_reference(scene, operator_for(profile))
+        demo = demo_reference(scene, operator_for(profile)).downsample(params.pace)
         eyes = VisualCorrection() if profile.operator.model == "human" else None
         # Aligning the arms before the demonstration, in free air, the person sees the height too.
         align = VisualCorrection(VisualCorrectionParams(axes=(1.0, 1.0, 1.0))) if eyes else None

@@ -157,6 +157,7 @@ class LeaderParams:
     force_feedback_gain: float = 0.3  # K_f
     feedback: FeedbackLimits = field(default_factory=_feedback_limits)  # [actors.<leader>.feedback]
     operator_stiffness_n_per_m: float = 2000.0  # how much the simulated hand yields to feedback
+    pace: int = 1  # sim: the scripted demonstration at this multiple of its pace (2: flat-erase's 26 s in 13 s)
     wait_for: tuple[str, ...] = ("follower",)  # actors whose liveliness must be seen before starting
     start_timeout_s: float = 30.0
     # dynamixel backend
@@ -398,6 +399,8 @@ def _check_leader(p: LeaderParams, rig: RigConfig, where: str) -> None:
     _producer_rate(p.rate_hz, f"{where}.rate_hz")
     _non_negative(p.force_feedback_gain, f"{where}.force_feedback_gain")
     _positive(p.operator_stiffness_n_per_m, f"{where}.operator_stiffness_n_per_m")
+    if not 1 <= p.pace <= 10:
+        raise ConfigError(f"{where}.pace: a whole multiple of the script's pace, 1..10, got {p.pace}")
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")
     for key in ("ids", "offsets", "signs"):
         n = len(getattr(p, key))

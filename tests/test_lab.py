@@ -21,8 +21,6 @@ from core.messages import FollowerState
 from core.recording import decoded
 from tools.lab.keys import init as keys_init
 
-pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
-
 HOSTS = ["robot", "leader", "gpu"]
 HELD_MM = 1.5  # tool travel allowed while the follower holds through a cut (see the link-cut test)
 
@@ -203,6 +201,7 @@ def after_cut_run(tmp_path: Path, session: str, ends_on: str, producer_key: str,
     return states, np.array([m.log_time for m in rec.topic(producer_key)])
 
 
+@pytest.mark.wallclock  # realtime: see conftest.py
 def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     """Two cuts mid-demonstration: 1.5 s (within the 4 s lease the routers' link survives) and 6 s
     (the lease expires, the routers' link closes, the leader host's router dials again)."""
@@ -241,6 +240,7 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     assert [e["state"] for e in links if e["t"] * 1e9 > cuts[1][0]][:2] == ["closed", "opened"], links
 
 
+@pytest.mark.wallclock  # realtime: see conftest.py
 def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path, net):
     from test_policy_actor import OFFSET, constant_policy
 
@@ -317,6 +317,7 @@ def attacker_configs(net: LabNet, cfg: Path, tmp_path: Path) -> dict[str, dict]:
     }
 
 
+@pytest.mark.wallclock  # realtime: see conftest.py
 def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
     actors = (
         '[actors.recorder]\nkind = "recorder"\nhost = "robot"\n'
@@ -380,6 +381,7 @@ def test_attacks_fail_against_the_secure_lab_and_are_logged(tmp_path, net):
             assert line not in log and line not in reset_out + reset_err and line.encode() not in recording
 
 
+@pytest.mark.wallclock  # realtime: see conftest.py
 def test_a_killed_router_is_restarted_and_the_rig_rides_through(tmp_path):
     """kill -9 of the host's router mid-demonstration (one host, loopback, secure profile): the
     supervisor starts it again, the actors' sessions reconnect, the follower holds meanwhile and

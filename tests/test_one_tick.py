@@ -215,6 +215,7 @@ def test_a_window_of_ticks_in_flight_gives_the_results_of_one_at_a_time(follower
     assert ex1.stop_index == ex8.stop_index < len(deep) - 8  # the stop came with commands still to send
     assert np.array_equal(ex1.measured.positions, ex8.measured.positions)
     # After the stop's block nothing more was stepped: the 7 commands in flight were refused.
+    assert blocks1[-1].header.tick == 7000 + ex1.stop_index
     assert blocks8[-1].header.tick == 8000 + ex8.stop_index and blocks8[-1].status[-1] == "protective_stop"
     # Window 1 sent nothing behind its stop; the next run's first block counts window 8's refusals.
     _, blocks_next, _ = play_through_actor(session, keys, ref.downsample(10), first_tick=9000)

@@ -17,8 +17,6 @@ import pytest
 
 from core.io.mcap import read_recording
 
-pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
-
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_IP, GPU_IP = "10.231.7.1", "10.231.7.2"  # addresses of our own namespaces only
 

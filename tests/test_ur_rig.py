@@ -36,6 +36,7 @@ NS = "lab/ur"
 # The refinement's speed: at 4x the playback's error (2-3 mm) stands well above what the wall clock
 # varies between runs; at 2x it is at the noise floor (0.45-0.6 mm) and an iteration need not lower it.
 SPEED = 4
+PACE = 2  # the demonstration at twice the script's pace: the same contact, half the wall time
 
 
 def rig_config(path: Path, out: Path, base: str, backend: dict, changes: dict | None = None) -> Path:
@@ -54,9 +55,9 @@ def rig_config(path: Path, out: Path, base: str, backend: dict, changes: dict | 
 
 
 def teleop(path: Path, out: Path, backend: dict) -> Path:
-    """sim-teleop without its camera."""
-    no_camera = {"actors.follower.camera_rate_hz": 0.0}
-    return rig_config(path, out, "sim-teleop", backend, no_camera)
+    """sim-teleop without its camera, the operator at twice the script's pace (13 s)."""
+    quick = {"actors.follower.camera_rate_hz": 0.0, "actors.leader.pace": PACE}
+    return rig_config(path, out, "sim-teleop", backend, quick)
 
 
 def refine(path: Path, out: Path, backend: dict, session: Path, results: Path) -> Path:
@@ -111,8 +112,8 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
     d_paths = dtw(runs["ur"][0], runs["sim"][0]).mean * 1000
     track = {n: float(np.median(np.linalg.norm(m - r, axis=1))) * 1000 for n, (m, r, _) in runs.items()}
     print(f"teleop: DTW(ur path, sim path) {d_paths:.2f} mm; median |tcp - ref| ur {track['ur']:.2f} sim {track['sim']:.2f} mm")
-    assert d_paths < 2.0  # measured 0.67 mm
-    assert abs(track["ur"] - track["sim"]) < 1.5  # measured 15.36 / 15.10 mm (FDCC pressing: the tool trails)
+    assert d_paths < 2.0  # measured 0.74 mm (pace 2)
+    assert abs(track["ur"] - track["sim"]) < 1.5  # measured 16.27 / 15.55 mm (FDCC pressing: the tool trails)
 
     # 2. a short refinement (SPEED, 2 iterations) of the UR-recorded demonstration on each backend: the same reference
     demo = tmp_path / "ur" / "demo" / "session.mcap"
@@ -135,9 +136,10 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
     # machine, and a hiccup (the emulator's 500 Hz tick late, the follower descheduled) only ever adds
     # error to one playback and, through the update, to the next: CI runs measured ur [1.71, 0.97, 0.70,
     # 1.61, 1.17, 0.71] beside sim [1.21, 0.62, 0.59, 0.61, 0.54, 0.53] mm. The median of the last three
-    # still caught such a hiccup (1.17 vs 0.54); the best iteration is what the path allows.
+    # still caught such a hiccup (1.17 vs 0.54); the best iteration is what the path allows. With the
+    # demonstration at pace 2 (13 s): ur [3.08, 1.71, 1.67, 1.67, 1.11, 1.12], sim [2.79, 1.20, 1.04, 1.25, 1.06, 1.07].
     best_ur, best_sim = curve_ur[1:].min(), curve_sim[1:].min()
-    assert best_ur < 0.7 * curve_ur[0]  # the refinement works on the real path too (measured 0.70 from 1.71)
-    assert abs(best_ur - best_sim) < 0.5  # measured 0.70 / 0.53 mm (from 1.71 / 1.21: the emulated link lags a package)
-    assert abs(ur["rms_force_n"][str(SPEED)] / sim["rms_force_n"][str(SPEED)] - 1) < 0.1  # measured 3.82 / 3.87 N
+    assert best_ur < 0.7 * curve_ur[0]  # the refinement works on the real path too (measured 1.11 from 3.08)
+    assert abs(best_ur - best_sim) < 0.5  # measured 1.11 / 1.04 mm (from 3.08 / 2.79: the emulated link lags a package)
+    assert abs(ur["rms_force_n"][str(SPEED)] / sim["rms_force_n"][str(SPEED)] - 1) < 0.1  # measured 3.64 / 3.85 N
     assert "erased_fraction" not in ur  # a real scene's outcome is not the follower's to report

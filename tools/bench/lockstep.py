@@ -217,3 +217,47 @@ def lockstep_table(res: dict) -> str:
         label = "actors, " + k.replace("_", " ").replace("unrecorded", "no recorder")
         rows.append(f"| {label} | {res['realtime_factor'][k]} | {ratio} |")
     return "\n".join(rows) + "\n"
+
+
+def results_file(res: dict, command: str) -> dict:
+    """The docs/results file of a run (tables `rates` and `profile`), with its provenance."""
+    import datetime
+    import platform
+
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    n = res["repeats"]
+    rows = [["in-process (`hasten refine`)", res["realtime_factor"]["in_process"], 1.0]]
+    for k, ratio in res["ratio_to_in_process"].items():
+        rows.append(["actors, " + k.replace("_", " ").replace("unrecorded", "no recorder"), res["realtime_factor"][k], ratio])
+    prof = res["profile"][f"window_{res['default_window']}"]
+    cpu = prof["cpu_s"]
+    profile_rows = [
+        ["playbacks' wall time / simulated time", f"{prof['wall_s']} s / {prof['sim_s']:.0f} s"],
+        ["follower: stepping (control, physics, the steps' states)", f"{prof['follower_step_s']} s"],
+        ["follower: the tick's block (columns, encode, put)", f"{prof['follower_publish_s']} s"],
+        ["follower: waiting for a command", f"{prof['follower_wait_s']} s"],
+        ["scheduler: sending / waiting for states", f"{prof['scheduler_send_s']} s / {prof['scheduler_state_wait_s']} s"],
+        ["CPU time: " + ", ".join(cpu), " / ".join(f"{v:.1f} s" for v in cpu.values())],
+    ]
+    return {
+        "command": command,
+        "commit": commit,
+        "machine": f"{os.cpu_count()}-core {platform.machine()} VM (this project's development machine)",
+        "date": datetime.date.today().isoformat(),
+        "tables": {
+            "rates": {
+                "columns": [
+                    f"path ({res['task']}, {' + '.join(['playback', *res['methods']])}; median of {n})",
+                    "simulated s per wall s",
+                    "ratio to in-process",
+                ],
+                "rows": rows,
+            },
+            "profile": {
+                "columns": [f"where a refinement's time goes (actors, window {res['default_window']}, first run)", "time"],
+                "rows": profile_rows,
+            },
+        },
+        "identical_to_window_1": res["identical_to_window_1"],
+        "same_as_in_process": res["same_as_in_process"],
+    }

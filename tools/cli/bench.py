@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from core.refine.settings import METHODS
 from core.tasks import TASKS
@@ -56,6 +57,11 @@ def cmd_bench_lockstep(args: argparse.Namespace) -> int:
 
     with stdout_to_stderr(args.json):
         result = bench_lockstep(**given(args, "task", "repeats", "methods"))
+    if args.results:
+        from tools.bench.lockstep import results_file
+
+        command = "hasten bench lockstep" + "".join(f" --{k} {v}" for k, v in given(args, "task", "repeats").items())
+        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
     if args.json:
         print_json(result)
     else:
@@ -143,6 +149,9 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_lock_p.add_argument("--task", choices=TASKS, help="(default flat-erase)")
     bench_lock_p.add_argument("--repeats", type=positive_int, help="interleaved runs of each path (default 3)")
     bench_lock_p.add_argument("--methods", nargs="+", choices=METHODS, help="refined besides playback (default i2rlc)")
+    bench_lock_p.add_argument(
+        "--results", type=Path, help="also write the docs results file (e.g. docs/results/bench-lockstep.json)"
+    )
     bench_lock_p.set_defaults(func=cmd_bench_lockstep)
     bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
     bench_act_p.add_argument("--json", action="store_true", help=json_help)
