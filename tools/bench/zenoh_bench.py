@@ -67,7 +67,12 @@ def _percentiles(values: np.ndarray, ps: tuple[float, ...]) -> dict:
 
 
 # --- helpers run as child processes -----------------------------------------------------------------
-def _child_subscriber(port: int, n: int, out: str) -> None:
+FRAME_KEY = "bench/lat/follower/camera/front"
+FRAME_SIZE = (640, 480)  # larger than the rig's default camera: the stress case for the command stream
+FRAME_RATE_HZ = 30.0
+
+
+def _child_subscriber(port: int, n: int, out: str, frames: bool = False) -> None:
     import zenoh
 
     from actors.runtime import zenoh_config
@@ -76,6 +81,9 @@ def _child_subscriber(port: int, n: int, out: str) -> None:
 
     s = zenoh.open(zenoh_config(ZenohConfig(embedded_router=f"tcp/127.0.0.1:{port}")))
     sub = s.declare_subscriber("bench/lat/leader/joints", zenoh.handlers.FifoChannel(4096))
+    received = [0]
+    if frames:  # as the recorder or the policy: the frames come over the same link as the commands
+        s.declare_subscriber(FRAME_KEY, lambda sample: received.__setitem__(0, received[0] + 1))
     print("ready", flush=True)
     lat = []
     while len(lat) < n:
@@ -206,21 +214,55 @@ def _child_secure_publisher(cfg: str, rate_hz: float, n: int) -> None:
 
 
 # --- the measurements -----------------------------------------------------------------------------------
-def bench_latency(n: int = 1000) -> dict:
+def _child_frames(port: int, seconds: float) -> None:
+    """Camera frames (FRAME_SIZE RGB, FRAME_RATE_HZ) on FRAME_KEY with the camera's QoS (actors/follower.py:
+    default priority, BLOCK, not express) for `seconds`."""
+    import zenoh
+
+    from actors.runtime import zenoh_config
+    from core.config import ZenohConfig
+    from core.messages import CameraFrame, Header, encode
+
+    s = zenoh.open(zenoh_config(ZenohConfig(embedded_router=f"tcp/127.0.0.1:{port}")))
+    pub = s.declare_publisher(FRAME_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+    w, h = FRAME_SIZE
+    rgb = bytes(w * h * 3)
+    print("ready", flush=True)
+    start, k = time.perf_counter(), 0
+    while time.perf_counter() - start < seconds:
+        pub.put(encode(CameraFrame(width=w, height=h, rgb=rgb, header=Header(seq=k, t_ns=time.time_ns(), tick=k))))
+        k += 1
+        time.sleep(max(0.0, start + k / FRAME_RATE_HZ - time.perf_counter()))
+    s.close()
+
+
+def bench_latency(n: int = 1000, frames: bool = False) -> dict:
+    """One-way leader-joints latency at 500 msgs/s; with `frames`, while camera frames flow to the
+    same subscriber process from a third one (the command stream's priority and express against a
+    large message on another key)."""
     import zenoh
 
     from actors.runtime import router_config
 
     port = free_local_port()
     router = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
+    cam = None
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "lat.json"
-        sub = _run(["tools.bench.zenoh_bench", "sub", str(port), str(n), str(out)], stdout=subprocess.PIPE, text=True)
+        args = ["tools.bench.zenoh_bench", "sub", str(port), str(n), str(out), "1" if frames else "0"]
+        sub = _run(args, stdout=subprocess.PIPE, text=True)
         sub.stdout.readline()
+        if frames:
+            cam = _run(["tools.bench.zenoh_bench", "frames", str(port), str(n / 500 + 10)], stdout=subprocess.PIPE, text=True)
+            cam.stdout.readline()
+            time.sleep(1.0)  # frames flowing before the first command
         pub = _run(["tools.bench.zenoh_bench", "pub", str(port), "500", str(n + 20), "0"], stdout=subprocess.PIPE, text=True)
         pub.communicate(timeout=120)
         sub.wait(timeout=60)
         lat = np.array(json.loads(out.read_text()))
+        if cam is not None:
+            cam.kill()
+            cam.wait()
     router.close()
     return _percentiles(lat, (50, 99))
 
@@ -653,7 +695,10 @@ def security_table(result: dict) -> str:
 
 
 def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
-    latencies = [bench_latency() for _ in range(repeats)]
+    # interleaved: without camera frames, with them
+    pairs = [(bench_latency(), bench_latency(frames=True)) for _ in range(repeats)]
+    latencies = [a for a, _ in pairs]
+    with_frames = [b for _, b in pairs]
     loop = bench_follower_loop(duration_s)
     stall = bench_follower_loop(min(duration_s, 20.0), stall_recorder_s=2.0)
     runs = max(1, repeats // 2)
@@ -663,6 +708,8 @@ def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
     security = bench_security(min(duration_s, SECURITY_DURATION_S), repeats)
     return {
         "latency_us": {k: statistics.median(x[k] for x in latencies) for k in ("p50", "p99")},
+        "latency_with_frames_us": {k: statistics.median(x[k] for x in with_frames) for k in ("p50", "p99")},
+        "frames": f"{FRAME_SIZE[0]}x{FRAME_SIZE[1]} RGB at {FRAME_RATE_HZ:g} Hz",
         "loop_period_us": {k: loop[k] for k in ("p50", "p99", "p999")},
         "missed_deadlines": loop["missed"],
         "loop_ticks": loop["ticks"],
@@ -680,7 +727,9 @@ def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
 if __name__ == "__main__":
     role = sys.argv[1]
     if role == "sub":
-        _child_subscriber(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+        _child_subscriber(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4], sys.argv[5] == "1")
+    elif role == "frames":
+        _child_frames(int(sys.argv[2]), float(sys.argv[3]))
     elif role == "pub":
         _child_publisher(int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), sys.argv[5] == "1")
     elif role == "ssub":

@@ -87,6 +87,8 @@ def cmd_bench_zenoh(args: argparse.Namespace) -> int:
     else:
         lat, loop = result["latency_us"], result["loop_period_us"]
         print(f"leader -> follower latency   p50 {lat['p50']:.0f} us   p99 {lat['p99']:.0f} us  (median of {args.repeats} runs)")
+        fl = result["latency_with_frames_us"]
+        print(f"  while camera frames flow     p50 {fl['p50']:.0f} us   p99 {fl['p99']:.0f} us  ({result['frames']}, other key)")
         print(
             f"follower 500 Hz loop period  p50 {loop['p50']:.0f} us   p99 {loop['p99']:.0f} us   p99.9 {loop['p999']:.0f} us"
             f"   missed deadlines {result['missed_deadlines']} of {result['loop_ticks']} over {duration:.0f} s"

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from core.act.recipes import RECIPE_HELP, RECIPES
-from core.config import RigConfig, SchedulerParams
+from core.config import FollowerParams, RigConfig, SchedulerParams
 from core.tasks import TASKS
 from tools.cli.common import (
     LazyDefault,
@@ -114,7 +114,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from tools.cli.rig_runs import record_and_refine, use_profile
 
     profile = profile_from_args(args)  # checked here, before any actor starts
-    use_profile(args.profile, args.plant, router_port=args.router_port)
+    window = [] if args.lockstep_window is None else [f"actors.follower.lockstep_window={args.lockstep_window}"]
+    use_profile(args.profile, args.plant, window, router_port=args.router_port)
     out_dir = RigConfig.out_dir
     out = Path(args.out) if args.out else Path(out_dir) / new_session_id(out_dir)
     tasks = list(TASKS) if args.task == "all" else [args.task]
@@ -246,6 +247,12 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         choices=("sphere", "task"),
         default=SchedulerParams.bound_shape,
         help="the refined reference's bound: the 30 mm sphere or the task-shaped one (default %(default)s)",
+    )
+    demo.add_argument(
+        "--lockstep-window",
+        type=positive_int,
+        help="ticks the refinement keeps in flight (1: tick by tick; the results are the same;"
+        f" default {FollowerParams.lockstep_window})",
     )
     demo.add_argument("--with-policy", action="store_true", help="then rollouts -> dataset -> ACT training -> evaluation")
     demo.add_argument("--recipe", choices=list(RECIPES), default="short", help="--with-policy: training recipe; " + RECIPE_HELP)
