@@ -17,6 +17,7 @@ no decoding. The RPC requests (`reset`, `reset_scene`, `outcome`, `sync`) are de
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
@@ -91,6 +92,15 @@ def _vector(mtype: str, name: str, value: Any, length: int, limit: float = math.
 def _rows(mtype: str, name: str, value: Any, rows: int, length: int, limit: float) -> list[list[float]]:
     if not isinstance(value, list) or len(value) != rows:
         raise MessageError(mtype, name, f"expected {rows} rows of {length} numbers")
+    # Fast path, in C-level builtins (a block of 10 steps is 240 numbers, decoded by every subscriber):
+    # rows of `length` floats, finite (their sum is), within the limit. They are returned as they are,
+    # which is what the element-wise check below returns for them; anything else goes through it.
+    if value and set(map(type, value)) == {list} and set(map(len, value)) == {length}:
+        flat = list(itertools.chain.from_iterable(value))
+        if set(map(type, flat)) == {float}:
+            total = sum(flat)
+            if total == total and abs(total) != math.inf and -limit <= min(flat) and max(flat) <= limit:
+                return value
     return [_vector(mtype, f"{name}[{i}]", row, length, limit) for i, row in enumerate(value)]
 
 

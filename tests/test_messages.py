@@ -249,3 +249,26 @@ def test_episode_speed_may_be_fractional_but_not_anything():
         body["speed"] = bad
         with pytest.raises(MessageError, match="speed"):
             decode(msgpack.packb(body))
+
+
+@pytest.mark.parametrize(
+    "bad, error",
+    [
+        (math.nan, "non-finite value nan"),
+        (math.inf, "non-finite value inf"),
+        (True, "expected a number, got bool"),
+        ("0.5", "expected a number, got str"),
+        (None, "expected a number, got NoneType"),
+        (1e9, "is outside"),
+    ],
+)
+def test_a_block_with_one_bad_number_is_refused_naming_it(bad, error):
+    """follower_steps rows take a fast path (C-level checks of the whole block); one bad number
+    anywhere still fails it, and the element-wise check names the number."""
+    body = templates()["follower_steps"]
+    body["wrench"] = [[0.5] * 6 for _ in range(10)]
+    body["wrench"][7][4] = bad
+    with pytest.raises(MessageError, match=rf"wrench\[7\]\[4\].*{error}"):
+        decode(msgpack.packb(body))
+    body["wrench"][7][4] = 3  # an integer is a number: taken, as a float
+    assert decode(msgpack.packb(body)).wrench[7] == [0.5, 0.5, 0.5, 0.5, 3.0, 0.5]
