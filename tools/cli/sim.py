@@ -171,7 +171,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # Measured: `hasten demo --task all` (default settings) took 2.5, 3.1 and 1.6 min for flat-erase, curved-erase
 # and peg-in-hole on the 2-core development machine, loaded by other work.
-DEMO_MINUTES_PER_TASK = "2-3"
+DEMO_MINUTES_PER_TASK = "1-1.5"
 WRITTEN = {
     "session.mcap": "the demonstration as recorded (hasten inspect, hasten export foxglove)",
     "refine.mcap": "every playback of the refinement, as the actors exchanged it",
