@@ -694,11 +694,21 @@ def security_table(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
-    # interleaved: without camera frames, with them
+def bench_latency_frames(repeats: int = 3) -> dict:
+    """Command latency without and with camera frames on another key, interleaved; medians and each run."""
     pairs = [(bench_latency(), bench_latency(frames=True)) for _ in range(repeats)]
     latencies = [a for a, _ in pairs]
     with_frames = [b for _, b in pairs]
+    return {
+        "latency_us": {k: statistics.median(x[k] for x in latencies) for k in ("p50", "p99")},
+        "latency_with_frames_us": {k: statistics.median(x[k] for x in with_frames) for k in ("p50", "p99")},
+        "runs": pairs,
+        "frames": f"{FRAME_SIZE[0]}x{FRAME_SIZE[1]} RGB at {FRAME_RATE_HZ:g} Hz",
+    }
+
+
+def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
+    latency = bench_latency_frames(repeats)
     loop = bench_follower_loop(duration_s)
     stall = bench_follower_loop(min(duration_s, 20.0), stall_recorder_s=2.0)
     runs = max(1, repeats // 2)
@@ -707,9 +717,9 @@ def bench_zenoh(duration_s: float = 60.0, repeats: int = 3) -> dict:
     recorder = bench_recorder()
     security = bench_security(min(duration_s, SECURITY_DURATION_S), repeats)
     return {
-        "latency_us": {k: statistics.median(x[k] for x in latencies) for k in ("p50", "p99")},
-        "latency_with_frames_us": {k: statistics.median(x[k] for x in with_frames) for k in ("p50", "p99")},
-        "frames": f"{FRAME_SIZE[0]}x{FRAME_SIZE[1]} RGB at {FRAME_RATE_HZ:g} Hz",
+        "latency_us": latency["latency_us"],
+        "latency_with_frames_us": latency["latency_with_frames_us"],
+        "frames": latency["frames"],
         "loop_period_us": {k: loop[k] for k in ("p50", "p99", "p999")},
         "missed_deadlines": loop["missed"],
         "loop_ticks": loop["ticks"],

@@ -76,6 +76,17 @@ def cmd_bench_lockstep(args: argparse.Namespace) -> int:
 def cmd_bench_zenoh(args: argparse.Namespace) -> int:
     from tools.bench.zenoh_bench import SECURITY_DURATION_S, bench_security, bench_zenoh, security_table
 
+    if args.latency:  # only the command latency, without and with camera frames
+        from tools.bench.zenoh_bench import bench_latency_frames
+
+        r = bench_latency_frames(args.repeats)
+        if args.json:
+            print(json.dumps(r))
+        else:
+            a, b = r["latency_us"], r["latency_with_frames_us"]
+            print(f"leader -> follower latency   p50 {a['p50']:.0f} us   p99 {a['p99']:.0f} us  (median of {args.repeats} runs)")
+            print(f"  while camera frames flow     p50 {b['p50']:.0f} us   p99 {b['p99']:.0f} us  ({r['frames']}, other key)")
+        return 0
     if args.security:  # only the open / mtls comparison
         result = bench_security(duration_s=SECURITY_DURATION_S if args.duration is None else args.duration, repeats=args.repeats)
         print(json.dumps(result) if args.json else security_table(result))
@@ -142,6 +153,11 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_zenoh_p.add_argument("--repeats", type=positive_int, default=3)
     bench_zenoh_p.add_argument(
         "--security", action="store_true", help="only the cost of security: open vs mtls through the host router, interleaved"
+    )
+    bench_zenoh_p.add_argument(
+        "--latency",
+        action="store_true",
+        help="only the command latency, without and with camera frames on another key",
     )
     bench_zenoh_p.set_defaults(func=cmd_bench_zenoh)
     bench_lock_p = bench_sub.add_parser(
