@@ -66,22 +66,23 @@ def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 class CheckpointedExecute:
-    """Wraps an `execute` so that every execution is saved (atomically) to an .npz file as it
-    completes; a restarted run replays the saved executions instead of running them again, so it
-    resumes where it stopped with the same results. An execution is keyed by its reference, its
-    sensor session and its noise realisation (`key`: the same reference in another session is
-    another run, another sensor bias)."""
+    """Wraps an `execute` so that every execution is saved (atomically) as it completes, one .npz
+    file per execution in the folder `path` (rewriting one file of all of them made a refinement's
+    checkpointing quadratic: ~2 GB written over a 288-playback demo task); a restarted run replays
+    the saved executions instead of running them again, so it resumes where it stopped with the same
+    results. An execution is keyed by its reference, its sensor session and its noise realisation
+    (`key`: the same reference in another session is another run, another sensor bias)."""
 
     def __init__(self, execute: Execute, path: str | Path) -> None:
         self.execute = execute
         self.path = Path(path)
         self.cache: dict[str, dict[str, np.ndarray]] = {}
         self.replayed = 0
-        if self.path.exists():
-            with np.load(self.path) as data:
-                for name in data.files:
-                    key, _, part = name.partition(".")
-                    self.cache.setdefault(key, {})[part] = data[name]
+        for file in sorted(self.path.glob("*.npz")) if self.path.is_dir() else ():
+            if file.name.endswith(".tmp.npz"):
+                continue  # a write that a kill interrupted: that execution runs again
+            with np.load(file) as data:
+                self.cache[file.stem] = {part: data[part] for part in data.files}
 
     @staticmethod
     def key(reference: PoseTrajectory, playback: Playback) -> str:
@@ -103,11 +104,8 @@ class CheckpointedExecute:
             "stop": np.array(ex.protective_stop),
             "o": np.frombuffer(json.dumps(getattr(ex, "outcome", None)).encode(), dtype=np.uint8),
         }
-        self._save()
+        _save_npz(self.path / f"{k}.npz", self.cache[k])
         return ex
-
-    def _save(self) -> None:
-        _save_npz(self.path, {f"{k}.{part}": v for k, parts in self.cache.items() for part, v in parts.items()})
 
 
 @dataclass

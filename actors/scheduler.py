@@ -99,7 +99,7 @@ class SchedulerActor(ReferenceProducer):
         # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
         execute = CheckpointedExecute(
             lambda ref, playback: self.execute(ref, playback, key=CheckpointedExecute.key(ref, playback)),
-            out / "checkpoint.npz",
+            out / "checkpoint",
         )
         self.done_keys = set(execute.cache)
         self.resume()

@@ -1,7 +1,12 @@
 """The suite runs on two workers (pytest-xdist, `--dist loadgroup`, see the Makefile): tests that
-run on the wall clock (realtime rigs, emulators of hardware, network namespaces) are marked
+run on the wall clock (realtime rigs, emulators of hardware, realtime link cuts) are marked
 `wallclock` and run one after another on one worker, never beside each other; the rest are
-shared out, a module with module-scoped fixtures kept on one worker (its fixtures are made once)."""
+shared out, a module with module-scoped fixtures kept on one worker (its fixtures are made once).
+
+Beside a wall-clock test the other worker's lockstep rigs would take CPU the realtime loops need
+(on 2 cores the emulated UR's 500 Hz ticks ran late and the refinement it measures diverged), so
+where the suite may set priorities (root), every other test and the processes it starts run at
+nice NICE_OTHERS: they get what the wall-clock test leaves, and lose nothing when it sleeps."""
 
 import os
 
@@ -10,6 +15,8 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 WALLCLOCK_GROUP = "wallclock"
+NICE_OTHERS = 15
+CAN_RENICE = hasattr(os, "setpriority") and os.geteuid() == 0  # lowering a niceness again needs root
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -39,3 +46,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             shared[module.__name__] = _has_module_fixtures(module)
         if shared[module.__name__]:
             item.add_marker(pytest.mark.xdist_group(module.__name__))
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Before the test's fixtures start anything: its priority (the processes it starts inherit it)."""
+    if CAN_RENICE and os.environ.get("PYTEST_XDIST_WORKER"):
+        nice = 0 if item.get_closest_marker("wallclock") is not None else NICE_OTHERS
+        os.setpriority(os.PRIO_PROCESS, 0, nice)

@@ -169,8 +169,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return summary["exit_code"]
 
 
-# Measured: `hasten demo --task all` (default settings) took 2.5, 3.1 and 1.6 min for flat-erase, curved-erase
-# and peg-in-hole on the 2-core development machine, loaded by other work.
+# Measured: `hasten demo --task all` (default settings) took 1.2, 1.4 and 1.1 min for flat-erase, curved-erase
+# and peg-in-hole on the 2-core development machine (docs/results/demo-time.json).
 DEMO_MINUTES_PER_TASK = "1-1.5"
 WRITTEN = {
     "session.mcap": "the demonstration as recorded (hasten inspect, hasten export foxglove)",
@@ -179,7 +179,7 @@ WRITTEN = {
     "table.md": "the tables printed above",
     "references.npz": "the refined references (rollouts: hasten demo --with-policy)",
     "finals.npz": "each method's final executions (the plots)",
-    "checkpoint.npz": "the refinement's checkpoint (a killed run resumes from it)",
+    "checkpoint": "the refinement's checkpoint, a file per playback (a killed run resumes from it)",
     "refine-journal.json": "every playback done, in order (a killed run resumes from it)",
     "learning_curves.png": "DTW per iteration, per method (plot)",
     "logs": "the actors' logs, one JSON line per event",
@@ -194,7 +194,7 @@ def written_md(out: Path) -> str:
     """What a demo wrote under `out`, one line a file or folder, with what each is."""
     lines = [f"wrote {out}/:"]
     for path in sorted(p for p in out.rglob("*") if p.parent == out or p.parent.parent == out):
-        if path.parent.name == "logs" or (path.is_dir() and path.name != "logs"):
+        if path.parent.name == "logs" or (path.is_dir() and path.name not in WRITTEN):
             continue
         rel = path.relative_to(out).as_posix() + ("/" if path.is_dir() else "")
         what = WRITTEN.get(path.name) or ("a plot: paths or forces at one speed" if path.suffix == ".png" else "")
