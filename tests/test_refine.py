@@ -239,3 +239,34 @@ def test_limit_deviation_bounds_the_refined_reference():
     for r, a in zip(out.rotations, anchor.rotations, strict=True):
         assert np.linalg.norm(pin.log3(r @ a.T)) == pytest.approx(0.3)
     assert np.array_equal(limit_deviation(anchor, anchor, 0.03, 0.3).positions, anchor.positions)
+
+
+def test_a_checkpoint_replays_what_it_saved_one_file_per_execution(tmp_path):
+    """CheckpointedExecute writes each execution as it completes (a file each: rewriting one file of
+    all of them was quadratic) and a new one over the same folder replays them without executing;
+    a write that a kill interrupted (a .tmp.npz left behind) is not taken for an execution."""
+    from actors.refine_files import CheckpointedExecute
+    from core.follower import Execution
+    from core.refine import Playback
+
+    ran = []
+
+    def execute(reference, playback):
+        ran.append(playback)
+        forces = np.full((len(reference), 3), float(playback.session))
+        return Execution(reference, forces, float(playback.session), playback.replay == 2, None, {"erased": 0.5})
+
+    ref = PoseTrajectory(np.linspace([0, 0, 0.1], [0.1, 0, 0.1], 20), np.repeat(np.eye(3)[None], 20, 0))
+    plays = [Playback("irlc", 2, 1, session=s, replay=r) for s, r in ((0, 0), (1, 0), (1, 2))]
+    first = CheckpointedExecute(execute, tmp_path / "checkpoint")
+    results = [first(ref, p) for p in plays]
+    assert len(ran) == 3 and len(list((tmp_path / "checkpoint").glob("*.npz"))) == 3
+    (tmp_path / "checkpoint" / "half-written.tmp.npz").write_bytes(b"PK\x03\x04 cut")
+    again = CheckpointedExecute(execute, tmp_path / "checkpoint")
+    replayed = [again(ref, p) for p in plays]
+    assert len(ran) == 3 and again.replayed == 3  # nothing executed again
+    for a, b in zip(results, replayed, strict=True):
+        assert np.array_equal(a.measured.positions, b.measured.positions) and np.array_equal(a.forces, b.forces)
+        assert a.protective_stop == b.protective_stop and b.outcome == {"erased": 0.5}
+    again(ref, Playback("irlc", 2, 1, session=2))  # a new one runs
+    assert len(ran) == 4
