@@ -68,7 +68,7 @@ def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 class CheckpointedExecute:
     """Wraps an `execute` so that every execution is saved (atomically) as it completes, one .npz
     file per execution in the folder `path` (rewriting one file of all of them made a refinement's
-    checkpointing quadratic: ~2 GB written over a 288-playback demo task); a restarted run replays
+    checkpointing quadratic: 1.3 GB written for flat-erase's 288 playbacks, 8.6 MB of them); a restarted run replays
     the saved executions instead of running them again, so it resumes where it stopped with the same
     results. An execution is keyed by its reference, its sensor session and its noise realisation
     (`key`: the same reference in another session is another run, another sensor bias)."""
