@@ -35,6 +35,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -232,7 +233,9 @@ class BoundedWriter:
     and never the caller's control loop. A message that finds the queue full is dropped and
     counted; the subscriber sees a gap in `seq`."""
 
-    def __init__(self, publisher: zenoh.Publisher, capacity: int, name: str) -> None:
+    def __init__(
+        self, publisher: zenoh.Publisher, capacity: int, name: str, spawn: Callable[..., threading.Thread] | None = None
+    ) -> None:
         self.publisher = publisher
         self.capacity = capacity
         self.name = name
@@ -241,8 +244,9 @@ class BoundedWriter:
         self._queue: collections.deque = collections.deque()
         self._ready = threading.Condition()
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name=f"writer:{name}", daemon=True)
-        self._thread.start()
+        # Started by the actor's `spawn` (its death logged and fatal) or as a plain thread (tests).
+        start = spawn or (lambda target, name: _started(threading.Thread(target=target, name=name, daemon=True)))
+        self._thread = start(self._run, f"writer:{name}")
 
     def put(self, msg: Message) -> bool:
         """Queue `msg` (encoded on the writer thread); False if the queue was full (dropped)."""
@@ -262,11 +266,14 @@ class BoundedWriter:
                 if not self._queue:
                     return
                 msg = self._queue.popleft()
+            payload = encode(msg)  # a failure here is a bug: it ends the thread, which the actor reports
             try:
-                self.publisher.put(encode(msg))
-                self.sent += 1
-            except Exception:  # the session is closing
-                return
+                self.publisher.put(payload)
+            except zenoh.ZError:
+                if self._closed:  # the session is closing
+                    return
+                raise
+            self.sent += 1
 
     def close(self, timeout_s: float = 2.0) -> None:
         """Send what is queued (for up to `timeout_s`), then stop; the rest counts as dropped."""
@@ -283,8 +290,18 @@ class BoundedWriter:
         return [self.sent, self.dropped]
 
 
+def _started(thread: threading.Thread) -> threading.Thread:
+    thread.start()
+    return thread
+
+
 class Actor:
     """Base class: `run()` is the actor's loop; it should return when `self.stopping` is set.
+
+    No thread of an actor dies silently: the ones it starts through `spawn` (the RPC worker, the
+    status publisher, each bounded writer, the camera) log an exception that ends them with its
+    traceback (`thread_died`), count it (`thread_deaths` in the final `stopped` line) and stop the
+    actor, whose process then exits 1 (`crashed`) for its supervisor and restart policy to decide.
 
     An actor whose inputs or RPCs must exist before others may use it (the follower, the recorder)
     sets `announce_when_ready` and calls `announce()` once they are declared; others are announced
@@ -310,6 +327,27 @@ class Actor:
         self._status_seq = 0
         self.writers: dict[str, BoundedWriter] = {}
         self._declared: list[zenoh.Subscriber | zenoh.Queryable] = []  # undeclared before the session closes
+        self.thread_deaths: collections.Counter[str] = collections.Counter()
+        self.thread_failure: str | None = None  # the first thread death, which ends the actor
+        self._closing = False
+
+    def spawn(self, target: Callable[[], None], name: str) -> threading.Thread:
+        """Start `target` on a daemon thread whose death is logged, counted and ends the actor."""
+
+        def guarded() -> None:
+            try:
+                target()
+            except Exception as exc:
+                if self._closing:  # the session went away under it while the actor closes
+                    return
+                self.thread_deaths[name] += 1
+                error = f"{exc.__class__.__name__}: {exc}"
+                self.log("thread_died", thread=name, error=error, traceback=traceback.format_exc()[-4000:])
+                if self.thread_failure is None:
+                    self.thread_failure = f"thread {name} died: {error}"
+                self.stopping.set()
+
+        return _started(threading.Thread(target=guarded, name=name, daemon=True))
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -319,8 +357,8 @@ class Actor:
         host = self.config.actors[self.name].common.host if self.name in self.config.actors else None
         self.session = open_session(self.config, Identity("actor", self.name), host)
         self._status_pub = self.publisher(self.keys.status(self.name), realtime=False)
-        threading.Thread(target=self._serve_rpcs, name="rpc", daemon=True).start()
-        threading.Thread(target=self._publish_status_periodically, name="status", daemon=True).start()
+        self.spawn(self._serve_rpcs, "rpc")
+        self.spawn(self._publish_status_periodically, "status")
         if not self.announce_when_ready:
             self.announce()
         self.log("started", kind=self.kind)
@@ -335,6 +373,8 @@ class Actor:
         self.stopping.set()
 
     def close(self) -> None:
+        self._closing = True
+        self.stopping.set()  # the status thread stops before the session goes
         for inbox in self.inboxes.values():
             inbox.close()
         self.undeclare_inputs()
@@ -353,7 +393,8 @@ class Actor:
             self.session.close()
             self.session = None
         outputs = {"outputs": self.output_counts()} if self.writers else {}
-        self.log("stopped", inputs=final, cpu_s=round(time.process_time(), 3), **outputs)  # cpu: the rig's profile
+        deaths = {"thread_deaths": dict(self.thread_deaths)} if self.thread_deaths else {}
+        self.log("stopped", inputs=final, cpu_s=round(time.process_time(), 3), **outputs, **deaths)  # cpu: the rig's profile
 
     def undeclare_inputs(self) -> None:
         """Undeclare this actor's subscribers and queryables (Zenoh stops routing to them; what is
@@ -372,6 +413,9 @@ class Actor:
             self.start()
             self._wait_started_before()
             code = self.run() or 0
+            if self.thread_failure is not None:  # a thread died and stopped the actor: not a clean end
+                self.log("crashed", error=self.thread_failure)
+                code = 1
         except StartupRefused as exc:
             self.log("refused", error=str(exc))
             print(f"hasten: {self.name}: {exc}", file=sys.stderr, flush=True)
@@ -425,7 +469,7 @@ class Actor:
 
     def writer(self, key: str, capacity: int = 1024, recorded: bool = True) -> BoundedWriter:
         """A publisher on `key` fed through a BoundedWriter (see there); its counts go in actor_status."""
-        w = self.writers[key] = BoundedWriter(self.publisher(key, recorded=recorded), capacity, key)
+        w = self.writers[key] = BoundedWriter(self.publisher(key, recorded=recorded), capacity, key, spawn=self.spawn)
         return w
 
     def output_counts(self) -> dict[str, list[int]]:
@@ -510,10 +554,7 @@ class Actor:
 
     def _publish_status_periodically(self) -> None:
         while not self.stopping.wait(STATUS_PERIOD_S):
-            try:
-                self._publish_status()
-            except Exception:  # the session is closing
-                return
+            self._publish_status()  # a failure ends the thread, and the actor (spawn)
 
     # --- outputs to other actors ---------------------------------------------------------------
     def call(self, actor: str, verb: str, request: dict | None = None, timeout_s: float = RPC_WAIT_S) -> dict:

@@ -9,6 +9,7 @@ the actor only through `FollowerHost`.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -44,6 +45,10 @@ class FollowerHost(Protocol):
 
     def now(self) -> float:
         """Controller time in seconds: simulated in lockstep, monotonic wall clock in realtime."""
+        ...
+
+    def spawn(self, target: Callable[[], None], name: str) -> threading.Thread:
+        """A thread of the actor whose death is logged and ends the actor (actors/runtime.Actor.spawn)."""
         ...
 
     def restart_stream(self, tick: int | None, window: int = 1) -> int:

@@ -30,15 +30,20 @@ class CameraThread:
     snapshot of the simulation state; one that arrives while a frame is still being rendered is
     skipped (counted): a frame takes ~16 ms here, eight control periods."""
 
-    def __init__(self, arm: SimArm, params: FollowerParams, publish: Callable[[np.ndarray, Header], None]) -> None:
+    def __init__(
+        self,
+        arm: SimArm,
+        params: FollowerParams,
+        publish: Callable[[np.ndarray, Header], None],
+        spawn: Callable[[Callable[[], None], str], threading.Thread],
+    ) -> None:
         self.arm, self.params, self.publish = arm, params, publish
         self.skipped = 0
         self._snap = arm.snapshot()
         self._pending: Header | None = None
         self._ready = threading.Condition()
         self._stop = False
-        self._thread = threading.Thread(target=self._run, name="camera", daemon=True)
-        self._thread.start()
+        self._thread = spawn(self._run, "camera")  # a render that fails ends the follower, logged
 
     def request(self, header: Header) -> None:
         with self._ready:
@@ -99,8 +104,9 @@ class SimFollowerBackend:
         host.log("plant", profile=self.arm.profile.name, parameters=self.arm.plant_parameters())
 
     def camera(self, publish: Callable[[np.ndarray, Header], None]) -> CameraThread | LockstepCamera:
-        camera = LockstepCamera if self.host.lockstep else CameraThread
-        return camera(self.arm, self.host.params, publish)
+        if self.host.lockstep:
+            return LockstepCamera(self.arm, self.host.params, publish)
+        return CameraThread(self.arm, self.host.params, publish, self.host.spawn)
 
     def reset_scene(self, pose: pin.SE3, request: ResetSceneRequest) -> dict:
         """Fresh ink / peg back, the arm settled at the TCP pose (inside the workspace box), the F/T
