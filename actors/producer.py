@@ -31,7 +31,7 @@ import zenoh
 from actors.journal import RunJournal
 from actors.runtime import Actor, RpcError, StartupRefused, wait_until
 from core.follower import Execution
-from core.io.mcap import read_recording
+from core.io.mcap import NotAnMcap, read_recording
 from core.messages import (
     STOPPED_STATUS,
     Episode,
@@ -55,7 +55,11 @@ def newest_session(out_dir: str, task: str, exclude: str = "") -> Path:
     `exclude`, the session being recorded now)."""
     found = sorted((p for p in Path(out_dir).glob("*/session.mcap") if p.parent.name != exclude), key=lambda p: p.stat().st_mtime)
     for path in reversed(found):
-        if any(e["kind"] == "demo" and e["task"] == task and e["end_ns"] is not None for e in read_recording(path).episodes):
+        try:
+            episodes = read_recording(path).episodes
+        except NotAnMcap:  # a recorder killed as it began, or a stray file: no demonstration in it
+            continue
+        if any(e["kind"] == "demo" and e["task"] == task and e["end_ns"] is not None for e in episodes):
             return path
     raise FileNotFoundError(
         f"no session with a {task} demonstration under {out_dir}/: record one first (hasten launch deploy/sim-teleop.toml)"

@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -106,3 +107,29 @@ def test_every_reporting_command_has_json():
     reporting += [["study", "act-lerobot", "d"], ["study", "paper", "r"], ["study", "sweep", "--grid", "seed=0", "--out", "o"]]
     for argv in reporting:
         assert parser.parse_args([*argv, "--json"]).json is True, argv
+
+
+@pytest.mark.parametrize("command", ["inspect", "dataset"])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (os.urandom(4096), "not an MCAP file (it does not begin with the MCAP magic)"),
+        (b"", "empty file, not an MCAP recording"),
+        (b"\x89MCA", "cut inside the MCAP magic (4 bytes)"),
+        (Path(__file__).resolve().parents[1].joinpath("README.md").read_bytes(), "not an MCAP file"),
+    ],
+    ids=["random-bytes", "empty", "cut-magic", "readme"],
+)
+def test_a_file_that_is_not_a_recording_is_refused_naming_it(tmp_path, capsys, command, content, message):
+    """`hasten inspect` and `hasten dataset` refuse a file that is no MCAP recording with exit 2 and a
+    message naming the file (they reported random bytes as a truncated recording, or 'no finished
+    rollout episodes'); a recording cut after its magic is another matter (hasten recover)."""
+    from tools.cli.main import main
+
+    path = tmp_path / "session.mcap"
+    path.write_bytes(content)
+    args = ["inspect", str(path)] if command == "inspect" else ["dataset", str(path), "--out", str(tmp_path / "ds")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and message in err
+    assert not (tmp_path / "ds").exists()

@@ -45,6 +45,27 @@ def next_part_path(path: str | Path) -> Path:
     return path.with_name(f"{path.stem}.{n + 1}{path.suffix}")
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # what every MCAP file begins with
+
+
+class NotAnMcap(ValueError):
+    """A file given as a recording that is not one (empty, or not beginning with the MCAP magic)."""
+
+
+def check_mcap(path: str | Path) -> None:
+    """Raise NotAnMcap naming `path` unless it begins with the MCAP magic (a recording's first part
+    always does: the recorder writes it first; a file cut later is a truncated recording, not this)."""
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head == MCAP_MAGIC:
+        return
+    if not head:
+        raise NotAnMcap(f"{path}: empty file, not an MCAP recording")
+    if MCAP_MAGIC.startswith(head):
+        raise NotAnMcap(f"{path}: cut inside the MCAP magic ({len(head)} bytes): no recording in it")
+    raise NotAnMcap(f"{path}: not an MCAP file (it does not begin with the MCAP magic)")
+
+
 def session_metadata(path: str | Path) -> dict[str, str] | None:
     """The `session` metadata of one MCAP file (written first, so a cut-off file has it too)."""
     try:
@@ -62,6 +83,7 @@ def read_recording(path: str | Path, keep_messages: bool = False) -> Recording:
     parts = part_paths(path)
     if not parts:
         raise FileNotFoundError(f"{path}: no such file")
+    check_mcap(parts[0])
     channels: dict[int, ChannelStats] = {}
     by_topic: dict[str, int] = {}
     messages: dict[int, list[Message]] = {}

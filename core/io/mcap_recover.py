@@ -34,11 +34,13 @@ from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Me
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
+from core.io.mcap import MCAP_MAGIC
+
 LIBRARY = "hasten-recover/0.1"
 CHUNK_SIZE = 1024 * 1024
 # What a record that cannot be parsed raises in mcap 1.6 (a short read shows up as one of these).
 READ_ERRORS = (McapError, EOFError, ValueError, struct.error, OverflowError, IndexError, KeyError)
-MAGIC = b"\x89MCAP0\r\n"
+MAGIC = MCAP_MAGIC
 EXIT_OK = 0
 EXIT_NOTHING = 1
 EXIT_LOSSY = 3

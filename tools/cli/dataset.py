@@ -20,7 +20,7 @@ import numpy as np
 from core.act.data import Dataset, Stats
 from core.dataset_writer import EpisodeAssembler, EpisodeError, episode_features, replay
 from core.io import datasets
-from core.io.mcap import part_paths, read_recording
+from core.io.mcap import check_mcap, part_paths, read_recording
 from core.timing import REFERENCE_RATE_HZ
 
 
@@ -54,8 +54,10 @@ def recorded_messages(path: Path, camera: str):
 def episodes_from_mcap(path: Path, camera: str, method: str | None, speed: int | None) -> tuple[list[dict], list[dict]]:
     """Raw per-tick arrays of each matching rollout episode, and the episodes' metadata: the recording
     replayed in the recorder's order through the dataset writer's EpisodeAssembler (core/dataset_writer.py)."""
-    if not part_paths(path):
+    parts = part_paths(path)
+    if not parts:
         raise FileNotFoundError(f"{path}: no such file")
+    check_mcap(parts[0])
     asm = EpisodeAssembler(camera=camera, kinds=("rollout",), method=method, speed=speed, source=str(path))
     try:
         done = replay(recorded_messages(path, camera), asm)

@@ -50,12 +50,11 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from core.io.mcap import read_recording
+from core.io.mcap import MCAP_MAGIC, read_recording
 from core.messages import STOPPED_STATUS, CameraFrame, Episode, FollowerState, LeaderJoints, PoseCommand
 from core.recording import REJECTED_TOPIC, decoded
 from tools.cli.common import print_json
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 BASE_FRAME = "base"
 TCP_FRAME = "tcp"
 REFERENCE_FRAME = "reference"
