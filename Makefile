@@ -21,11 +21,13 @@ demo: $(STAMP)
 sim: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/hasten sim --task flat-erase --speed 10 --render runs/sim-flat-erase-10x.png
 
-# Two workers; the wall-clock tests run one after another on one of them (tests/conftest.py).
+# Two workers, the wall-clock tests one after another on one of them; then the tests that must run
+# with nothing beside them (tests/conftest.py).
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/ruff check .
-	MUJOCO_GL=egl $(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
+	MUJOCO_GL=egl $(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15 -m "not alone"
+	MUJOCO_GL=egl $(BIN)/pytest -q -m alone
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -6,7 +6,9 @@ shared out, a module with module-scoped fixtures kept on one worker (its fixture
 Beside a wall-clock test the other worker's lockstep rigs would take CPU the realtime loops need
 (on 2 cores the emulated UR's 500 Hz ticks ran late and the refinement it measures diverged), so
 where the suite may set priorities (root), every other test and the processes it starts run at
-nice NICE_OTHERS: they get what the wall-clock test leaves, and lose nothing when it sleeps."""
+nice NICE_OTHERS: they get what the wall-clock test leaves, and lose nothing when it sleeps. That
+is not enough for a test that compares two realtime runs to a fraction of a millimetre (the
+emulated UR beside the simulated arm): marked `alone`, `make test` runs it afterwards by itself."""
 
 import os
 
@@ -22,6 +24,9 @@ CAN_RENICE = hasattr(os, "setpriority") and os.geteuid() == 0  # lowering a nice
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "wallclock: runs on the wall clock (realtime rig, hardware emulator, netns): never beside another such test"
+    )
+    config.addinivalue_line(
+        "markers", "alone: compares wall-clock runs to a tight bound: `make test` runs it after the rest, with nothing beside it"
     )
 
 

@@ -30,7 +30,8 @@ from core.metrics import dtw  # noqa: E402
 from core.recording import decoded  # noqa: E402
 from tools.cli.rig_configs import derive_config  # noqa: E402
 
-pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
+# Realtime, and its figures compare two realtime runs: `make test` runs it alone (conftest.py).
+pytestmark = [pytest.mark.wallclock, pytest.mark.alone]
 
 NS = "lab/ur"
 # The refinement's speed: at 4x the playback's error (2-3 mm) stands well above what the wall clock
