@@ -8,7 +8,8 @@ Beside a wall-clock test the other worker's lockstep rigs would take CPU the rea
 where the suite may set priorities (root), every other test and the processes it starts run at
 nice NICE_OTHERS: they get what the wall-clock test leaves, and lose nothing when it sleeps. That
 is not enough for a test that compares two realtime runs to a fraction of a millimetre (the
-emulated UR beside the simulated arm): marked `alone`, `make test` runs it afterwards by itself."""
+emulated UR beside the simulated arm) or times a hold through a cut link (the lab's link cuts):
+marked `alone`, `make test` runs them afterwards, by themselves."""
 
 import os
 

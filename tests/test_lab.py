@@ -206,6 +206,7 @@ def after_cut_run(tmp_path: Path, session: str, ends_on: str, producer_key: str,
 
 
 @pytest.mark.wallclock  # realtime: see conftest.py
+@pytest.mark.alone  # its hold is timed on the wall clock: beside the rest it held late or briefly
 def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
     """Two cuts mid-demonstration: 1.5 s (within the 4 s lease the routers' link survives) and 6 s
     (the lease expires, the routers' link closes, the leader host's router dials again)."""
@@ -245,6 +246,7 @@ def test_link_cut_to_the_leader_host_holds_and_recovers(tmp_path, net):
 
 
 @pytest.mark.wallclock  # realtime: see conftest.py
+@pytest.mark.alone  # its hold is timed on the wall clock: beside the rest it held late or briefly
 def test_link_cut_to_the_gpu_box_during_a_policy_run_holds_and_recovers(tmp_path, net):
     from test_policy_actor import OFFSET, constant_policy
 
