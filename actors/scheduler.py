@@ -25,7 +25,7 @@ from core.config import SchedulerParams
 from core.io.mcap import read_recording
 from core.messages import FollowerState, LeaderJoints
 from core.recording import decoded
-from core.refine import Demonstration, RefinementConfig, SessionClock, compare_methods, planned_playbacks, task_bound
+from core.refine import Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, planned_playbacks, task_bound
 from core.robot import Kinematics
 from core.se3 import PoseTrajectory
 from core.timing import ends_tick
@@ -36,9 +36,13 @@ def refinement_config(params: SchedulerParams, task: str) -> RefinementConfig:
     if params.max_deviation_m <= 0:
         bound = None
     elif params.bound_shape == "task":
-        bound = task_bound(task, normal_m=params.max_normal_deviation_m, max_rad=params.max_deviation_rad)
+        tangent = {"tangent_m": params.max_tangent_deviation_m} if params.max_tangent_deviation_m > 0 else {}
+        bound = task_bound(task, normal_m=params.max_normal_deviation_m, max_rad=params.max_deviation_rad, **tangent)
     else:
         bound = (params.max_deviation_m, params.max_deviation_rad)
+    lead = LeadConfig(
+        speeds=tuple(params.lirlc_speeds), iterations=params.lirlc_iterations, gain=params.lirlc_gain, lead=params.lirlc_lead
+    )
     return RefinementConfig(
         speeds=list(params.speeds),
         iterations=params.iterations,
@@ -46,6 +50,7 @@ def refinement_config(params: SchedulerParams, task: str) -> RefinementConfig:
         bound=bound,
         methods=params.methods,
         heldout=params.heldout,
+        lead=lead,
     )
 
 

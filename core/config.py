@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from core.io.config_files import file_exists, read_toml
 from core.keys import validate_namespace
-from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, RefinementConfig, TaskBound
+from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, LeadConfig, RefinementConfig, TaskBound
 from core.rollouts import RolloutConfig, RolloutNoise
 from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
@@ -196,6 +196,12 @@ class SchedulerParams:
     max_deviation_rad: float = SPHERE_BOUND[1]
     bound_shape: str = "sphere"  # sphere (max_deviation_m any way) | task (core.refine.task_bound: the task's own shape)
     max_normal_deviation_m: float = TaskBound.normal_m  # bound_shape "task": along the contact normal where the demo touched
+    max_tangent_deviation_m: float = 0.0  # bound_shape "task": along the surface (0: the task's own, TASK_BOUND_SHAPES)
+    # LIRLC's schedule and gain (core.refine.settings.LeadConfig; `hasten tune` writes tuned ones)
+    lirlc_speeds: tuple[float, ...] = LeadConfig.speeds  # its stages, up to the top of `speeds`
+    lirlc_iterations: int = LeadConfig.iterations  # playbacks per stage
+    lirlc_gain: float = LeadConfig.gain
+    lirlc_lead: bool = LeadConfig.lead  # the update on the error one lag ahead (off: the same sample's)
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
@@ -447,8 +453,10 @@ def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")
     for key in ("max_deviation_m", "max_deviation_rad"):
         _non_negative(getattr(p, key), f"{where}.{key}")
+    _non_negative(p.max_tangent_deviation_m, f"{where}.max_tangent_deviation_m")
     try:
         RefinementConfig(speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods, heldout=p.heldout)
+        LeadConfig(speeds=tuple(p.lirlc_speeds), iterations=p.lirlc_iterations, gain=p.lirlc_gain, lead=p.lirlc_lead)
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from core.refine.settings import SPEEDS, RefinementConfig
@@ -20,6 +21,7 @@ from tools.cli.common import (
     speeds_text,
     stdout_to_stderr,
 )
+from tools.studies.engine import StudyError, add_engine_arguments
 
 
 def cmd_study_robustness(args: argparse.Namespace) -> int:
@@ -74,9 +76,15 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
         if args.ablations:
             result = bench_ablations(**tasks, **given(args, "demos", "heldout"))
         else:
-            result = bench_methods(**tasks, **given(args, "demos", "heldout", "speeds", "methods", "at"), **bounds)
+            try:
+                result = bench_methods(
+                    **tasks, **given(args, "demos", "heldout", "speeds", "methods", "at", "out", "ray", "parallel"), **bounds
+                )
+            except StudyError as exc:
+                print(f"hasten study methods: {exc}", file=sys.stderr)
+                return 2
     print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
-    return 0
+    return 1 if result.get("failed") else 0
 
 
 def cmd_study_act_lerobot(args: argparse.Namespace) -> int:
@@ -117,6 +125,8 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_methods_p.add_argument("--bound", choices=("sphere", "task"), help="one bound (default: both)")
     bench_methods_p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")
     bench_methods_p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
+    bench_methods_p.add_argument("--out", type=Path, help="keep each run's results here, and resume from them")
+    add_engine_arguments(bench_methods_p)
     bench_methods_p.add_argument("--json", action="store_true", help=json_help)
     bench_methods_p.set_defaults(func=cmd_study_methods)
     bench_actlr_p = study_sub.add_parser(
@@ -139,7 +149,11 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     rob.add_argument("--json", action="store_true", help=json_help)
     rob.set_defaults(func=cmd_study_robustness)
 
-    from tools.studies import paper, sweep  # light imports: their parsers only
+    from tools.studies import paper, sweep, tune  # light imports: their parsers only
+
+    tune_p = sub.add_parser("tune", help="search LIRLC's gain, schedule and bound for held-out DTW per playback (Optuna; --ray)")
+    tune.add_arguments(tune_p)
+    tune_p.set_defaults(func=tune.run)
 
     sweep_p = study_sub.add_parser("sweep", help="IRLC vs I2RLC over a grid of plant parameters, through the actors")
     sweep.add_arguments(sweep_p)

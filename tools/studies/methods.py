@@ -11,8 +11,10 @@ depth the same way, the RMS force, the playbacks to the top speed and the protec
 from __future__ import annotations
 
 import dataclasses
+import json
 import statistics
-import time
+import tempfile
+from pathlib import Path
 
 from core.refine import (
     METHODS,
@@ -29,6 +31,7 @@ from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
 from core.sim.teleop import demonstrate
+from tools.studies.engine import Point, failed, run_study
 
 BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound}
 
@@ -54,6 +57,7 @@ def run_one(
     methods: tuple[str, ...] = METHODS,
     lead: LeadConfig | None = None,
     speeds: list[float] | None = None,
+    bound_limits: dict[str, float] | None = None,
 ) -> dict:
     # demonstration d on plant seed d: each run's sittings draw their own sensor bias and drift, so that a
     # method is not judged on one lucky or unlucky sitting (each method has a sitting of its own)
@@ -63,7 +67,7 @@ def run_one(
     demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
     config = RefinementConfig(
         speeds=list(speeds or SPEEDS),
-        bound=BOUNDS[bound](task),
+        bound=task_bound(task, **bound_limits) if bound_limits else BOUNDS[bound](task),
         methods=methods,
         heldout=heldout,
         lead=lead or LeadConfig(),
@@ -111,6 +115,13 @@ def ablations_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def method_point(args: dict, workdir: Path) -> dict:
+    """One (task, bound, demonstration) of the bench as a study point (tools/studies/engine.py)."""
+    return run_one(
+        args["task"], args["demo"], args["bound"], heldout=args["heldout"], methods=tuple(args["methods"]), speeds=args["speeds"]
+    )
+
+
 def bench_methods(
     tasks: tuple[str, ...] = ("flat-erase", "curved-erase", "peg-in-hole"),
     demos: int = 3,
@@ -119,17 +130,36 @@ def bench_methods(
     methods: tuple[str, ...] = METHODS,
     bounds: tuple[str, ...] = tuple(BOUNDS),
     at: float | None = None,
+    out: Path | None = None,
+    ray: str | None = None,
+    parallel: int = 1,
 ) -> dict:
     """Every (task, bound, demonstration) refined with `methods` over `speeds` (default 2..10); the
-    summary at speed `at` (default: each method's top speed)."""
-    runs = []
-    for task in tasks:
-        for bound in bounds:
-            for d in range(demos):
-                t0 = time.perf_counter()
-                r = run_one(task, d, bound, heldout=heldout, methods=methods, speeds=speeds)
-                runs.append({"task": task, "bound": bound, "demo": d, "wall_s": time.perf_counter() - t0, "results": r})
-    return {"runs": runs, "summary": summarise(runs, at)}
+    summary at speed `at` (default: each method's top speed). Each is a study point: in `out` (resumable;
+    None: a scratch folder), `parallel` at once here or as Ray tasks on the cluster at `ray`."""
+    points = [
+        Point(
+            f"{task}-{bound}-demo{d}",
+            "tools.studies.methods:method_point",
+            {"task": task, "bound": bound, "demo": d, "heldout": heldout, "methods": list(methods), "speeds": speeds},
+        )
+        for task in tasks
+        for bound in bounds
+        for d in range(demos)
+    ]
+    with tempfile.TemporaryDirectory(prefix="hasten-methods-") as scratch:
+        folder = Path(out) if out else Path(scratch)
+        outcomes = run_study(points, folder, ray=ray, parallel=parallel, label="methods")
+        runs = []
+        for p in points:
+            o = outcomes[p.key]
+            if o.result is None:
+                continue
+            wall_s = o.wall_s if o.wall_s is not None else json.loads((folder / p.key / "run.json").read_text())["wall_s"]
+            runs.append(
+                {"task": p.args["task"], "bound": p.args["bound"], "demo": p.args["demo"], "wall_s": wall_s, "results": o.result}
+            )
+    return {"runs": runs, "summary": summarise(runs, at), "failed": failed(outcomes)}
 
 
 def _top(values: dict, at: float | None = None) -> tuple[str, object] | None:

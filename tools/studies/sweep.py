@@ -3,9 +3,9 @@
 Each grid point is a whole rig run through the actors: a simulated demonstration recorded
 (sim-teleop.toml) and refined at the top speed (sim-refine.toml: playback, IRLC from scratch at that
 speed, I2RLC 2x..top), on the rig profile with the point's parameters overridden, in its own Zenoh
-namespace with its own router port, so points run side by side (`--parallel`) and on several
-machines (`--shard K/N` with the same command and out folder: machine K runs points K, K+N, ...).
-A point whose `result.json` exists is done: a sweep that was stopped goes on where it was.
+namespace with its own router port, so points run side by side (`--parallel`) and as Ray tasks on a
+cluster (`--ray ADDRESS`: each takes RIG_CPUS of a node; tools/studies/engine.py). A point whose
+`result.json` exists is done: a sweep that was stopped goes on where it was.
 
 Writes `sweep.json` (every point's parameters and results, and I2RLC's advantage: IRLC's final DTW
 minus I2RLC's, I2RLC's erased fraction minus IRLC's, at the top speed; medians over seeds) and
@@ -19,12 +19,12 @@ import itertools
 import json
 import statistics
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from core.refine.settings import SPEEDS, RefinementConfig
 from core.sim.profile import get_profile
 from core.tasks import TASKS
+from tools.studies.engine import RIG_CPUS, Point, StudyError, add_engine_arguments, failed, run_study
 
 SWEPT_METHODS = ("playback", "irlc", "i2rlc")  # what a point compares (summarise)
 
@@ -72,14 +72,14 @@ def _seed_dir(point_dir: Path, seed: int, task: str) -> tuple[Path, bool]:
     return fresh, False
 
 
-def run_point(index: int, params: dict[str, float], args: dict) -> dict:
-    """One grid point (in its own process): for each seed, a demonstration and its refinement at
-    the top speed through the actors; returns the point's result (also written to result.json)."""
+def run_point(args: dict, point_dir: Path) -> dict:
+    """One grid point (a study point: in a process of its own or a Ray task): for each seed, a
+    demonstration and its refinement at the top speed through the actors, in `point_dir`; returns
+    the point's result (the study writes it to result.json)."""
     from tools.cli.common import stdout_to_stderr
     from tools.cli.rig_runs import record_and_refine, use_profile
 
-    point_dir = Path(args["out"]) / f"point-{index:03d}"
-    point_dir.mkdir(parents=True, exist_ok=True)
+    index, params = args["index"], args["params"]
     (point_dir / "point.json").write_text(json.dumps({"index": index, "params": params}, indent=1))
     per_seed = []
     for seed in range(args["seeds"]):
@@ -106,9 +106,7 @@ def run_point(index: int, params: dict[str, float], args: dict) -> dict:
             if code != 0 or not results_path.exists():
                 raise RuntimeError(f"point {index} {params} seed {seed}: the rig failed (exit {code}); logs in {seed_dir}/logs")
         per_seed.append(json.loads(results_path.read_text()))
-    result = {"index": index, "params": params, **summarise(per_seed, args["speed"])}
-    (point_dir / "result.json").write_text(json.dumps(result, indent=1))
-    return result
+    return {"index": index, "params": params, **summarise(per_seed, args["speed"])}
 
 
 def summarise(per_seed: list[dict], speed: int) -> dict:
@@ -202,13 +200,6 @@ def collect(out: Path, grid, args: dict) -> dict:
     return sweep
 
 
-def progress(done: int, total: int, note: str) -> None:
-    bar = "#" * int(30 * done / total) if total else ""
-    print(
-        f"\r[sweep] {bar:<30} {done:>3}/{total}  {note[:60]:<60}", end="\n" if done == total else "", file=sys.stderr, flush=True
-    )
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=TASKS, default="flat-erase")
     p.add_argument(
@@ -224,8 +215,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gain", type=float, default=RefinementConfig.gain, help="learning gain l (default %(default)s)")
     p.add_argument("--seeds", type=int, default=1, help="plant/operator seeds per point (medians reported)")
     p.add_argument("--profile", default="rig")
-    p.add_argument("--parallel", type=int, default=1, help="grid points at once on this machine (one rig each)")
-    p.add_argument("--shard", default="0/1", metavar="K/N", help="run points K, K+N, ... (several machines, one out folder)")
+    add_engine_arguments(p)
     p.add_argument("--out", required=True, help="the sweep's folder (resumable)")
     p.add_argument("--json", action="store_true", help="print sweep.json's object on stdout at the end")
 
@@ -234,17 +224,13 @@ def run(a: argparse.Namespace) -> int:
     try:
         grid = parse_grid(a.grid)
         get_profile(a.profile)
-        k, n = (int(x) for x in a.shard.split("/"))
-        if not 0 <= k < n:
-            raise ValueError
     except ValueError as exc:
-        print(f"hasten study sweep: {exc or f'--shard {a.shard!r}: expected K/N with 0 <= K < N'}", file=sys.stderr)
+        print(f"hasten study sweep: {exc}", file=sys.stderr)
         return 2
     if a.speed < 2 or a.seeds < 1 or a.parallel < 1 or a.iters < 1:
         print("hasten study sweep: --speed >= 2, --seeds, --parallel and --iters >= 1", file=sys.stderr)
         return 2
     out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
     args = {
         "json": a.json,
         "task": a.task,
@@ -253,33 +239,26 @@ def run(a: argparse.Namespace) -> int:
         "gain": a.gain,
         "seeds": a.seeds,
         "profile": a.profile,
-        "out": str(out),
     }
-    points = grid_points(grid)
-    mine = [(i, pt) for i, pt in enumerate(points) if i % n == k]
-    todo = [(i, pt) for i, pt in mine if not (out / f"point-{i:03d}" / "result.json").exists()]
-    done = len(mine) - len(todo)
-    progress(done, len(mine), f"{done} done before" if done else "starting")
-    failed = 0
-    with ProcessPoolExecutor(max_workers=a.parallel) as pool:
-        futures = {pool.submit(run_point, i, pt, args): (i, pt) for i, pt in todo}
-        for fut in as_completed(futures):
-            i, pt = futures[fut]
-            try:
-                r = fut.result()
-                note = f"point {i} {pt}: I2RLC ahead by {r['advantage_dtw_mm']} mm"
-            except Exception as exc:  # one failed point does not stop the others; it runs again next time
-                failed += 1
-                note = f"point {i} failed: {exc}"
-                print(f"\n[sweep] {note}", file=sys.stderr)
-            done += 1
-            progress(done, len(mine), note)
+    points = [
+        Point(f"point-{i:03d}", "tools.studies.sweep:run_point", {**args, "index": i, "params": pt}, cpus=RIG_CPUS)
+        for i, pt in enumerate(grid_points(grid))
+    ]
+
+    def note(o) -> str:
+        return f"{o.key} {o.result['params']}: I2RLC ahead by {o.result['advantage_dtw_mm']} mm"
+
+    try:
+        outcomes = run_study(points, out, ray=a.ray, parallel=a.parallel, label="sweep", note=note)
+    except StudyError as exc:
+        print(f"hasten study sweep: {exc}", file=sys.stderr)
+        return 2
     sweep = collect(out, grid, args)
     if a.json:
         print(json.dumps(sweep))
     else:
         print(f"{len(sweep['points'])}/{len(points)} points in {out}/sweep.json, heat map {out}/sweep.png")
-    return 1 if failed else 0
+    return 1 if failed(outcomes) else 0
 
 
 def main(argv: list[str] | None = None) -> int:
