@@ -17,119 +17,38 @@ one (tools/studies/engine.py).
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import shutil
-import signal
-import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import pytest
 
 from tools.studies.engine import Point, StudyError, execute, run_study
+from tools.studies.ray_nodes import LocalCluster, wait_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
-RAY = str(Path(sys.executable).with_name("ray"))
 NODE_CPUS = 2  # logical: a rig point takes RIG_CPUS (2); on 2 cores the nodes share them
 STUDY = ["study", "methods", "--task", "flat-erase", "--bound", "task", "--demos", "6", "--speeds", "2,4"]
 STUDY += ["--methods", "playback,lirlc", "--heldout", "1"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _descendants(pid: int) -> list[int]:
-    out = []
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            children = (task / "children").read_text().split()
-        except OSError:
-            continue
-        for c in map(int, children):
-            out += [c, *_descendants(c)]
-    return out
-
-
-class Node:
-    """One `ray start --block` and everything it starts (raylet, workers)."""
-
-    def __init__(self, args: list[str], log: Path) -> None:
-        env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-        self.log = log
-        self.proc = subprocess.Popen(
-            [RAY, "start", "--block", "--num-cpus", str(NODE_CPUS), "--disable-usage-stats", *args],
-            stdout=log.open("w"),
-            stderr=subprocess.STDOUT,
-            env=env,
-            start_new_session=True,
-        )
-
-    def kill(self) -> None:
-        """As a machine that dies: its whole process tree at once."""
-        pids = [self.proc.pid, *_descendants(self.proc.pid)]
-        for pid in pids:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        self.proc.wait(timeout=30)
-
-
-def _alive_nodes(address: str) -> int:
-    run = subprocess.run([RAY, "status", "--address", address], capture_output=True, text=True, timeout=60)
-    active = run.stdout.split("Active:")[-1].split("Pending:")[0] if "Active:" in run.stdout else ""
-    return sum(1 for line in active.splitlines() if "node_" in line)
-
-
-def _wait_nodes(address: str, n: int, starting: Node | None = None) -> None:
-    deadline = time.monotonic() + 90
-    while _alive_nodes(address) != n:
-        assert starting is None or starting.proc.poll() is None, starting.log.read_text()[-3000:]
-        assert time.monotonic() < deadline, f"the cluster at {address} never had {n} nodes"
-        time.sleep(0.5)
-
-
 @pytest.fixture(scope="module")
 def head():
-    temp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's unix sockets live under it
-    port = _free_port()
-    address = f"127.0.0.1:{port}"
-    node = Node(
-        [
-            "--head",
-            "--port",
-            str(port),
-            "--node-ip-address",
-            "127.0.0.1",
-            "--include-dashboard",
-            "false",
-            "--temp-dir",
-            str(temp),
-        ],
-        temp / "head.log",
-    )
-    _wait_nodes(address, 1, node)
-    yield address, temp
-    node.kill()
-    shutil.rmtree(temp, ignore_errors=True)
+    cluster = LocalCluster(NODE_CPUS)
+    yield cluster
+    cluster.close()
 
 
 @pytest.fixture
 def cluster(head):
     """The head and a fresh worker node (a test may kill it)."""
-    address, temp = head
-    worker = Node(["--address", address, "--node-ip-address", "127.0.0.1"], temp / f"worker-{time.monotonic_ns()}.log")
-    _wait_nodes(address, 2, worker)
-    yield address, worker
+    worker = head.add_worker()
+    yield head.address, worker
     if worker.proc.poll() is None:
         worker.kill()
-    _wait_nodes(address, 1)  # the head has seen it go: the next test starts from one node
+    wait_nodes(head.address, 1)  # the head has seen it go: the next test starts from one node
 
 
 def _hasten(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -219,7 +138,7 @@ def test_a_sweep_of_rigs_through_the_actors_runs_on_the_nodes(cluster, tmp_path)
 
 
 def test_a_point_larger_than_any_node_is_refused_before_anything_runs(head, tmp_path):
-    address, _ = head
+    address = head.address
     big = [Point("big", "tools.studies.tune:trial_point", {}, cpus=NODE_CPUS + 1)]
     with pytest.raises(StudyError, match=f"takes {NODE_CPUS + 1} CPUs"):
         run_study(big, tmp_path / "big", ray=address)

@@ -52,6 +52,23 @@ def cmd_bench_refine(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_studies(args: argparse.Namespace) -> int:
+    from tools.bench.studies import bench_studies, results_file, studies_table
+
+    with stdout_to_stderr(args.json):
+        result = bench_studies(**given(args, "points", "repeats"))
+    if args.results:
+        command = "hasten bench studies" + "".join(f" --{k} {v}" for k, v in given(args, "points", "repeats").items())
+        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
+    if args.json:
+        print_json(result)
+    else:
+        print(studies_table(result), end="")
+        print(f"every run's result.json equal to the first local run's: {result['identical_results']}")
+        print(f"two-node cluster started in {result['cluster_start_s']} s (not in the walls)")
+    return 0 if result["identical_results"] else 1
+
+
 def cmd_bench_lockstep(args: argparse.Namespace) -> int:
     from tools.bench.lockstep import bench_lockstep, lockstep_table
 
@@ -171,6 +188,14 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         "--results", type=Path, help="also write the docs results file (e.g. docs/results/bench-lockstep.json)"
     )
     bench_lock_p.set_defaults(func=cmd_bench_lockstep)
+    bench_studies_p = bench_sub.add_parser(
+        "studies", help="one study on this machine and on a two-node Ray cluster (ray start): wall, overhead per point"
+    )
+    bench_studies_p.add_argument("--json", action="store_true", help=json_help)
+    bench_studies_p.add_argument("--points", type=positive_int, help="in-process refinements in the study (default 12)")
+    bench_studies_p.add_argument("--repeats", type=positive_int, help="interleaved runs of each engine (default 3)")
+    bench_studies_p.add_argument("--results", type=Path, help="also write the docs results file")
+    bench_studies_p.set_defaults(func=cmd_bench_studies)
     bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
     bench_act_p.add_argument("--json", action="store_true", help=json_help)
     bench_act_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")

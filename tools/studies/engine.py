@@ -100,8 +100,9 @@ def execute(fn: str, args: dict, workdir: str, fingerprint: str) -> tuple[dict, 
             "install the same commit on every node"
         )
     Path(workdir).mkdir(parents=True, exist_ok=True)
+    function = _function(fn)  # its imports are the engine's cost, not the point's
     t0 = time.perf_counter()
-    result = _function(fn)(args, Path(workdir))
+    result = function(args, Path(workdir))
     return json.loads(json.dumps(result)), time.perf_counter() - t0, platform.node()
 
 
