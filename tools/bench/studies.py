@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tools.studies.engine import Point, run_study
+from tools.studies.engine import Point, failed, run_study
 from tools.studies.ray_nodes import LocalCluster
 
 SLOTS = 2  # local --parallel 2 against two one-CPU nodes
@@ -37,6 +37,9 @@ def _run(points: list[Point], out: Path, ray: str | None) -> dict:
     t0 = time.perf_counter()
     outcomes = run_study(points, out, ray=ray, parallel=SLOTS, label="bench " + ("ray" if ray else "local"))
     wall = time.perf_counter() - t0
+    lost = failed(outcomes)
+    if lost:
+        raise RuntimeError(f"bench studies: points {lost} failed; see {out}/<point>/error.txt")
     own = [o.wall_s for o in outcomes.values()]
     return {
         "wall_s": round(wall, 3),

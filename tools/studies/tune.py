@@ -280,6 +280,83 @@ def table_text(result: dict) -> str:
     return "\n".join(lines)
 
 
+def table_rows(result: dict) -> list[list]:
+    rows = []
+    for name, row in result["heldout"].items():
+        p = row["params"]
+        lo, hi = row["heldout_dtw_mm_range"] or (None, None)
+        rows.append(
+            [
+                "best found" if name == "best" else "today's defaults",
+                ", ".join(f"{s:g}" for s in row["schedule"]),
+                p["iterations"],
+                round(p["gain"], 2),
+                "on" if p["lead"] else "off",
+                round(1000 * p["normal_m"], 1),
+                round(1000 * p["tangent_m"], 1),
+                row["playbacks"],
+                f"{row['heldout_dtw_mm']:.3f} ({lo:.2f}–{hi:.2f})",
+                row["new_sitting_dtw_mm"],
+                row["erased_fraction"],
+                row["protective_stops"],
+                round(row["objective"], 3),
+            ]
+        )
+    return rows
+
+
+def results_file(result: dict, argv: list[str]) -> dict:
+    """The docs results file of a search: the best settings beside the defaults on the held-out seeds."""
+    import datetime
+    import os
+    import platform
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
+    a = result["settings"]
+    args = [x for x in argv[1:] if x != "--json"]
+    drop = {"--results", "--out"}
+    command = ["hasten"]
+    skip = False
+    for x in args:
+        if skip:
+            skip = False
+            command.append("runs/<name>" if command[-1] == "--out" else "FILE")
+            continue
+        command.append(x)
+        skip = x in drop
+    return {
+        "command": " ".join(command),
+        "commit": commit,
+        "machine": f"{os.cpu_count()}-core {platform.machine()} VM (this project's development machine)",
+        "date": datetime.date.today().isoformat(),
+        "tables": {
+            "heldout": {
+                "columns": [
+                    f"{a['task']}, {a['top']}x, held out on seeds {', '.join(map(str, a['heldout_demos']))} "
+                    f"({result['trials']} trials on seeds {', '.join(map(str, a['search_demos']))})",
+                    "stages",
+                    "playbacks per stage",
+                    "gain",
+                    "lead",
+                    "normal limit mm",
+                    "tangent limit mm",
+                    "playbacks",
+                    "held-out DTW at the top, mm (min–max over seeds)",
+                    "new sitting DTW mm",
+                    "erased, held out",
+                    "protective stops",
+                    f"objective (DTW + {a['playback_cost']} mm per playback)",
+                ],
+                "rows": table_rows(result),
+            }
+        },
+        "best_trial": result["best_trial"],
+        "settings": a,
+    }
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=TASKS, default="flat-erase")
     p.add_argument("--budget", type=int, required=True, help="trials (each a refinement on every search demonstration)")
@@ -294,6 +371,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="the search's folder (resumable): trials.json, tune.json, tune-best.toml")
     add_engine_arguments(p, parallel_default=2)
     p.add_argument("--json", action="store_true", help="print tune.json's object on stdout at the end")
+    p.add_argument("--results", type=Path, help="also write the docs results file (best beside the defaults, held out)")
 
 
 def _seeds(text: str, flag: str) -> list[int]:
@@ -357,6 +435,8 @@ def run(a: argparse.Namespace) -> int:
         "all_trials": found["trials"],
     }
     (out / "tune.json").write_text(json.dumps(result, indent=1))
+    if a.results:
+        a.results.write_text(json.dumps(results_file(result, sys.argv), indent=1) + "\n")
     if a.json:
         print(json.dumps(result))
     else:
