@@ -114,15 +114,14 @@ def test_a_worker_killed_mid_study_its_point_runs_again_and_the_study_finishes(c
 
 def test_a_sweep_of_rigs_through_the_actors_runs_on_the_nodes(cluster, tmp_path):
     """Two grid points of ft.noise_force_std_n (0 and 3 N per sample), each a rig recorded and
-    refined at 2x on a node: the followers ran on their point's noise, and the naive playback
-    tracks worse under the noisier sensor (in process the same values move the 2x playback DTW by
-    more than a millimetre; a grid over a field the actors ignored once gave byte-identical points)."""
+    refined at 2x on a node: the followers ran on their point's noise, the naive playback tracks
+    worse under the noisier sensor (in process the same values move the 2x playback DTW by more than
+    a millimetre; a grid over a field the actors ignored once gave byte-identical points), and the
+    noisy point run on this machine gives the same result (lockstep rigs are deterministic)."""
     address, _ = cluster
-    out = tmp_path / "sweep"
-    run = _hasten(
-        *["study", "sweep", "--task", "peg-in-hole", "--grid", "ft.noise_force_std_n=0,3", "--speed", "2", "--iters", "1"],
-        *["--seeds", "1", "--ray", address, "--out", str(out), "--json"],
-    )
+    out, local = tmp_path / "sweep", tmp_path / "local"
+    sweep_args = ["study", "sweep", "--task", "peg-in-hole", "--speed", "2", "--iters", "1", "--seeds", "1", "--json"]
+    run = _hasten(*sweep_args, "--grid", "ft.noise_force_std_n=0,3", "--ray", address, "--out", str(out))
     assert run.returncode == 0, run.stderr[-3000:]
     sweep = json.loads(run.stdout.strip().splitlines()[-1])
     assert sweep["complete"] and len(sweep["points"]) == 2
@@ -135,6 +134,10 @@ def test_a_sweep_of_rigs_through_the_actors_runs_on_the_nodes(cluster, tmp_path)
     assert noisy["playback"]["dtw_mm"] > quiet["playback"]["dtw_mm"] + 0.5
     refs = [(out / f"point-{p['index']:03d}" / "seed-0" / "peg-in-hole" / "references.npz").read_bytes() for p in (quiet, noisy)]
     assert refs[0] != refs[1]
+    here = _hasten(*sweep_args, "--grid", "ft.noise_force_std_n=3", "--out", str(local))
+    assert here.returncode == 0, here.stderr[-3000:]
+    (point,) = json.loads(here.stdout.strip().splitlines()[-1])["points"]
+    assert {**point, "index": noisy["index"]} == noisy
 
 
 def test_a_point_larger_than_any_node_is_refused_before_anything_runs(head, tmp_path):
