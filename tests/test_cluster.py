@@ -47,7 +47,7 @@ def cluster(head):
     worker = head.add_worker()
     yield head.address, worker
     if worker.proc.poll() is None:
-        worker.kill()
+        worker.stop()
     wait_nodes(head.address, 1)  # the head has seen it go: the next test starts from one node
 
 

@@ -50,6 +50,16 @@ class RayNode:
             start_new_session=True,
         )
 
+    def stop(self) -> None:
+        """As `ray stop` would, for this node alone: it leaves the cluster at once."""
+        left = [self.proc.pid, *_descendants(self.proc.pid)]
+        self.proc.terminate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(timeout=30)
+        for pid in left:  # what did not go with it
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
     def kill(self) -> None:
         """As a machine that dies: its whole process tree at once (the workers are not in its group)."""
         for pid in [self.proc.pid, *_descendants(self.proc.pid)]:
@@ -103,5 +113,5 @@ class LocalCluster:
 
         for node in [*self.workers, self.head]:
             if node.proc.poll() is None:
-                node.kill()
+                node.stop()
         shutil.rmtree(self.temp, ignore_errors=True)
