@@ -296,8 +296,8 @@ def table_rows(result: dict) -> list[list]:
                 round(1000 * p["tangent_m"], 1),
                 row["playbacks"],
                 f"{row['heldout_dtw_mm']:.3f} ({lo:.2f}–{hi:.2f})",
-                row["new_sitting_dtw_mm"],
-                row["erased_fraction"],
+                None if row["new_sitting_dtw_mm"] is None else round(row["new_sitting_dtw_mm"], 3),
+                None if row["erased_fraction"] is None else round(row["erased_fraction"], 3),
                 row["protective_stops"],
                 round(row["objective"], 3),
             ]
