@@ -7,7 +7,7 @@ noise) plus `playback_cost` mm per playback of the refinement. A trial is infeas
 `INFEASIBLE_MM` worse, where any playback or held-out replay tripped the protective stop, where its
 held-out erased fraction at the top speed falls below the naive playback's of the same demonstration
 (the floor: refining must never erase less than not refining), or where a peg was not inserted. The
-best trial and today's defaults are then refined on held-out demonstrations, never searched on, and
+best trial and the defaults are then refined on held-out demonstrations, never searched on, and
 the best is written as a scheduler config (`tune-best.toml`, derived from deploy/sim-refine.toml).
 
 The search is Optuna's TPE sampler, asked and told in rounds of `batch` trials; every (trial,
@@ -17,7 +17,7 @@ on a Ray cluster (`--ray`) like any study, resumes where it was stopped (the rou
 retries a failed point. Why not Ray Tune: its trial runner keeps its own results layout, checkpoints
 and retries, which would duplicate the engine's; a trial here is one refinement (seconds to minutes,
 no intermediate results to stop early on), and ask-and-tell keeps the search and the runs apart. The
-first trial is today's defaults, so the search starts from them.
+first trial is the defaults, so the search starts from them.
 """
 
 from __future__ import annotations
@@ -205,7 +205,7 @@ def search(a: dict, out: Path, ray: str | None, parallel: int) -> dict:
 
 
 def heldout(a: dict, out: Path, best: dict, ray: str | None, parallel: int) -> dict:
-    """The best settings and today's defaults, refined on the held-out demonstrations."""
+    """The best settings and the defaults, refined on the held-out demonstrations."""
     defaults = default_params(a["task"], a["top"])
     points = _points("heldout-best", best["params"], a["heldout_demos"], a) + _points(
         "heldout-defaults", defaults, a["heldout_demos"], a
@@ -287,7 +287,7 @@ def table_rows(result: dict) -> list[list]:
         lo, hi = row["heldout_dtw_mm_range"] or (None, None)
         rows.append(
             [
-                "best found" if name == "best" else "today's defaults",
+                "best found" if name == "best" else "the defaults (LeadConfig, task bound)",
                 ", ".join(f"{s:g}" for s in row["schedule"]),
                 p["iterations"],
                 round(p["gain"], 2),
