@@ -97,6 +97,7 @@ def test_dataset_train_eval_json(rollouts, tmp_path):
     assert set(ds) == {
         "out",
         "episodes",
+        "frames",
         "samples",
         "skipped_protective_stop",
         "image_width",
@@ -106,6 +107,9 @@ def test_dataset_train_eval_json(rollouts, tmp_path):
         "sources",
     }
     assert ds["episodes"] == 2 and ds["samples"] > 0 and (ds["image_width"], ds["image_height"]) == (32, 32)
+    # the counts printed are the files': every frame written, a training sample each but an episode's last
+    info = json.loads((Path(ds["out"]) / "info.json").read_text())
+    assert ds["frames"] == info["frames"] == sum(e["ticks"] for e in info["episodes"]) == ds["samples"] + ds["episodes"]
     assert ds["tasks"] == ["peg-in-hole"] and ds["camera"] == "front" and ds["sources"] == [str(mcap)]
 
     tr = hasten_json("train", ds["out"], "--out", str(tmp_path / "policy"), "--recipe", "tiny", "--steps", "2")

@@ -32,11 +32,13 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     out = save_dataset(ds, Path(args.out), args.format, ticks)
     h, w = ds.image_shape
     skipped = ds.info["skipped_protective_stop"]
+    frames = sum(len(e.pose) for e in ds.episodes)  # what the files hold (LeRobot's total_frames)
     if args.json:
         print_json(
             {
                 "out": str(out),
                 "episodes": len(ds.episodes),
+                "frames": frames,
                 "samples": len(ds),
                 "skipped_protective_stop": skipped,
                 "image_width": w,
@@ -48,7 +50,8 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         )
         return 0
     print(
-        f"dataset {out}/: {len(ds.episodes)} episodes ({skipped} skipped: protective stop), {len(ds)} samples,"
+        f"dataset {out}/: {len(ds.episodes)} episodes ({skipped} skipped: protective stop), {frames} frames"
+        f" ({len(ds)} training samples: every frame but each episode's last, which has no next action),"
         f" images {w}x{h}, tasks {', '.join(ds.info['tasks'])}"
     )
     return 0
