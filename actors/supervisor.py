@@ -71,6 +71,10 @@ class Supervisor:
         # (the recorder continues a recording of its own launch and refuses anyone else's).
         self.launch_id = uuid.uuid4().hex[:16]
         self._stop = False
+        self.interrupted: str | None = None  # the signal that stopped the run
+        # Actors that failed for good (exited non-zero and not restarted, gave up, failed at their
+        # stop): any makes the run's exit code 1, whatever the producer did.
+        self.failures: list[str] = []
         # Actors' JSON log lines go to stderr, or all into one file (hasten demo keeps the terminal
         # for progress and tables).
         self._log_file = None
@@ -98,11 +102,21 @@ class Supervisor:
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         self.log("stopping", signal=signal.Signals(signum).name)
+        self.interrupted = signal.Signals(signum).name
         self._stop = True
 
     def run(self) -> int:
-        signal.signal(signal.SIGINT, self._on_signal)
-        signal.signal(signal.SIGTERM, self._on_signal)
+        """Start, watch and stop the actors; the exit code: the `exit_with` actor's, REFUSED_EXIT, or 1
+        where any actor failed (`failures`). A signal stops the run (`interrupted` names it) and the
+        process's own handlers come back, so that a command of several stages stops as a whole."""
+        before = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return self._run()
+        finally:
+            for s, handler in before.items():
+                signal.signal(s, handler)
+
+    def _run(self) -> int:
         router = None
         self._pick_router_port()
         z = self.config.zenoh
@@ -128,9 +142,14 @@ class Supervisor:
             self._stop_router()
             if router is not None:
                 router.close()
+            if self.failures:
+                self.log("failed", actors=self.failures)
             if self._log_file is not None:
                 self._log_file.close()
-        return exit_code
+        where = f"; the actors' log: {self._log_file.name}" if self._log_file is not None else ""
+        for failure in self.failures:
+            print(f"hasten: actor {failure}{where}", file=sys.stderr)
+        return exit_code if exit_code != 0 or not self.failures else 1
 
     def _pick_router_port(self) -> None:
         """`embedded_router` on port 0 (`hasten launch --router-port 0`, `hasten demo`): a port free now, told
@@ -197,6 +216,7 @@ class Supervisor:
                 child.proc = None
                 if rc == REFUSED_EXIT:  # it cannot run as configured: the rig cannot either
                     self.log("stopping", reason=f"{name} refused to start (see its error)")
+                    self.failures.append(f"{name} refused to start (exit {rc})")
                     return REFUSED_EXIT
                 if name == sup.exit_with and rc == 0:
                     self.log("done", reason=f"{name} finished")
@@ -205,6 +225,7 @@ class Supervisor:
                 if policy == "always" or (policy == "on-failure" and rc != 0):
                     if child.restarts >= child.actor.common.max_restarts:
                         self.log("gave_up", name=name, restarts=child.restarts)
+                        self.failures.append(f"{name} exited {rc} and was not restarted again ({child.restarts} restarts)")
                         child.done = True
                         if name == sup.exit_with:
                             return 1
@@ -215,6 +236,8 @@ class Supervisor:
                     self.log("restarting", name=name, in_s=delay)
                 else:
                     child.done = True
+                    if rc != 0 and name != sup.exit_with:
+                        self.failures.append(f"{name} exited {rc} (restart = {policy!r})")
                     if name == sup.exit_with:
                         return rc
             if self.children and all(c.done for c in self.children):  # a router-only host runs until stopped
@@ -223,15 +246,26 @@ class Supervisor:
         return 0
 
     def _stop_all(self) -> None:
-        """SIGTERM producers first and the recorder last; SIGKILL what is still running after the timeout."""
+        """SIGTERM producers first and the recorder last; SIGKILL what is still running after the
+        timeout. An actor that fails at its stop (exits non-zero, or must be killed) is a failure."""
         timeout = self.config.supervisor.stop_timeout_s
         for child in reversed(self.children):
-            if child.proc is not None and child.proc.poll() is None:
+            if child.proc is None:
+                continue
+            name = child.actor.name
+            if child.proc.poll() is None:
                 child.proc.send_signal(signal.SIGTERM)
                 try:
                     child.proc.wait(timeout=timeout)
                 except subprocess.TimeoutExpired:
-                    self.log("killing", name=child.actor.name)
+                    self.log("killing", name=name)
                     child.proc.kill()
                     child.proc.wait()
-                self.log("stopped", name=child.actor.name, code=child.proc.returncode)
+                    self.failures.append(f"{name} did not stop within {timeout:g} s of SIGTERM and was killed")
+                    self.log("stopped", name=name, code=child.proc.returncode)
+                    continue
+                self.log("stopped", name=name, code=child.proc.returncode)
+            else:
+                self.log("exited", name=name, code=child.proc.returncode)
+            if child.proc.returncode != 0:
+                self.failures.append(f"{name} exited {child.proc.returncode} at its stop")

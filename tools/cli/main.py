@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, ConnectionError) as exc:
         print(f"hasten: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:  # a command of several stages ends as a whole; what finished stays
+        print(f"\nhasten: interrupted{f' ({exc})' if str(exc) else ''}; what had finished is kept", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

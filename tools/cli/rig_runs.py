@@ -42,8 +42,11 @@ def run_rig(config_path: Path, sets: list[str], out: Path, label: str) -> int:
     print(f"[{label}] {config_path.name} (actor logs: {log})", flush=True)
     config = load_config(config_path, parse_set(sets))
     extra = [x for item in sets for x in ("--set", item)]
+    supervisor = Supervisor(config, None, out.name, extra, log_path=log)
     with LogProgress(log, label):  # the producer's playbacks, from its log lines
-        code = Supervisor(config, None, out.name, extra, log_path=log).run()
+        code = supervisor.run()
+    if supervisor.interrupted:  # Ctrl-C ends the whole command, not just this stage (its actors stopped)
+        raise KeyboardInterrupt(f"{label}: {config_path.name} stopped by {supervisor.interrupted}")
     if code != 0:
         print(f"hasten: {config_path.name} for {label} failed (exit {code}); see {log}", file=sys.stderr)
     return code
