@@ -54,7 +54,7 @@ from core.messages import (
     encode,
 )
 from core.safety import StreamOrder
-from core.timing import MAX_LOCKSTEP_WINDOW, CycleTimer, step_t_ns
+from core.timing import MAX_LOCKSTEP_WINDOW, CycleTimer, LoopHealth, step_t_ns
 
 REQUEST_WAIT_S = 10.0  # how long an RPC waits for the control loop to take it
 # Realtime: within a live stream a command's tick is 1..25 ticks (up to 0.5 s) after the last
@@ -85,6 +85,8 @@ class FollowerActor(Actor):
         self.stream_stopped = False  # lockstep, windowed: a protective stop ended the stream
         self.order = StreamOrder(MAX_TICK_ADVANCE)  # realtime: the live stream's ticks
         self.seq = 0
+        # realtime: whether the 500 Hz loop keeps its rate, in the status every second (lockstep: None)
+        self.health: LoopHealth | None = None
         self.cam_seq = 0
         self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
         self.command_type = LeaderJoints if params.source == "leader" else PoseCommand
@@ -312,9 +314,13 @@ class FollowerActor(Actor):
         header = Header(seq=self.seq, t_ns=self._t_ns(columns["first_step"]), tick=tick)
         return FollowerSteps(**columns, rejected=self.commands.counts.rejected, header=header)
 
+    def loop_health(self) -> LoopHealth | None:
+        return self.health if self.health is not None and self.health.windows else None
+
     def _run_realtime(self) -> None:
         c = self.controller
         timer = CycleTimer(self.params.rate_hz)
+        self.health = LoopHealth(self.params.rate_hz)
         while not self.stopping.is_set():
             self._serve_requests()
             now = self.now()
@@ -335,6 +341,21 @@ class FollowerActor(Actor):
             self.state_writer.put(self._state())
             self.seq += 1
             self._after_step()
-            timer.wait()
+            if self.health.observe(time.perf_counter(), timer.wait()):
+                h = self.health  # a change of state is logged; the status says it every second
+                self.log(
+                    "degraded" if h.state == "degraded" else "rate_restored",
+                    achieved_hz=round(h.achieved_hz, 1),
+                    rate_hz=h.rate_hz,
+                    missed_share=round(h.missed_share, 4),
+                )
         skipped = self.camera.skipped if self.camera is not None else 0
-        self.log("loop_done", steps=c.step_index, late_resyncs=timer.resyncs, camera_skipped=skipped)
+        h = self.health
+        self.log(
+            "loop_done",
+            steps=c.step_index,
+            late_resyncs=timer.resyncs,
+            camera_skipped=skipped,
+            degraded_windows=h.degraded_windows,
+            windows=h.windows,
+        )

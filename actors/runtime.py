@@ -49,6 +49,7 @@ from core.inbox import Counts, Inbox
 from core.keys import RigKeys
 from core.messages import ENCODING, ActorStatus, Header, Message, MessageError, encode, error_reply, ok_reply
 from core.network import SUBSCRIBE, Identity, ca_path, permissions, session_zenoh_config
+from core.timing import LoopHealth
 
 STATUS_PERIOD_S = 1.0
 RPC_WAIT_S = 15.0
@@ -541,12 +542,20 @@ class Actor:
             out.update({key: c.as_list() for key, c in self.rpc_counts.items()})
         return out
 
+    def loop_health(self) -> LoopHealth | None:
+        """The health of the actor's periodic loop, where it has one its status reports (None: none)."""
+        return None
+
     def _publish_status(self, final: bool = False) -> None:
+        h = self.loop_health()
         status = ActorStatus(
             actor=self.name,
             inputs=self.input_counts(),
             outputs=self.output_counts(),
             final=final,
+            health=h.state if h is not None else "ok",
+            rate_hz=round(h.achieved_hz, 1) if h is not None else 0.0,
+            missed_share=round(h.missed_share, 4) if h is not None else 0.0,
             header=Header(seq=self._status_seq, t_ns=time.time_ns()),
         )
         self._status_seq += 1

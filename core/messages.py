@@ -35,6 +35,7 @@ ENCODING = "application/msgpack"
 # Tracking, holding (no valid stream), or stopped: the follower's own protective stop (its force
 # limit), or a fault the arm's controller reports (a real UR: its protective stop, an emergency stop,
 # its program stopped, the connection to it lost). A stopped follower refuses commands.
+ACTOR_HEALTH = ("ok", "degraded")
 FOLLOWER_STATUS = ("ok", "holding", "protective_stop", "emergency_stop", "script_stopped", "disconnected")
 STOPPED_STATUS = frozenset(FOLLOWER_STATUS[2:])
 MAX_STEPS_PER_BLOCK = 50  # follower_steps: a tick's control steps (10 at 500 Hz)
@@ -262,6 +263,11 @@ class ActorStatus:
     inputs: dict[str, list[int]]
     outputs: dict[str, list[int]] = field(default_factory=dict)  # per key sent off-thread: [sent, dropped]
     final: bool = False
+    # A periodic loop's health over the last second (core.timing.LoopHealth; the realtime follower's
+    # 500 Hz): "degraded" while it misses more than 1 % of its periods; rate_hz 0 = no such loop.
+    health: str = "ok"
+    rate_hz: float = 0.0
+    missed_share: float = 0.0
     header: Header = field(default_factory=Header)
 
 
@@ -380,6 +386,9 @@ def decode(payload: bytes) -> Message:
             inputs=_status_inputs(mtype, need("inputs")),
             outputs=_status_inputs(mtype, raw.get("outputs", {}), "outputs", 2),
             final=_bool(mtype, "final", raw.get("final", False)),
+            health=_str(mtype, "health", raw.get("health", "ok"), ACTOR_HEALTH),
+            rate_hz=_number(mtype, "rate_hz", raw.get("rate_hz", 0.0), 0.0, 1e6),
+            missed_share=_number(mtype, "missed_share", raw.get("missed_share", 0.0), 0.0, 1.0),
             header=header,
         )
     return Episode(
@@ -401,6 +410,12 @@ def _speed(mtype: str, value: Any) -> int | float:
     if type(value) is not float or not math.isfinite(value) or not 1.0 <= value <= 1000.0:
         raise MessageError(mtype, "speed", f"expected a number from 1 to 1000, got {str(value)[:MAX_TEXT]!r}")
     return int(value) if value.is_integer() else value
+
+
+def _number(mtype: str, name: str, value: Any, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not lo <= value <= hi:
+        raise MessageError(mtype, name, f"expected a number from {lo:g} to {hi:g}, got {str(value)[:MAX_TEXT]!r}")
+    return float(value)
 
 
 def _bool(mtype: str, name: str, value: Any) -> bool:

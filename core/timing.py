@@ -7,12 +7,14 @@ control step s of tick k is s = k * STEPS_PER_TICK + i, stamped s * CONTROL_PERI
 process continues the same clock. The simulated scene and the Butterworth filter are built for the
 control rate: a sim backend or a lockstep rig at another rate is refused by the config.
 
-`CycleTimer` paces every periodic actor loop (the follower's 500 Hz, the 50 Hz producers).
+`CycleTimer` paces every periodic actor loop (the follower's 500 Hz, the 50 Hz producers);
+`LoopHealth` says, a window at a time, whether a loop keeps its rate (the follower's status).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 CONTROL_RATE_HZ = 500  # servoJ on the UR5e, FDCC and the F/T filter
 REFERENCE_RATE_HZ = 50  # one reference (leader joints, pose command) per tick
@@ -76,7 +78,9 @@ class CycleTimer:
     def restart(self) -> None:
         self.next_t = time.perf_counter() + self.period
 
-    def wait(self) -> None:
+    def wait(self) -> bool:
+        """Sleep until the next period; True when this cycle missed its period (its work ended more
+        than half a period past the period's end: the next step starts late)."""
         self.cycles += 1
         delay = self.next_t - time.perf_counter()
         if delay > 0:
@@ -85,3 +89,45 @@ class CycleTimer:
             self.resyncs += 1
             self.next_t = time.perf_counter()
         self.next_t += self.period
+        return delay < -0.5 * self.period
+
+
+DEGRADED_MISSED_SHARE = 0.01  # a loop that misses more than 1 % of its periods in a window is degraded
+HEALTH_WINDOW_S = 1.0
+
+
+@dataclass
+class LoopHealth:
+    """A periodic loop's health, judged a window (`window_s` of its own clock) at a time: the rate it
+    achieved and the share of its periods it missed; `state` "degraded" while that share is above
+    DEGRADED_MISSED_SHARE, "ok" otherwise. `observe` once per cycle with the time and whether the
+    cycle missed (`CycleTimer.wait`); it returns True when a window's end changed the state."""
+
+    rate_hz: float
+    window_s: float = HEALTH_WINDOW_S
+    state: str = "ok"
+    achieved_hz: float = 0.0  # over the last whole window (0 before the first)
+    missed_share: float = 0.0
+    windows: int = 0
+    degraded_windows: int = 0
+    _t0: float | None = field(default=None, repr=False)
+    _cycles: int = field(default=0, repr=False)
+    _missed: int = field(default=0, repr=False)
+
+    def observe(self, t: float, missed: bool) -> bool:
+        if self._t0 is None:
+            self._t0 = t
+            return False
+        self._cycles += 1
+        self._missed += bool(missed)
+        elapsed = t - self._t0
+        if elapsed < self.window_s:
+            return False
+        self.achieved_hz = self._cycles / elapsed
+        self.missed_share = self._missed / self._cycles
+        self._t0, self._cycles, self._missed = t, 0, 0
+        self.windows += 1
+        state = "degraded" if self.missed_share > DEGRADED_MISSED_SHARE else "ok"
+        self.degraded_windows += state == "degraded"
+        changed, self.state = state != self.state, state
+        return changed

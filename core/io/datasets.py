@@ -24,7 +24,9 @@ def save_dataset(dataset: Dataset, folder: str | Path) -> Path:
     np.savez(tmp, **arrays)
     tmp.replace(folder / "data.npz")
     (folder / "stats.json").write_text(dataset.stats.to_json())
-    info = {**dataset.info, "episodes": [e.meta | {"ticks": len(e.pose)} for e in dataset.episodes], "frames": sum(len(e.pose) for e in dataset.episodes), "samples": len(dataset)}
+    episodes = [e.meta | {"ticks": len(e.pose)} for e in dataset.episodes]
+    frames = sum(len(e.pose) for e in dataset.episodes)  # every frame; `samples`: those with a next action
+    info = {**dataset.info, "episodes": episodes, "frames": frames, "samples": len(dataset)}
     (folder / "info.json").write_text(json.dumps(info, indent=1))
     return folder
 

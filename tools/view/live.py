@@ -203,9 +203,11 @@ class View:
         import foxglove.messages as fm
 
         bad = {k: v for k, v in st.inputs.items() if v[2] or v[3]}
-        level = fm.LogLevel.Warning if bad else fm.LogLevel.Info
+        level = fm.LogLevel.Warning if bad or st.health != "ok" else fm.LogLevel.Info
         parts = [f"{k} {v[0]} received, {v[2]} rejected, {v[3]} dropped" for k, v in sorted(st.inputs.items())]
         text = f"{st.actor}{' (final)' if st.final else ''}: " + ("; ".join(parts) or "no inputs")
+        if st.rate_hz:
+            text += f"; loop {st.rate_hz:g} Hz, {100 * st.missed_share:.1f} % of periods missed ({st.health})"
         t_ns = st.header.t_ns
         return t_ns, f"/{self.ns}/status", fm.Log(timestamp=_ts(t_ns), level=level, message=text, name=st.actor)
 

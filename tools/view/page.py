@@ -101,6 +101,7 @@ class PageFeed:
             rejected = sum(v[2] for v in msg.inputs.values())
             dropped = sum(v[3] for v in msg.inputs.values())
             ev = {"actor": msg.actor, "final": msg.final, "rejected": rejected, "dropped": dropped}
+            ev |= {"health": msg.health, "rate_hz": msg.rate_hz, "missed_share": msg.missed_share}
             self._publish("actors", ev, latest=f"actors:{msg.actor}")
 
     def _on_states(self, states: list[FollowerState]) -> None:
