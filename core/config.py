@@ -631,8 +631,14 @@ def check_paths(config: LaunchConfig, names: list[str] | None = None) -> None:
 
 def check_key_files(config: LaunchConfig, host: str | None) -> None:
     """mtls: the certificates and keys the processes on `host` read must exist (named by path, never
-    by content)."""
-    from core.network import files_needed
+    by content), and each certificate must serve now: valid today, naming the identity the routers'
+    ACL has a subject for, a router's carrying the address it is dialled at (core.network
+    `certificate_problems`). A process that would start and then be denied everything, or refused
+    every link, refuses to start instead, naming the file and the problem."""
+    import datetime
+
+    from core.io.certificates import read_certificate
+    from core.network import certificate_problems, certificates_needed, files_needed
 
     for what, path in files_needed(config, host):
         if not file_exists(path):
@@ -640,6 +646,14 @@ def check_key_files(config: LaunchConfig, host: str | None) -> None:
                 f"{config.path}: zenoh.keys: {path}: no such file ({what}); "
                 f"create the lab's keys with `hasten keys init {config.zenoh.keys} --config {config.path}`"
             )
+    now = datetime.datetime.now(datetime.UTC)
+    for ident, path in certificates_needed(config, host) if config.zenoh.security == "mtls" else []:
+        try:
+            problems = certificate_problems(config, ident, read_certificate(path), now)
+        except ValueError as exc:
+            problems = [str(exc)]
+        if problems:
+            raise ConfigError(f"{config.path}: zenoh.keys: {path}: " + "; ".join(problems))
 
 
 def parse_set(items: list[str]) -> dict[str, Any]:

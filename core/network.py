@@ -19,6 +19,7 @@ go into a Zenoh configuration, never key material, so nothing here can leak a se
 
 from __future__ import annotations
 
+import datetime
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,16 +84,73 @@ def identities(config: LaunchConfig) -> list[Identity]:
     return out
 
 
+EXPIRY_WARNING_DAYS = 30  # `hasten doctor` warns of a certificate that expires sooner
+
+
+@dataclass(frozen=True)
+class CertificateInfo:
+    """What the checks need of a certificate (core/io/certificates.py reads it)."""
+
+    path: str
+    common_name: str
+    not_before: datetime.datetime
+    not_after: datetime.datetime
+    addresses: tuple[str, ...]  # subject alternative names: IP addresses and DNS names
+
+    def days_left(self, now: datetime.datetime) -> float:
+        return (self.not_after - now).total_seconds() / 86400.0
+
+
+def certificate_problems(
+    config: LaunchConfig, ident: Identity | None, cert: CertificateInfo, now: datetime.datetime
+) -> list[str]:
+    """Why `cert` (the CA's when `ident` is None, else `ident`'s) cannot serve the rig now: expired or
+    not yet valid; a common name the routers' ACL has no subject for (every message it sent would be
+    denied, silently); a router's certificate without the address the other routers dial."""
+    problems = []
+    if now >= cert.not_after:
+        problems.append(f"expired on {cert.not_after:%Y-%m-%d %H:%M} UTC")
+    if now < cert.not_before:
+        problems.append(f"not valid before {cert.not_before:%Y-%m-%d %H:%M} UTC (is this machine's clock right?)")
+    if ident is None:
+        return problems
+    expected = ident.common_name(config.rig.namespace)
+    if cert.common_name != expected:
+        problems.append(
+            f"names {cert.common_name!r}, and the ACL's subject for {ident.role} {ident.name} is {expected!r}: every message"
+            f" it sent would be denied (a certificate of another rig or namespace? `hasten keys add {ident.name}"
+            f" --role {ident.role} --config {config.path}` makes the right one)"
+        )
+    if ident.role == "router" and ident.name in config.hosts:
+        address = config.hosts[ident.name].address
+        if address not in cert.addresses:
+            carries = ", ".join(cert.addresses) or "none"
+            problems.append(
+                f"does not carry {address}, the address the other routers dial (it carries {carries}): TLS refuses their links"
+            )
+    return problems
+
+
+def certificates_needed(config: LaunchConfig, host: str | None) -> list[tuple[Identity | None, Path]]:
+    """(identity, certificate) the processes on `host` (None: every host) present: the CA's (None) first."""
+    return [(None, ca_path(config.zenoh.keys))] + [
+        (ident, ident.cert_path(config.zenoh.keys)) for ident in _identities_on(config, host)
+    ]
+
+
+def _identities_on(config: LaunchConfig, host: str | None) -> list[Identity]:
+    hosts = list(config.hosts) if host is None else [host]
+    routers = [Identity("router", h) for h in hosts if h in config.hosts]
+    return routers + [Identity("actor", a.name) for a in config.actors_on(host)]
+
+
 def files_needed(config: LaunchConfig, host: str | None) -> list[tuple[str, Path]]:
     """(what, path) of the key files the processes on `host` (None: every host) read."""
     z = config.zenoh
     if z.security != "mtls":
         return []
     out = [("the lab CA certificate", ca_path(z.keys))]
-    hosts = list(config.hosts) if host is None else [host]
-    for ident in [Identity("router", h) for h in hosts if h in config.hosts] + [
-        Identity("actor", a.name) for a in config.actors_on(host)
-    ]:
+    for ident in _identities_on(config, host):
         out += [(f"{ident.role} {ident.name}'s certificate", ident.cert_path(z.keys))]
         out += [(f"{ident.role} {ident.name}'s private key", ident.key_path(z.keys))]
     return out
@@ -139,6 +197,8 @@ def _tls(config: LaunchConfig, ident: Identity, listen: bool) -> dict[str, Any]:
         "connect_certificate": str(ident.cert_path(keys)),
         "connect_private_key": str(ident.key_path(keys)),
         "verify_name_on_connect": True,
+        # A link whose certificate expires is closed then, not kept open until it drops.
+        "close_link_on_expiration": True,
     }
     if listen:
         tls["listen_certificate"] = str(ident.cert_path(keys))

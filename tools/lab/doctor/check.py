@@ -7,7 +7,7 @@ import socket
 from dataclasses import dataclass, field
 from typing import Any
 
-OK, FAIL, SKIP = "ok", "fail", "skip"
+OK, FAIL, SKIP, WARN = "ok", "fail", "skip", "warn"  # warn: works now, needs doing soon
 
 CONNECT_TIMEOUT_S = 2.0  # a socket's connect and the dashboard's greeting
 
@@ -15,7 +15,7 @@ CONNECT_TIMEOUT_S = 2.0  # a socket's connect and the dashboard's greeting
 @dataclass
 class Check:
     name: str
-    status: str  # ok | fail | skip
+    status: str  # ok | fail | skip | warn
     detail: str
     target: str = ""  # the actor or host it is about
     values: dict[str, Any] = field(default_factory=dict)

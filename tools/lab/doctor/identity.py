@@ -45,3 +45,44 @@ def session_config(config: LaunchConfig, ident: Identity, endpoint: str) -> dict
     cfg["mode"] = "client"
     cfg["connect"] = {"endpoints": [endpoint]}
     return cfg
+
+
+def certificate_checks(config: LaunchConfig, host: str | None) -> list:
+    """mtls: each certificate the processes on `host` present (the CA's first), with its expiry date;
+    a failure where it cannot serve now (core.network.certificate_problems: expired, the wrong name,
+    a router without its address), a warning within EXPIRY_WARNING_DAYS of its end."""
+    import datetime
+
+    from core.io.certificates import read_certificate
+    from core.network import EXPIRY_WARNING_DAYS, certificate_problems, certificates_needed
+    from tools.lab.doctor.check import FAIL, OK, SKIP, WARN, Check
+
+    if config.zenoh.security != "mtls":
+        return []  # the open profile has none
+    now = datetime.datetime.now(datetime.UTC)
+    checks = []
+    for ident, path in certificates_needed(config, host):
+        target = "the lab CA" if ident is None else f"{ident.role} {ident.name}"
+        if not path.exists():
+            if host is None and config.hosts:  # each host's bundle holds its own: give --host to check one
+                checks.append(Check("certificate", SKIP, f"{path}: not on this machine", target))
+            else:
+                checks.append(Check("certificate", FAIL, f"{path}: no such file", target))
+            continue
+        try:
+            cert = read_certificate(path)
+        except ValueError as exc:
+            checks.append(Check("certificate", FAIL, str(exc), target))
+            continue
+        days = cert.days_left(now)
+        values = {"path": str(path), "expires": cert.not_after.isoformat(), "days_left": round(days, 1)}
+        problems = certificate_problems(config, ident, cert, now)
+        when = f"expires {cert.not_after:%Y-%m-%d} ({days:.0f} days)"
+        if problems:
+            checks.append(Check("certificate", FAIL, f"{path}: " + "; ".join(problems), target, values))
+        elif days < EXPIRY_WARNING_DAYS:
+            renew = "a new CA: hasten keys init" if ident is None else f"hasten keys add {ident.name} --role {ident.role}"
+            checks.append(Check("certificate", WARN, f"{path}: {when}: renew it soon ({renew})", target, values))
+        else:
+            checks.append(Check("certificate", OK, f"{path}: {when}", target, values))
+    return checks

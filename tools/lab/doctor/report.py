@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 from tools.lab.doctor.check import FAIL, SKIP, Check
 from tools.lab.doctor.dynamixel import leader_checks
+from tools.lab.doctor.identity import certificate_checks
 from tools.lab.doctor.network import zenoh_checks
 from tools.lab.doctor.ur import robot_checks
 
@@ -43,6 +44,7 @@ def run_checks(config: LaunchConfig, host: str | None) -> list[Check]:
         checks += leader_checks(a)
     if not leaders:
         checks.append(Check("dynamixel_bus", SKIP, f"no leader with backend dynamixel{where}"))
+    checks += certificate_checks(config, host)
     checks += zenoh_checks(config, host)
     return checks
 
@@ -68,7 +70,8 @@ def table(rep: dict[str, Any]) -> str:
         lines.append(f"  {status.upper() if status == FAIL else status:<4}  {name:<{width}}  {detail}")
     failed = [r[1] for r in rows if r[0] == FAIL]
     skipped = sum(r[0] == SKIP for r in rows)
-    more = f", {skipped} skipped" if skipped else ""
+    warned = sum(r[0] == "warn" for r in rows)
+    more = (f", {skipped} skipped" if skipped else "") + (f", {warned} warning(s)" if warned else "")
     lines.append(
         f"{len(failed)} failed: {', '.join(failed)}{more}" if failed else f"nothing failed ({len(rows) - skipped} ok{more})"
     )
