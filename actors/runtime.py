@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import gc
 import json
 import os
 import queue
@@ -413,6 +414,13 @@ class Actor:
         try:
             self.start()
             self._wait_started_before()
+            # What the actor built to start (its models, the simulator, Zenoh, numba kernels: some
+            # 170,000 objects in a follower) goes out of the garbage collector's reach: a full
+            # collection then walks only what was made since. Without it a payload that makes many
+            # objects at once (2,000 nested msgpack arrays, 2 KB) set off full collections that
+            # held the GIL, and the 500 Hz loop, for 74 ms here and 314-848 ms on a loaded machine.
+            gc.collect()
+            gc.freeze()
             code = self.run() or 0
             if self.thread_failure is not None:  # a thread died and stopped the actor: not a clean end
                 self.log("crashed", error=self.thread_failure)
