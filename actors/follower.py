@@ -321,6 +321,7 @@ class FollowerActor(Actor):
         c = self.controller
         timer = CycleTimer(self.params.rate_hz)
         self.health = LoopHealth(self.params.rate_hz)
+        warmed = False
         while not self.stopping.is_set():
             self._serve_requests()
             now = self.now()
@@ -341,6 +342,12 @@ class FollowerActor(Actor):
             self.state_writer.put(self._state())
             self.seq += 1
             self._after_step()
+            if self.health.windows == 1 and not warmed:
+                # The loop's first second made what it keeps (lazy imports, compiled kernels, the
+                # states' buffers: ~75,000 objects): out of the collector's reach too, or every full
+                # collection walks them (12-19 ms each, set off by a payload of many containers).
+                self.freeze_heap()
+                warmed = True
             if self.health.observe(time.perf_counter(), timer.wait()):
                 h = self.health  # a change of state is logged; the status says it every second
                 self.log(

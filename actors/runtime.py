@@ -420,7 +420,7 @@ class Actor:
             # objects at once (2,000 nested msgpack arrays, 2 KB) set off full collections that
             # held the GIL, and the 500 Hz loop, for 74 ms here and 314-848 ms on a loaded machine.
             gc.collect()
-            gc.freeze()
+            self.freeze_heap()
             code = self.run() or 0
             if self.thread_failure is not None:  # a thread died and stopped the actor: not a clean end
                 self.log("crashed", error=self.thread_failure)
@@ -441,6 +441,12 @@ class Actor:
 
     def run(self) -> int:
         raise NotImplementedError
+
+    def freeze_heap(self) -> None:
+        """Move every object alive now out of the garbage collector's generations (gc.freeze: no
+        collection, no pause): later full collections walk only what is made after this."""
+        gc.freeze()
+        self.log("heap_frozen", objects=gc.get_freeze_count())
 
     def _wait_started_before(self) -> None:
         """The supervisor starts all of a host's actors at once and names, in HASTEN_START_AFTER,

@@ -69,6 +69,18 @@ def cmd_bench_studies(args: argparse.Namespace) -> int:
     return 0 if result["identical_results"] else 1
 
 
+def cmd_bench_hostile(args: argparse.Namespace) -> int:
+    from tools.bench.hostile import bench_hostile, hostile_table, results_file
+
+    with stdout_to_stderr(args.json):
+        result = bench_hostile(**given(args, "seconds", "repeats"))
+    if args.results:
+        command = "hasten bench hostile" + "".join(f" --{k} {v}" for k, v in given(args, "seconds", "repeats").items())
+        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
+    print_json(result) if args.json else print(hostile_table(result), end="")
+    return 0
+
+
 def cmd_bench_lockstep(args: argparse.Namespace) -> int:
     from tools.bench.lockstep import bench_lockstep, lockstep_table
 
@@ -196,6 +208,14 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_studies_p.add_argument("--repeats", type=positive_int, help="interleaved runs of each engine (default 3)")
     bench_studies_p.add_argument("--results", type=Path, help="also write the docs results file")
     bench_studies_p.set_defaults(func=cmd_bench_studies)
+    bench_hostile_p = bench_sub.add_parser(
+        "hostile", help="the realtime follower's loop under hostile payloads (stalls) and a malformed flood"
+    )
+    bench_hostile_p.add_argument("--json", action="store_true", help=json_help)
+    bench_hostile_p.add_argument("--seconds", type=float, help="per payload class and repeat (default 2)")
+    bench_hostile_p.add_argument("--repeats", type=positive_int, help="interleaved rounds of every class (default 3)")
+    bench_hostile_p.add_argument("--results", type=Path, help="also write the docs results file")
+    bench_hostile_p.set_defaults(func=cmd_bench_hostile)
     bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
     bench_act_p.add_argument("--json", action="store_true", help=json_help)
     bench_act_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
