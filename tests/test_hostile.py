@@ -448,3 +448,42 @@ def test_nothing_a_process_sends_can_crash_or_corrupt_the_recorder(tmp_path, act
     cameras = [c for c in rec.channels.values() if "/camera/cam" in c.topic]
     assert len(cameras) == 32  # keys beyond the rig's own are capped; the rig's own are not crowded out
     assert json.loads(rec.metadata["recorder-inputs"][keys.leader_joints]) == inputs[keys.leader_joints]
+
+
+@pytest.mark.wallclock
+def test_every_class_of_hostile_payload_is_refused_and_counted_and_the_loop_runs_on(tmp_path, actor_process):
+    """The classes `hasten bench hostile` times (deep nesting of arrays and of maps, many containers,
+    huge ints, long strings, wrong types, a burst of far-away ticks), 4 KiB at most: each message is
+    refused on arrival and counted, the follower's states go on through them, and the stream after
+    them is followed. (A payload of many containers once stalled the 500 Hz loop for a full garbage
+    collection of the follower's heap; how long the loop takes meanwhile is the bench's to measure.)"""
+    from tools.bench.hostile import payload_classes
+
+    port, ns = free_local_port(), "test/classes"
+    cfg = config(tmp_path, ns, port, "realtime", ["follower"])
+    follower = actor_process(cfg, "follower", port)
+    legit, intruder = Outsider(port, ns), Outsider(port, ns)
+    sent = 0
+    try:
+        first = legit.latest()
+        block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+        bad = intruder.session.declare_publisher(intruder.keys.follower_cmd_pose, **block)
+        for name, payloads in payload_classes().items():
+            assert all(len(p) <= 4096 for p in payloads), name
+            for k in range(1000 if name.startswith("burst") else 50):
+                bad.put(payloads[k % len(payloads)])
+                sent += 1
+        mid = legit.latest().step
+        pub = legit.session.declare_publisher(legit.keys.follower_cmd_pose, **block)
+        for k in range(50):
+            pub.put(pose_cmd(first.position, first.rotvec, k))
+            time.sleep(0.02)
+        time.sleep(0.5)
+        last = legit.latest()
+    finally:
+        legit.close()
+        intruder.close()
+    assert last.step > mid > first.step  # the loop ran on through them and after
+    received, accepted, rejected, dropped = stopped_inputs(follower)[f"{ns}/follower/cmd/pose"]
+    assert (received, accepted, rejected, dropped) == (sent + 50, 50, sent, 0)
+    assert last.rejected == sent
