@@ -13,6 +13,8 @@ run, plots.
 
 from __future__ import annotations
 
+import dataclasses
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +25,18 @@ from actors.refine_files import CheckpointedExecute, write_refinement
 from actors.runtime import follower_tcp
 from core.config import SchedulerParams
 from core.io.mcap import read_recording
-from core.messages import FollowerState, LeaderJoints
+from core.messages import ConfirmRequest, FollowerState, LeaderJoints, decode_confirm
 from core.recording import decoded
-from core.refine import Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, planned_playbacks, task_bound
+from core.refine import (
+    Demonstration,
+    LeadConfig,
+    Playback,
+    RefinementConfig,
+    SessionClock,
+    compare_methods,
+    planned_playbacks,
+    task_bound,
+)
 from core.robot import Kinematics
 from core.se3 import PoseTrajectory
 from core.timing import ends_tick
@@ -82,6 +93,55 @@ def load_demonstration(path: Path, episode: int, kin: Kinematics) -> tuple[Demon
     return Demonstration(reference=ref, measured=meas, forces=forces), ep
 
 
+class OperatorGate:
+    """`confirm = "ready"`: before each playback the scheduler waits until an operator calls its
+    `@rpc/confirm` (`hasten confirm`; the lab profile's ACL lets only operators call it); `"outcome"`:
+    after each playback too, for the operator's outcome (`--erased F` or `--inserted yes|no`), which
+    goes into results.json beside the measured one (`operator_erased_fraction`, `operator_inserted`).
+    `"none"`: no wait (a simulated rig resets its scene itself)."""
+
+    def __init__(self, actor: ReferenceProducer, mode: str) -> None:
+        self.actor, self.mode = actor, mode
+        self._cond = threading.Condition()
+        self._waiting: tuple[str, str] | None = None  # (phase, playback label)
+        self._answer: ConfirmRequest | None = None
+        if mode != "none":
+            actor.serve("confirm", self._rpc_confirm)
+
+    def wait(self, phase: str, playback: Playback) -> dict:
+        """Block until an operator confirms `phase` ("ready" or "outcome") of `playback` (nothing to
+        wait for in this mode: at once); the operator's outcome (empty for "ready")."""
+        if self.mode == "none" or (phase == "outcome" and self.mode != "outcome"):
+            return {}
+        label = f"{playback.method} {playback.speed:g}x #{playback.iteration}"
+        with self._cond:
+            self._waiting, self._answer = (phase, label), None
+        self.actor.log("waiting_for_operator", phase=phase, playback=label)
+        with self._cond:
+            while self._answer is None:
+                if self.actor.stopping.is_set():
+                    raise InterruptedError("stopping")
+                self._cond.wait(0.2)
+            answer, self._waiting = self._answer, None
+        judged = answer.outcome()
+        self.actor.log("operator_confirmed", phase=phase, playback=label, operator=answer.operator, **judged)
+        return judged
+
+    def _rpc_confirm(self, payload: bytes | None) -> dict:
+        request = decode_confirm(payload)
+        with self._cond:
+            if self._waiting is None:
+                raise ValueError("confirm: no playback is waiting for an operator now")
+            phase, label = self._waiting
+            if phase == "outcome" and not request.outcome():
+                raise ValueError(f"confirm: {label} has been played: give its outcome (--erased F or --inserted yes|no)")
+            if phase == "ready" and request.outcome():
+                raise ValueError(f"confirm: {label} has not been played yet: confirm without an outcome")
+            self._answer = request
+            self._cond.notify_all()
+        return {"confirmed": phase, "playback": label}
+
+
 class SchedulerActor(ReferenceProducer):
     kind = "scheduler"
     episode_kind = "playback"
@@ -101,11 +161,17 @@ class SchedulerActor(ReferenceProducer):
         self.log("demonstration", session=str(session), ticks=len(demo.reference), out=str(out))
         self.connect(params.wait_for, params.start_timeout_s, out / "refine-journal.json")
         config = refinement_config(params, rig.task)
-        # The journal's open episode is closed by the checkpoint: an execution that is in it is complete.
-        execute = CheckpointedExecute(
-            lambda ref, playback: self.execute(ref, playback, key=CheckpointedExecute.key(ref, playback)),
-            out / "checkpoint",
-        )
+        operator = OperatorGate(self, params.confirm)
+
+        def play(ref: PoseTrajectory, playback: Playback):
+            operator.wait("ready", playback)  # the operator has reset the scene (a re-inked board, the peg back)
+            ex = self.execute(ref, playback, key=CheckpointedExecute.key(ref, playback))
+            judged = operator.wait("outcome", playback)  # what the operator saw, beside what was measured
+            return dataclasses.replace(ex, outcome={**(ex.outcome or {}), **judged}) if judged else ex
+
+        # The journal's open episode is closed by the checkpoint: an execution that is in it is complete
+        # (a resumed refinement neither replays it nor asks the operator again).
+        execute = CheckpointedExecute(play, out / "checkpoint")
         self.done_keys = set(execute.cache)
         self.resume()
         self.log("planned", task=rig.task, playbacks=planned_playbacks(config))

@@ -207,6 +207,10 @@ class SchedulerParams:
     start_timeout_s: float = 60.0
     methods: tuple[str, ...] = METHODS
     heldout: int = RefinementConfig.heldout  # fresh-noise replays of each method's final reference at each speed (0: none)
+    # The operator in the loop (`hasten confirm`): "none"; "ready": before each playback the scheduler
+    # waits until an operator confirms (the board re-inked, the peg put back); "outcome": and after
+    # each, for the outcome the operator judged (erased fraction, inserted), kept beside the measured.
+    confirm: str = "none"
 
 
 @dataclass(frozen=True)
@@ -447,8 +451,12 @@ def _check_dataset_writer(p: DatasetWriterParams, rig: RigConfig, where: str) ->
         raise ConfigError(f"{where}.camera: a camera name without '/', got {p.camera!r}")
 
 
+CONFIRM_MODES = ("none", "ready", "outcome")
+
+
 def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
     _choice(p.bound_shape, ("sphere", "task"), f"{where}.bound_shape")
+    _choice(p.confirm, CONFIRM_MODES, f"{where}.confirm")
     _positive(p.max_normal_deviation_m, f"{where}.max_normal_deviation_m")
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")
     for key in ("max_deviation_m", "max_deviation_rad"):

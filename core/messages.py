@@ -486,6 +486,37 @@ def _request_map(verb: str, payload: bytes | None, allowed: set[str]) -> dict:
     return raw
 
 
+@dataclass(frozen=True)
+class ConfirmRequest:
+    """An operator's word to a waiting scheduler (`<ns>/<scheduler>/@rpc/confirm`): `operator` (who,
+    for the log), and after a playback its outcome as the operator judged it: `erased_fraction`
+    (0..1) or `inserted` (true/false)."""
+
+    operator: str = ""
+    erased_fraction: float | None = None
+    inserted: bool | None = None
+
+    def outcome(self) -> dict:
+        out: dict = {}
+        if self.erased_fraction is not None:
+            out["operator_erased_fraction"] = self.erased_fraction
+        if self.inserted is not None:
+            out["operator_inserted"] = self.inserted
+        return out
+
+
+def decode_confirm(payload: bytes | None) -> ConfirmRequest:
+    raw = _request_map("confirm", payload, {"operator", "erased_fraction", "inserted"})
+    erased, inserted = raw.get("erased_fraction"), raw.get("inserted")
+    if erased is not None and inserted is not None:
+        raise MessageError("confirm", "inserted", "give one outcome: erased_fraction or inserted")
+    return ConfirmRequest(
+        operator=_str("confirm", "operator", raw.get("operator", ""), max_len=64),
+        erased_fraction=None if erased is None else _number("confirm", "erased_fraction", erased, 0.0, 1.0),
+        inserted=None if inserted is None else _bool("confirm", "inserted", inserted),
+    )
+
+
 def decode_empty_request(verb: str, payload: bytes | None) -> None:
     """`reset` and `outcome` take no arguments: an empty payload or an empty msgpack map, nothing else."""
     _request_map(verb, payload, set())

@@ -287,7 +287,8 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
       simulated follower (a real arm: operators only);
     - recorder: reads every data key, answers its sync RPC;
     - dataset_writer: reads the command, state, its camera and the episodes; serves nothing;
-    - operator: resets a protective stop, reads everything (sim: the outcome too); viewer: reads
+    - operator: resets a protective stop, confirms a waiting scheduler (`hasten confirm`), reads
+      everything (sim: the outcome too); viewer: reads
       everything, nothing else;
     - router: everything (each router enforces the ACL on its own sessions).
     Every actor publishes its status and its liveliness token, and watches the others'."""
@@ -301,6 +302,7 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
         return [(SUBSCRIBE, k.all_data), (WATCH, k.alive_all)]
     if ident.role == "operator":
         out = [(SUBSCRIBE, k.all_data), (WATCH, k.alive_all), (CALL, k.rpc("follower", "reset"))]
+        out += [(CALL, k.rpc(a.name, "confirm")) for a in config.actors.values() if a.kind == "scheduler"]
         return out + ([(CALL, k.rpc("follower", "outcome"))] if sim_follower else [])
     actor = config.actors.get(ident.name)
     if actor is None:
@@ -339,6 +341,8 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
             out.append((SUBSCRIBE, k.follower_camera(p.camera)))
         else:
             out += [(CALL, k.rpc(r.name, "sync")) for r in config.actors.values() if r.kind == "recorder"]
+        if actor.kind == "scheduler":
+            out.append((SERVE, k.rpc(actor.name, "confirm")))  # the operator's word (only operators may call it)
     if actor.kind in ("leader", "policy"):  # before it exits (and ends the rig): is its episode recorded whole?
         out += [(CALL, k.rpc(r.name, "sync")) for r in config.actors.values() if r.kind == "recorder"]
     return out

@@ -129,6 +129,42 @@ def cmd_reset(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_confirm(args: argparse.Namespace) -> int:
+    """An operator tells a waiting scheduler to go on (and, after a playback, what its outcome was)."""
+    import msgpack
+
+    from actors.runtime import open_session
+    from core.config import load_config
+    from core.keys import RigKeys
+    from core.network import Identity
+
+    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
+    schedulers = [a.name for a in config.actors.values() if a.kind == "scheduler"]
+    if not schedulers:
+        raise ValueError(f"{args.config}: no scheduler actor to confirm")
+    request: dict = {"operator": args.operator}
+    if args.erased is not None:
+        request["erased_fraction"] = args.erased
+    if args.inserted is not None:
+        request["inserted"] = args.inserted == "yes"
+    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
+    session = open_session(config, Identity("operator", args.operator), host)
+    try:
+        key = RigKeys(config.rig.namespace).rpc(schedulers[0], "confirm")
+        replies = list(session.get(key, payload=msgpack.packb(request), timeout=args.timeout))
+    finally:
+        session.close()
+    if not replies:
+        print("no reply: no scheduler waits for an operator (confirm off?), or this identity may not confirm (the router's log)")
+        return 1
+    if replies[0].ok is None:
+        print(f"refused: {msgpack.unpackb(replies[0].err.payload.to_bytes())}")
+        return 1
+    reply = msgpack.unpackb(replies[0].ok.payload.to_bytes())
+    print(f"confirmed: {reply.get('playback')} ({reply.get('confirmed')})")
+    return 0
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     """A read-only live view of a running rig over Foxglove's WebSocket protocol (tools/view/live.py)."""
     from core.config import load_config
@@ -184,6 +220,17 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     reset.add_argument("--timeout", type=float, default=5.0)
     add_router_port_option(reset, starts_rig=False)
     reset.set_defaults(func=cmd_reset)
+
+    confirm = sub.add_parser("confirm", help="tell a waiting scheduler to go on (actors.scheduler.confirm), as a named operator")
+    confirm.add_argument("--config", required=True)
+    confirm.add_argument("--as", dest="operator", required=True, metavar="OPERATOR", help="one of [zenoh] operators")
+    outcome = confirm.add_mutually_exclusive_group()
+    outcome.add_argument("--erased", type=float, metavar="F", help="after a playback: the erased fraction seen, 0..1")
+    outcome.add_argument("--inserted", choices=("yes", "no"), help="after a playback: whether the peg went in")
+    confirm.add_argument("--host", help="the host this runs on (its router is used; default: the only host)")
+    confirm.add_argument("--timeout", type=float, default=5.0)
+    add_router_port_option(confirm, starts_rig=False)
+    confirm.set_defaults(func=cmd_confirm)
 
     view = sub.add_parser("view", help="a read-only live view of a running rig for Foxglove (its WebSocket protocol)")
     view.add_argument("--config", required=True)
