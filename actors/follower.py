@@ -67,6 +67,9 @@ COMMAND_QUEUE = 2 * MAX_LOCKSTEP_WINDOW  # validated commands waiting for the co
 class FollowerActor(Actor):
     kind = "follower"
     announce_when_ready = True  # the command key and the RPCs exist before anyone sees it alive
+    # realtime: whether the 500 Hz loop keeps its rate, in the status every second (None: lockstep, or
+    # not yet running; a class attribute: the status thread reads it from the actor's start, before run())
+    health: LoopHealth | None = None
 
     def run(self) -> int:
         params: FollowerParams = self.config.actors[self.name].params
@@ -85,8 +88,6 @@ class FollowerActor(Actor):
         self.stream_stopped = False  # lockstep, windowed: a protective stop ended the stream
         self.order = StreamOrder(MAX_TICK_ADVANCE)  # realtime: the live stream's ticks
         self.seq = 0
-        # realtime: whether the 500 Hz loop keeps its rate, in the status every second (lockstep: None)
-        self.health: LoopHealth | None = None
         self.cam_seq = 0
         self.source_key = self.keys.leader_joints if params.source == "leader" else self.keys.follower_cmd_pose
         self.command_type = LeaderJoints if params.source == "leader" else PoseCommand
