@@ -131,9 +131,11 @@ def cmd_reset(args: argparse.Namespace) -> int:
 
 def cmd_confirm(args: argparse.Namespace) -> int:
     """An operator tells a waiting scheduler to go on (and, after a playback, what its outcome was)."""
+    import contextlib
+
     import msgpack
 
-    from actors.runtime import open_session
+    from actors.runtime import open_session, wait_until
     from core.config import load_config
     from core.keys import RigKeys
     from core.network import Identity
@@ -151,7 +153,12 @@ def cmd_confirm(args: argparse.Namespace) -> int:
     session = open_session(config, Identity("operator", args.operator), host)
     try:
         key = RigKeys(config.rig.namespace).rpc(schedulers[0], "confirm")
-        replies = list(session.get(key, payload=msgpack.packb(request), timeout=args.timeout))
+        querier = session.declare_querier(key, timeout=args.timeout)
+        # A fresh session knows no queryable yet: a query sent at once would reach none. (Asked anyway
+        # after the timeout: no reply says so.)
+        with contextlib.suppress(TimeoutError):
+            wait_until(lambda: querier.matching_status.matching, "no scheduler answers confirm", args.timeout)
+        replies = list(querier.get(payload=msgpack.packb(request)))
     finally:
         session.close()
     if not replies:
