@@ -102,6 +102,20 @@ def cmd_router(args: argparse.Namespace) -> int:
     return run_router(config, args.host)
 
 
+def ask(session, key: str, payload: bytes | None, timeout_s: float) -> list:
+    """The replies to one query of `key` from a session just opened: it first waits (up to `timeout_s`)
+    until the session knows a queryable there; a query sent at once may reach none. Asked anyway
+    after that: no reply says so."""
+    import contextlib
+
+    from actors.runtime import wait_until
+
+    querier = session.declare_querier(key, timeout=timeout_s)
+    with contextlib.suppress(TimeoutError):
+        wait_until(lambda: querier.matching_status.matching, f"nothing answers {key}", timeout_s)
+    return list(querier.get(payload=payload))
+
+
 def cmd_reset(args: argparse.Namespace) -> int:
     """An operator clears the follower's protective stop, with the operator's own credentials."""
     import msgpack
@@ -115,7 +129,7 @@ def cmd_reset(args: argparse.Namespace) -> int:
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     session = open_session(config, Identity("operator", args.operator), host)
     try:
-        replies = list(session.get(RigKeys(config.rig.namespace).rpc("follower", "reset"), timeout=args.timeout))
+        replies = ask(session, RigKeys(config.rig.namespace).rpc("follower", "reset"), None, args.timeout)
     finally:
         session.close()
     if not replies:
@@ -131,11 +145,9 @@ def cmd_reset(args: argparse.Namespace) -> int:
 
 def cmd_confirm(args: argparse.Namespace) -> int:
     """An operator tells a waiting scheduler to go on (and, after a playback, what its outcome was)."""
-    import contextlib
-
     import msgpack
 
-    from actors.runtime import open_session, wait_until
+    from actors.runtime import open_session
     from core.config import load_config
     from core.keys import RigKeys
     from core.network import Identity
@@ -153,12 +165,7 @@ def cmd_confirm(args: argparse.Namespace) -> int:
     session = open_session(config, Identity("operator", args.operator), host)
     try:
         key = RigKeys(config.rig.namespace).rpc(schedulers[0], "confirm")
-        querier = session.declare_querier(key, timeout=args.timeout)
-        # A fresh session knows no queryable yet: a query sent at once would reach none. (Asked anyway
-        # after the timeout: no reply says so.)
-        with contextlib.suppress(TimeoutError):
-            wait_until(lambda: querier.matching_status.matching, "no scheduler answers confirm", args.timeout)
-        replies = list(querier.get(payload=msgpack.packb(request)))
+        replies = ask(session, key, msgpack.packb(request), args.timeout)
     finally:
         session.close()
     if not replies:
