@@ -303,7 +303,9 @@ def permissions(config: LaunchConfig, ident: Identity) -> list[tuple[tuple[tuple
     if ident.role == "operator":
         out = [(SUBSCRIBE, k.all_data), (WATCH, k.alive_all), (CALL, k.rpc("follower", "reset"))]
         out += [(CALL, k.rpc(a.name, "confirm")) for a in config.actors.values() if a.kind == "scheduler"]
-        return out + ([(CALL, k.rpc("follower", "outcome"))] if sim_follower else [])
+        out += [(CALL, k.rpc("follower", "outcome"))] if sim_follower else []
+        # and learns that those RPCs exist (which grants nothing): its tools wait for the route before asking
+        return out + [(LEARN_QUERYABLES, key) for grants, key in list(out) if grants == CALL]
     actor = config.actors.get(ident.name)
     if actor is None:
         return []

@@ -102,18 +102,21 @@ def cmd_router(args: argparse.Namespace) -> int:
     return run_router(config, args.host)
 
 
-def ask(session, key: str, payload: bytes | None, timeout_s: float) -> list:
-    """The replies to one query of `key` from a session just opened: it first waits (up to `timeout_s`)
-    until the session knows a queryable there; a query sent at once may reach none. Asked anyway
-    after that: no reply says so."""
+def ask(session, keys, actor: str, verb: str, payload: bytes | None, timeout_s: float) -> list:
+    """The replies to `actor`'s RPC `verb` from a session just opened. A session learns the rig's
+    queryables from its router a moment after it opens (a query sent at once, in peer mode, reached
+    none): it waits until it knows one there (Zenoh's matching status), at most `timeout_s`, then
+    asks. No reply: not running, or not allowed (the lab's ACL)."""
     import contextlib
 
     from actors.runtime import wait_until
 
-    querier = session.declare_querier(key, timeout=timeout_s)
+    key = keys.rpc(actor, verb)
+    querier = session.declare_querier(key)
     with contextlib.suppress(TimeoutError):
         wait_until(lambda: querier.matching_status.matching, f"nothing answers {key}", timeout_s)
-    return list(querier.get(payload=payload))
+    querier.undeclare()
+    return list(session.get(key, payload=payload, timeout=timeout_s))
 
 
 def cmd_reset(args: argparse.Namespace) -> int:
@@ -129,7 +132,7 @@ def cmd_reset(args: argparse.Namespace) -> int:
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     session = open_session(config, Identity("operator", args.operator), host)
     try:
-        replies = ask(session, RigKeys(config.rig.namespace).rpc("follower", "reset"), None, args.timeout)
+        replies = ask(session, RigKeys(config.rig.namespace), "follower", "reset", None, args.timeout)
     finally:
         session.close()
     if not replies:
@@ -164,8 +167,7 @@ def cmd_confirm(args: argparse.Namespace) -> int:
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     session = open_session(config, Identity("operator", args.operator), host)
     try:
-        key = RigKeys(config.rig.namespace).rpc(schedulers[0], "confirm")
-        replies = ask(session, key, msgpack.packb(request), args.timeout)
+        replies = ask(session, RigKeys(config.rig.namespace), schedulers[0], "confirm", msgpack.packb(request), args.timeout)
     finally:
         session.close()
     if not replies:
