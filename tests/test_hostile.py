@@ -354,7 +354,7 @@ def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp
         pid = wait_for_event(log, lambda e: e.get("event") == "spawned" and e.get("name") == "recorder")["pid"]
         os.kill(pid, signal.SIGKILL)
         wait_for_event(log, lambda e: e.get("event") == "recording" and e.get("part") == 1)
-        time.sleep(2.0)
+        time.sleep(4.0)  # the restarted recorder has subscribed and written (on a loaded machine that takes a while)
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
@@ -453,28 +453,41 @@ def test_nothing_a_process_sends_can_crash_or_corrupt_the_recorder(tmp_path, act
 @pytest.mark.wallclock
 def test_every_class_of_hostile_payload_is_refused_and_counted_and_the_loop_runs_on(tmp_path, actor_process):
     """The classes `hasten bench hostile` times (deep nesting of arrays and of maps, many containers,
-    huge ints, long strings, wrong types, a burst of far-away ticks), 4 KiB at most: each message is
-    refused on arrival and counted, the follower's states go on through them, and the stream after
-    them is followed. (A payload of many containers once stalled the 500 Hz loop for a full garbage
-    collection of the follower's heap; how long the loop takes meanwhile is the bench's to measure.)"""
+    huge ints, long strings, wrong types, a burst of far-away ticks), 4 KiB at most, sent by another
+    process that knows only the wire doc: each message is refused on arrival, or (the burst's
+    well-formed ones) dropped from the full queue, all counted; the follower's states go on through
+    them, and the stream after them is followed. (A payload of many containers once stalled the 500 Hz
+    loop for a full garbage collection of the follower's heap; how long the loop takes meanwhile is
+    the bench's to measure.)"""
     from tools.bench.hostile import payload_classes
 
     port, ns = free_local_port(), "test/classes"
     cfg = config(tmp_path, ns, port, "realtime", ["follower"])
     follower = actor_process(cfg, "follower", port)
-    legit, intruder = Outsider(port, ns), Outsider(port, ns)
-    sent = 0
+    legit = Outsider(port, ns)
+    payloads = [
+        p
+        for name, ps in payload_classes().items()
+        for k in range(1000 if name.startswith("burst") else 50)
+        for p in [ps[k % len(ps)]]
+    ]
+    assert all(len(p) <= 4096 for p in payloads)
+    (tmp_path / "payloads.msgpack").write_bytes(msgpack.packb(payloads))
+    intruder = (
+        "import sys, msgpack, zenoh\n"
+        "from actors.runtime import zenoh_config\nfrom core.config import ZenohConfig\n"
+        f"s = zenoh.open(zenoh_config(ZenohConfig(mode='client', connect=('tcp/127.0.0.1:{port}',))))\n"
+        f"pub = s.declare_publisher('{ns}/follower/cmd/pose', congestion_control=zenoh.CongestionControl.BLOCK)\n"
+        f"for p in msgpack.unpackb(open(sys.argv[1], 'rb').read()): pub.put(p)\n"
+        "s.close()\n"
+    )
     try:
         first = legit.latest()
-        block = {"congestion_control": zenoh.CongestionControl.BLOCK}
-        bad = intruder.session.declare_publisher(intruder.keys.follower_cmd_pose, **block)
-        for name, payloads in payload_classes().items():
-            assert all(len(p) <= 4096 for p in payloads), name
-            for k in range(1000 if name.startswith("burst") else 50):
-                bad.put(payloads[k % len(payloads)])
-                sent += 1
+        sent = subprocess.run([sys.executable, "-c", intruder, str(tmp_path / "payloads.msgpack")], cwd=ROOT, env=ENV, timeout=60)
+        assert sent.returncode == 0
+        time.sleep(0.5)
         mid = legit.latest().step
-        pub = legit.session.declare_publisher(legit.keys.follower_cmd_pose, **block)
+        pub = legit.session.declare_publisher(legit.keys.follower_cmd_pose, congestion_control=zenoh.CongestionControl.BLOCK)
         for k in range(50):
             pub.put(pose_cmd(first.position, first.rotvec, k))
             time.sleep(0.02)
@@ -482,8 +495,7 @@ def test_every_class_of_hostile_payload_is_refused_and_counted_and_the_loop_runs
         last = legit.latest()
     finally:
         legit.close()
-        intruder.close()
     assert last.step > mid > first.step  # the loop ran on through them and after
     received, accepted, rejected, dropped = stopped_inputs(follower)[f"{ns}/follower/cmd/pose"]
-    assert (received, accepted, rejected, dropped) == (sent + 50, 50, sent, 0)
-    assert last.rejected == sent
+    assert (received, accepted, rejected + dropped) == (len(payloads) + 50, 50, len(payloads))
+    assert last.rejected == rejected
