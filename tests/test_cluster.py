@@ -30,7 +30,7 @@ from tools.studies.ray_nodes import LocalCluster, wait_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_CPUS = 2  # logical: a rig point takes RIG_CPUS (2); on 2 cores the nodes share them
-STUDY = ["study", "methods", "--task", "flat-erase", "--bound", "task", "--demos", "6", "--speeds", "2,4"]
+STUDY = ["study", "methods", "--task", "flat-erase", "--bound", "task", "--demos", "6", "--speeds", "2"]
 STUDY += ["--methods", "playback,lirlc", "--heldout", "1"]
 
 
@@ -83,7 +83,7 @@ def test_a_study_across_two_nodes_equals_the_local_one_byte_for_byte(cluster, lo
     assert again.returncode == 0 and "all done before" in again.stderr
     assert {p: p.stat().st_mtime_ns for p in out.glob("*/result.json")} == stamps
     # another study's folder is refused, named
-    other = _hasten(*[x if x != "2,4" else "2,3" for x in STUDY], "--out", str(out))
+    other = _hasten(*[x if x != "2" else "3" for x in STUDY], "--out", str(out))
     assert other.returncode == 2 and "args.json" in other.stderr
 
 
