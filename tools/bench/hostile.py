@@ -268,20 +268,15 @@ def hostile_table(res: dict) -> str:
 
 
 def results_file(res: dict, command: str) -> dict:
-    import datetime
-    import platform
+    from tools.bench.provenance import provenance
 
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     rows = [
         [name, " / ".join(f"{x:.2f}" for x in v["longest_period_ms"]), v["excess_over_idle_ms"]]
         for name, v in res["stalls"].items()
     ]
     f = res["flood"]
     return {
-        "command": command,
-        "commit": commit,
-        "machine": f"{os.cpu_count()}-core {platform.machine()} VM (this project's development machine)",
-        "date": datetime.date.today().isoformat(),
+        **provenance(command),
         "tables": {
             "stalls": {
                 "columns": [

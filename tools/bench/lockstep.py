@@ -221,10 +221,8 @@ def lockstep_table(res: dict) -> str:
 
 def results_file(res: dict, command: str) -> dict:
     """The docs/results file of a run (tables `rates` and `profile`), with its provenance."""
-    import datetime
-    import platform
+    from tools.bench.provenance import provenance
 
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     n = res["repeats"]
     rows = [["in-process (`hasten refine`)", res["realtime_factor"]["in_process"], 1.0]]
     for k, ratio in res["ratio_to_in_process"].items():
@@ -240,10 +238,7 @@ def results_file(res: dict, command: str) -> dict:
         ["CPU time: " + ", ".join(cpu), " / ".join(f"{v:.1f} s" for v in cpu.values())],
     ]
     return {
-        "command": command,
-        "commit": commit,
-        "machine": f"{os.cpu_count()}-core {platform.machine()} VM (this project's development machine)",
-        "date": datetime.date.today().isoformat(),
+        **provenance(command),
         "tables": {
             "rates": {
                 "columns": [

@@ -122,13 +122,8 @@ def studies_table(res: dict) -> str:
 
 
 def results_file(res: dict, command: str) -> dict:
-    import datetime
-    import os
-    import platform
-    import subprocess
+    from tools.bench.provenance import provenance
 
-    root = Path(__file__).resolve().parents[2]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
     local = res["summary"]["local"]["wall_s_median"]
     rows = []
     for engine, s in res["summary"].items():
@@ -136,10 +131,7 @@ def results_file(res: dict, command: str) -> dict:
         ratio = round(s["wall_s_median"] / local, 3)
         rows.append([name, s["wall_s_median"], s["point_s_median"], s["overhead_per_point_s_median"], ratio])
     return {
-        "command": command,
-        "commit": commit,
-        "machine": f"{os.cpu_count()}-core {platform.machine()} VM (this project's development machine)",
-        "date": datetime.date.today().isoformat(),
+        **provenance(command),
         "tables": {
             "engines": {
                 "columns": [

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from core.refine.settings import METHODS
@@ -52,14 +53,20 @@ def cmd_bench_refine(args: argparse.Namespace) -> int:
     return 0
 
 
+def write_results(args: argparse.Namespace, bench: str, options: tuple[str, ...], make: Callable[[str], dict]) -> None:
+    """With `--results FILE`: the docs results file `make(command)` gives, `command` being
+    `hasten bench BENCH` with the `options` the user gave."""
+    if args.results:
+        command = f"hasten bench {bench}" + "".join(f" --{k.replace('_', '-')} {v}" for k, v in given(args, *options).items())
+        args.results.write_text(json.dumps(make(command), indent=1) + "\n")
+
+
 def cmd_bench_studies(args: argparse.Namespace) -> int:
     from tools.bench.studies import bench_studies, results_file, studies_table
 
     with stdout_to_stderr(args.json):
         result = bench_studies(**given(args, "points", "repeats"))
-    if args.results:
-        command = "hasten bench studies" + "".join(f" --{k} {v}" for k, v in given(args, "points", "repeats").items())
-        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
+    write_results(args, "studies", ("points", "repeats"), lambda command: results_file(result, command))
     if args.json:
         print_json(result)
     else:
@@ -74,9 +81,7 @@ def cmd_bench_hostile(args: argparse.Namespace) -> int:
 
     with stdout_to_stderr(args.json):
         result = bench_hostile(**given(args, "seconds", "repeats"))
-    if args.results:
-        command = "hasten bench hostile" + "".join(f" --{k} {v}" for k, v in given(args, "seconds", "repeats").items())
-        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
+    write_results(args, "hostile", ("seconds", "repeats"), lambda command: results_file(result, command))
     print_json(result) if args.json else print(hostile_table(result), end="")
     return 0
 
@@ -86,11 +91,9 @@ def cmd_bench_lockstep(args: argparse.Namespace) -> int:
 
     with stdout_to_stderr(args.json):
         result = bench_lockstep(**given(args, "task", "repeats", "methods"))
-    if args.results:
-        from tools.bench.lockstep import results_file
+    from tools.bench.lockstep import results_file
 
-        command = "hasten bench lockstep" + "".join(f" --{k} {v}" for k, v in given(args, "task", "repeats").items())
-        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
+    write_results(args, "lockstep", ("task", "repeats"), lambda command: results_file(result, command))
     if args.json:
         print_json(result)
     else:

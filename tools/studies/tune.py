@@ -307,13 +307,8 @@ def table_rows(result: dict) -> list[list]:
 
 def results_file(result: dict, argv: list[str]) -> dict:
     """The docs results file of a search: the best settings beside the defaults on the held-out seeds."""
-    import datetime
-    import os
-    import platform
-    import subprocess
+    from tools.bench.provenance import provenance
 
-    root = Path(__file__).resolve().parents[2]
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
     a = result["settings"]
     args = [x for x in argv[1:] if x != "--json"]
     drop = {"--results", "--out"}
@@ -327,10 +322,7 @@ def results_file(result: dict, argv: list[str]) -> dict:
         command.append(x)
         skip = x in drop
     return {
-        "command": " ".join(command),
-        "commit": commit,
-        "machine": f"{os.cpu_count()}-core {platform.machine()} VM (this project's development machine)",
-        "date": datetime.date.today().isoformat(),
+        **provenance(" ".join(command)),
         "tables": {
             "heldout": {
                 "columns": [
