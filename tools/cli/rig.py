@@ -102,81 +102,67 @@ def cmd_router(args: argparse.Namespace) -> int:
     return run_router(config, args.host)
 
 
-def ask(session, keys, actor: str, verb: str, payload: bytes | None, timeout_s: float) -> list:
-    """The replies to `actor`'s RPC `verb` from a session just opened. A session learns the rig's
-    queryables from its router a moment after it opens (a query sent at once, in peer mode, reached
-    none): it waits until it knows one there (Zenoh's matching status), at most `timeout_s`, then
-    asks. No reply: not running, or not allowed (the lab's ACL)."""
+def operator_rpc(args: argparse.Namespace, actor: str | None, verb: str, request: dict | None, no_reply: str) -> dict | None:
+    """Call `actor`'s RPC `verb` (None: the config's scheduler) as the operator `--as` names, with the
+    operator's own credentials; the reply, or None after printing why there was none (`no_reply`) or
+    what the actor refused. The session, just opened, first waits until it knows the actor's
+    queryable (Zenoh's matching status; a query sent at once, in peer mode, reached none)."""
     import contextlib
 
-    from actors.runtime import wait_until
-
-    key = keys.rpc(actor, verb)
-    querier = session.declare_querier(key)
-    with contextlib.suppress(TimeoutError):
-        wait_until(lambda: querier.matching_status.matching, f"nothing answers {key}", timeout_s)
-    querier.undeclare()
-    return list(session.get(key, payload=payload, timeout=timeout_s))
-
-
-def cmd_reset(args: argparse.Namespace) -> int:
-    """An operator clears the follower's protective stop, with the operator's own credentials."""
     import msgpack
 
-    from actors.runtime import open_session
+    from actors.runtime import open_session, wait_until
     from core.config import load_config
     from core.keys import RigKeys
     from core.network import Identity
 
     config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
+    if actor is None:
+        actor = next((a.name for a in config.actors.values() if a.kind == "scheduler"), None)
+        if actor is None:
+            raise ValueError(f"{args.config}: no scheduler actor to {verb}")
+    key = RigKeys(config.rig.namespace).rpc(actor, verb)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     session = open_session(config, Identity("operator", args.operator), host)
     try:
-        replies = ask(session, RigKeys(config.rig.namespace), "follower", "reset", None, args.timeout)
+        querier = session.declare_querier(key)
+        with contextlib.suppress(TimeoutError):  # asked anyway after the timeout: no reply says so
+            wait_until(lambda: querier.matching_status.matching, f"nothing answers {key}", args.timeout)
+        querier.undeclare()
+        payload = None if request is None else msgpack.packb(request)
+        replies = list(session.get(key, payload=payload, timeout=args.timeout))
     finally:
         session.close()
     if not replies:
-        print("no reply: the follower is not running, or this identity may not reset (see the router's log)")
-        return 1
+        print(no_reply)
+        return None
     if replies[0].ok is None:
         print(f"refused: {msgpack.unpackb(replies[0].err.payload.to_bytes())}")
+        return None
+    return msgpack.unpackb(replies[0].ok.payload.to_bytes())
+
+
+def cmd_reset(args: argparse.Namespace) -> int:
+    """An operator clears the follower's protective stop, with the operator's own credentials."""
+    why = "no reply: the follower is not running, or this identity may not reset (see the router's log)"
+    reply = operator_rpc(args, "follower", "reset", None, why)
+    if reply is None:
         return 1
-    reply = msgpack.unpackb(replies[0].ok.payload.to_bytes())
     print("protective stop cleared" if reply.get("cleared") else "no protective stop was active: nothing changed")
     return 0
 
 
 def cmd_confirm(args: argparse.Namespace) -> int:
     """An operator tells a waiting scheduler to go on (and, after a playback, what its outcome was)."""
-    import msgpack
-
-    from actors.runtime import open_session
-    from core.config import load_config
-    from core.keys import RigKeys
-    from core.network import Identity
-
-    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
-    schedulers = [a.name for a in config.actors.values() if a.kind == "scheduler"]
-    if not schedulers:
-        raise ValueError(f"{args.config}: no scheduler actor to confirm")
     request: dict = {"operator": args.operator}
     if args.erased is not None:
         request["erased_fraction"] = args.erased
     if args.inserted is not None:
         request["inserted"] = args.inserted == "yes"
-    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
-    session = open_session(config, Identity("operator", args.operator), host)
-    try:
-        replies = ask(session, RigKeys(config.rig.namespace), schedulers[0], "confirm", msgpack.packb(request), args.timeout)
-    finally:
-        session.close()
-    if not replies:
-        print("no reply: no scheduler waits for an operator (confirm off?), or this identity may not confirm (the router's log)")
+    why = "no reply: no scheduler waits for an operator (confirm off?), or this identity may not confirm (the router's log)"
+    reply = operator_rpc(args, None, "confirm", request, why)
+    if reply is None:
         return 1
-    if replies[0].ok is None:
-        print(f"refused: {msgpack.unpackb(replies[0].err.payload.to_bytes())}")
-        return 1
-    reply = msgpack.unpackb(replies[0].ok.payload.to_bytes())
     print(f"confirmed: {reply.get('playback')} ({reply.get('confirmed')})")
     return 0
 
