@@ -24,7 +24,7 @@ Commands are decoded and validated off the control thread (core/inbox.py); every
 What differs between arms lives behind `FollowerBackend` (actors/backends/base.py), chosen by
 `FollowerParams.backend`: sim (actors/backends/sim.py: the scene's camera, its reset, the task's
 outcome) or ur_rtde (actors/backends/ur_follower.py: the controller's faults and connection, the
-move to the start pose, the exit when ur_rtde's client was abandoned).
+move to the start pose, ur_rtde's client in a process of its own, replaced when its connection is lost).
 """
 
 from __future__ import annotations

@@ -14,8 +14,10 @@ the follower, not executed, and lie outside the episode (its end marker is one p
 Killed at any moment, a producer gives the same results: its run journal (actors/journal.py) keeps
 the tick and episode counters and the episode in progress, so a restarted producer continues the
 clock, aborts the episode it left unfinished and runs it again. A playback during which the follower
-or the recorder went away (liveliness), or that the recorder did not record completely (`@rpc/sync`
-after each episode), is aborted and run again as well: the scene reset makes it the same run.
+or the recorder went away (liveliness), during which the follower lost its arm's controller (status
+`disconnected`: a cable, a switch; run again once the follower is back), or that the recorder did
+not record completely (`@rpc/sync` after each episode), is aborted and run again as well: the scene
+reset makes it the same run.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ from core.se3 import PoseTrajectory
 from core.timing import MAX_LOCKSTEP_WINDOW, STEPS_PER_TICK, TICK_TIMEOUT_S, tick_t_ns
 
 MAX_ATTEMPTS = 5  # runs of one playback that lost the follower or the recorder, before giving up
+DISCONNECTED = "disconnected"  # the follower's status for a lost controller (core/messages.FOLLOWER_STATUS)
+READY_HOLD_S = 0.2  # a follower back from a lost controller: this long taking commands before the playback runs again
 SYNC_WAIT_S = 2.0  # the recorder's answer may trail the last messages by a moment
 
 
@@ -125,11 +129,41 @@ class ReferenceProducer(Actor):
             lost = [a for (a, n0, up0), (_, n1, up1) in zip(since, now, strict=True) if (n0, up0) != (n1, up1)]
             raise ActorLost(", ".join(lost))
 
-    def _recover(self, playback: Playback) -> None:
-        """After a loss: wait until the rig is back, then abort the episode left unfinished."""
+    def _recover(self, playback: Playback, lost: ActorLost) -> None:
+        """After a loss: wait until the rig is back (a follower that lost its controller: until it
+        reports a status that takes commands again), then abort the episode left unfinished."""
         self.wait_alive(self.watched, self.start_timeout_s)
         self.wait_routes((self.cmd_pub, self.episode_pub), self.watched)  # the restarted actors' subscriptions
+        if isinstance(lost, ControllerDisconnected):
+            self._wait_follower_ready(self.start_timeout_s + self._follower_reconnect_s())
         self._abort_open(playback)
+
+    def _follower_reconnect_s(self) -> float:
+        follower = self.config.actors.get("follower")
+        return follower.params.reconnect_s if follower is not None and follower.kind == "follower" else 0.0
+
+    def _wait_follower_ready(self, timeout_s: float) -> None:
+        """Until the follower's states show a status that takes commands (its controller back) for
+        READY_HOLD_S in a row. The states queued so far are from before or during the loss."""
+        self.states.accept(len(self.states.take_all()))
+        deadline = time.monotonic() + timeout_s
+        status, ready_since = DISCONNECTED, None
+        while time.monotonic() < deadline:
+            if self.stopping.is_set():
+                raise InterruptedError("stopping")
+            msg = self.states.get(timeout=0.1)
+            if msg is None:
+                continue
+            self.states.accept()
+            status = end_of_tick_state(msg).status
+            if status in STOPPED_STATUS:
+                ready_since = None
+            elif ready_since is None:
+                ready_since = time.monotonic()
+            elif time.monotonic() - ready_since >= READY_HOLD_S:
+                self.log("follower_back", status=status)
+                return
+        raise TimeoutError(f"the follower still reports {status!r} after {timeout_s:.0f} s: its controller did not come back")
 
     def _abort_open(self, playback: Playback | None = None) -> None:
         """Abort the journal's open episode, the playback of `playback` (None: one a restarted
@@ -212,7 +246,7 @@ class ReferenceProducer(Actor):
                 return self._play(reference, playback, key)
             except ActorLost as exc:
                 self.log("playback_lost", lost=str(exc), attempt=attempt, episode=vars(self.journal.open))
-                self._recover(playback)
+                self._recover(playback, exc)
         raise RuntimeError(f"a playback lost the follower or the recorder {MAX_ATTEMPTS} times in a row")
 
     def _play(self, reference: PoseTrajectory, playback: Playback, key: str) -> Execution:
@@ -234,6 +268,8 @@ class ReferenceProducer(Actor):
                 window=MAX_LOCKSTEP_WINDOW if self.lockstep else 1,
             )
         except RpcError as exc:
+            if DISCONNECTED in str(exc):  # the move to the start pose met a lost controller
+                raise ControllerDisconnected(f"follower ({exc})") from None
             if "no reply" not in str(exc):
                 raise  # the follower refused the reset: running it again would not help
             raise ActorLost(f"follower ({exc})") from None
@@ -263,6 +299,9 @@ class ReferenceProducer(Actor):
             state = self._state_of(ep.first_tick + k, rig_state)
             profile["send_s"] += t_wait - t_send
             profile["state_wait_s"] += time.perf_counter() - t_wait
+            if state.status == DISCONNECTED:
+                # Not the reference's doing (a cable, a switch): no measurement of it, run again.
+                raise ControllerDisconnected(f"follower (its arm's controller was lost at tick {state.header.tick})")
             states.append(state)
             if state.status in STOPPED_STATUS:
                 break
@@ -297,7 +336,7 @@ class ReferenceProducer(Actor):
 
     def _state_of(self, tick: int, rig_state: tuple) -> FollowerState:
         """The follower's end-of-tick state of `tick` (lockstep: exactly that tick; realtime: that
-        one or a later one). Older states, and valid states of other ticks, are skipped."""
+        one, a later one, or a stopped one). Older states, and valid states of other ticks, are skipped."""
         deadline = time.monotonic() + TICK_TIMEOUT_S
         while time.monotonic() < deadline:
             if self.stopping.is_set():
@@ -308,7 +347,8 @@ class ReferenceProducer(Actor):
                 continue
             self.states.accept()
             s = end_of_tick_state(msg)
-            if s.header.tick == tick or (not self.lockstep and s.header.tick > tick):
+            # Realtime: a stop refuses the commands after it, so its states keep the last accepted tick.
+            if s.header.tick == tick or (not self.lockstep and (s.header.tick > tick or s.status in STOPPED_STATUS)):
                 return s
         self._check_rig(rig_state)
         raise TimeoutError(f"no follower state for tick {tick} within {TICK_TIMEOUT_S} s")
@@ -332,3 +372,8 @@ def _episode_label(playback: Playback | None) -> dict:
 class ActorLost(RuntimeError):
     """The follower or the recorder went away (or restarted) during a playback, or the recorder
     did not record it completely."""
+
+
+class ControllerDisconnected(ActorLost):
+    """The follower lost its arm's controller during a playback (status `disconnected`): the
+    playback is aborted and run again once the follower takes commands again."""

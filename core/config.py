@@ -145,7 +145,7 @@ class FollowerParams:
     # scene); `hasten doctor` checks the arm is within start_tolerance_rad of them on every joint.
     start_q: tuple[float, ...] = ()
     start_tolerance_rad: float = 0.1
-    reconnect_s: float = 3.0  # ur_rtde: data that stops on a live connection is waited for this long, then the actor exits
+    reconnect_s: float = 60.0  # ur_rtde: a lost controller is reconnected to for this long, then the actor exits
     reset_lift_m: float = 0.06  # ur_rtde: a scene reset lifts the tool this far before moving over the start (peg: 40 mm deep)
     safety: SafetyLimits = field(default_factory=_safety_limits)
 

@@ -18,5 +18,7 @@ def launch_to_end(config: Path, session: str, *extra: str, timeout: float = 180)
         text=True,
         timeout=timeout,
     )
+    if run.returncode != 0:
+        (config.parent / f"{config.stem}-stderr.log").write_text(run.stderr)  # the whole log, beside the config
     assert run.returncode == 0, run.stderr[-3000:]
     return run

@@ -29,7 +29,7 @@ docs/bring-up.md, more strictly:
 - The lab refinement config it asks for (deploy/lab-refine.toml) is deploy/lab.toml (with the
   guide's keys merged) with the scheduler as the follower's source, and the lab's generated ACL lets
   that scheduler move the real arm to a playback's start; the numbers it quotes from the code (the
-  scene reset's lift, the zeroing refusal) are the code's; the lab files' followers never restart.
+  scene reset's lift, the zeroing refusal) are the code's; the lab files' followers restart on failure.
 """
 
 from __future__ import annotations
@@ -642,10 +642,12 @@ def test_the_numbers_it_quotes_are_the_codes():
         assert "reset_lift_m" not in data.get("actors", {}).get("follower", {})
 
 
-def test_the_lab_followers_never_restart():
-    for name in ("deploy/lab.toml", "deploy/lab-policy.toml"):
+def test_the_lab_followers_restart_on_failure():
+    for name in ("deploy/lab.toml", "deploy/lab-policy.toml", "deploy/lab-refine.toml"):
         data = tomllib.loads((ROOT / name).read_text())
-        assert data["actors"]["follower"].get("restart") == "never", f"{name}: the guide says its follower never restarts"
+        restart = data["actors"]["follower"].get("restart", "on-failure")
+        assert restart == "on-failure", f"{name}: the guide says its follower is restarted on failure (the sitting's zero kept)"
+    assert 'restart = "on-failure"' in _text() and "keeps the sitting's F/T zero" in _text()
 
 
 # --- links --------------------------------------------------------------------------------------------

@@ -113,16 +113,16 @@ class Outsider:
 
 @pytest.fixture
 def actor_process(tmp_path):
-    """Start `hasten actor NAME --config CFG` processes; stop them at the end (SIGTERM)."""
+    """Start `hasten actor NAME --config CFG [ARGS]` processes; stop them at the end (SIGTERM)."""
     procs = []
     router = {}
 
-    def start(cfg: Path, name: str, port: int) -> subprocess.Popen:
+    def start(cfg: Path, name: str, port: int, *args: str) -> subprocess.Popen:
         if port not in router:
             router[port] = zenoh.open(router_config(f"tcp/127.0.0.1:{port}"))
         log = open(tmp_path / f"{name}-{len(procs)}.log", "w")  # noqa: SIM115 - the child owns it
         p = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "actor", name, "--config", str(cfg)], cwd=ROOT, env=ENV, stderr=log
+            [sys.executable, "-m", "tools.cli", "actor", name, "--config", str(cfg), *args], cwd=ROOT, env=ENV, stderr=log
         )
         p.log_path = Path(log.name)
         procs.append(p)

@@ -106,3 +106,115 @@ def test_only_operators_may_confirm_under_the_acl():
     others = [Identity("actor", a) for a in config.actors] + [Identity("viewer", v) for v in config.zenoh.viewers]
     assert not [i for i in others if (CALL, key) in permissions(config, i)]
     assert (SERVE, key) in permissions(config, Identity("actor", "scheduler"))
+
+
+def test_the_operator_confirms_from_the_page_with_a_key_press(tmp_path):
+    """`hasten view --page --operator alice`: in a headless Chromium, `r` tells the waiting
+    scheduler the scene is ready and, after the playback, `n` that the peg was not inserted; the
+    page's `POST /confirm` refuses a request without the page's token, or not sent as JSON."""
+    import asyncio
+    import urllib.error
+    import urllib.request
+
+    import pytest
+    import websockets
+    from test_view_page import CHROMIUM, DevTools
+
+    from actors.runtime import wait_listening
+
+    if not CHROMIUM.exists():
+        if os.environ.get("HASTEN_REQUIRE_CHROMIUM"):
+            raise AssertionError(f"{CHROMIUM} is missing (CI installs it)")
+        pytest.skip(f"needs Debian's Chromium at {CHROMIUM}")
+    port, ws_port, page_port = free_local_port(), free_local_port(), free_local_port()
+    common = {"rig.task": "peg-in-hole", "rig.out_dir": str(tmp_path), "zenoh.operators": ["alice"]}
+    teleop = derive_config("sim-teleop", tmp_path / "teleop.toml", namespace="test/page", port=port, changes=common)
+    launch_to_end(teleop, "demo")
+    changes = {
+        **common,
+        "actors.scheduler.speeds": [2],
+        "actors.scheduler.iterations": 1,
+        "actors.scheduler.methods": ["playback"],
+        "actors.scheduler.heldout": 0,
+        "actors.scheduler.confirm": "outcome",
+    }
+    cfg = derive_config("sim-refine", tmp_path / "refine.toml", namespace="test/page", port=port, changes=changes)
+    log = tmp_path / "refine.log"
+    rig = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "refine", "--quiet"],
+        cwd=ROOT, env=ENV, stderr=log.open("w"), stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    view_log = tmp_path / "view.log"
+    cmd = ["view", "--config", str(cfg), "--port", str(ws_port), "--page", "--page-port", str(page_port), "--operator", "alice"]
+    view = subprocess.Popen([sys.executable, "-m", "tools.cli", *cmd], cwd=ROOT, env=ENV, stderr=view_log.open("w"))
+    url = f"http://127.0.0.1:{page_port}/"
+    chrome = None
+    try:
+        wait_for(log, "waiting_for_operator", 1, rig)
+        wait_listening(page_port, view, "hasten view --page", timeout_s=20)
+        for body, ctype, code, why in (
+            (b'{"inserted": true}', "application/json", 403, "token"),
+            (b"token=x", "application/x-www-form-urlencoded", 415, "application/json"),
+        ):
+            request = urllib.request.Request(url + "confirm", data=body, method="POST", headers={"Content-Type": ctype})
+            with pytest.raises(urllib.error.HTTPError) as err:
+                urllib.request.urlopen(request, timeout=10)
+            assert err.value.code == code and why in err.value.read().decode()
+        assert not [x for x in log.read_text().splitlines() if '"event": "operator_confirmed"' in x]
+
+        profile = tmp_path / "chrome"
+        chrome = subprocess.Popen(
+            [str(CHROMIUM), "--headless=new", "--disable-gpu", "--no-sandbox", "--disable-dev-shm-usage",
+             "--remote-debugging-port=0", "--remote-allow-origins=*", f"--user-data-dir={profile}", "--no-first-run", url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+
+        async def operate() -> list:
+            port_file = profile / "DevToolsActivePort"
+            deadline = time.monotonic() + 30
+            while not (port_file.exists() and port_file.read_text().strip()):
+                assert time.monotonic() < deadline and chrome.poll() is None, "Chromium gave no DevTools port"
+                await asyncio.sleep(0.1)
+            devtools = int(port_file.read_text().split()[0])
+            while True:
+                with urllib.request.urlopen(f"http://127.0.0.1:{devtools}/json/list", timeout=5) as r:
+                    pages = [t for t in json.load(r) if t["type"] == "page" and t["url"].startswith(url)]
+                if pages:
+                    break
+                assert time.monotonic() < deadline, "Chromium opened no page"
+                await asyncio.sleep(0.1)
+            async with websockets.connect(pages[0]["webSocketDebuggerUrl"], max_size=None) as ws:
+                dt = DevTools(ws)
+                while not await dt.evaluate("!!(window.hastenView && !document.getElementById('operator').hidden)"):
+                    assert time.monotonic() < deadline, "the page shows no operator keys"
+                    await asyncio.sleep(0.1)
+
+                async def press(key: str, answers: int) -> None:
+                    for kind in ("keyDown", "keyUp"):
+                        await dt.call("Input.dispatchKeyEvent", type=kind, key=key, text=key if kind == "keyDown" else "")
+                    until = time.monotonic() + 30
+                    while (await dt.evaluate("hastenView.confirms.length")) < answers:
+                        assert time.monotonic() < until, f"no answer to the key {key!r}"
+                        await asyncio.sleep(0.1)
+
+                await press("r", 1)  # the scene is ready
+                wait_for(log, "waiting_for_operator", 2, rig)
+                await press("n", 2)  # after the playback: the peg was not inserted
+                return await dt.evaluate("hastenView.confirms")
+
+        answers = asyncio.run(operate())
+        assert [a["ok"] for a in answers] == [True, True], answers
+        assert [a["reply"]["confirmed"] for a in answers] == ["ready", "outcome"]
+        assert rig.wait(timeout=120) == 0, log.read_text()[-3000:]
+    finally:
+        for p in (chrome, rig):
+            if p is not None and p.poll() is None:
+                p.kill()
+        view.terminate()
+        view.wait(timeout=30)
+    confirmed = [json.loads(x) for x in log.read_text().splitlines() if '"event": "operator_confirmed"' in x]
+    assert [(e["phase"], e["operator"]) for e in confirmed] == [("ready", "alice"), ("outcome", "alice")]
+    results = json.loads((tmp_path / "demo" / "peg-in-hole" / "results.json").read_text())
+    assert results["methods"]["playback"]["operator_inserted"] == {"2": False}
+    stopped = [json.loads(x) for x in view_log.read_text().splitlines() if '"event": "stopped"' in x]
+    assert stopped and stopped[-1]["page_confirmed"] == 2

@@ -16,6 +16,8 @@ rtde_receive = pytest.importorskip("rtde_receive", reason="ur-rtde is not instal
 
 from ur_emu import NOISELESS, start_emulator  # noqa: E402
 
+from core.timing import CycleTimer  # noqa: E402
+
 pytestmark = pytest.mark.wallclock  # realtime rigs / emulators / namespaces: see conftest.py
 
 
@@ -139,14 +141,16 @@ def test_backend_ur_rtde_arm_against_emulator(clean):
         np.testing.assert_allclose(q0, emu.q(), atol=1e-6)
         w = arm.wrench()
         assert w.shape == (6,) and np.abs(w).max() < 0.5  # zeroed, no noise, no contact
+        timer = CycleTimer(500)
         for i in range(100):
-            t0 = arm.control.initPeriod()
             q = q0.copy()
             q[5] += 0.05 * i / 99
             arm.command(q)
             arm.step()
-            arm.control.waitPeriod(t0)
+            timer.wait()
         time.sleep(0.1)
+        sent, held_back = arm.servoj_counts()
+        assert sent >= 95 and held_back <= 5, (sent, held_back)  # through the client process, on fresh data
         np.testing.assert_allclose(arm.q(), q, atol=1e-3)
         # a push in world -z on the tool reads, in flange axes, as the sim sensor's own reading
         emu.push_tool(np.array([0.0, 0.0, -8.0]))
@@ -159,7 +163,7 @@ def test_backend_ur_rtde_arm_against_emulator(clean):
         arm.close()  # stops the script and disconnects both interfaces
     time.sleep(0.02)
     assert not emu.get("program_running")
-    assert not arm.control.isConnected() and not arm.receive.isConnected()
+    assert not arm.client.alive()  # the client process ended with the arm
 
 
 def test_backend_refuses_to_zero_a_tool_that_presses(clean):
@@ -174,3 +178,32 @@ def test_backend_refuses_to_zero_a_tool_that_presses(clean):
         UrRtdeArm(emu.host)
     assert emu.get("commands")[8] == zeroed  # no tare taken
     assert not emu.get("program_running")  # and the control script stopped again
+
+
+def test_the_command_line_injects_faults_and_names_a_bad_line():
+    """What `python -m tools.emulators.ur` does with each line typed on its stdin."""
+    import socket
+
+    from ur_emu import free_host
+
+    from tools.emulators.ur import RTDE_PORT, UrEmulator
+    from tools.emulators.ur.process import inject_fault
+
+    emu = UrEmulator(free_host(), profile=NOISELESS)
+    emu.start()
+    try:
+        assert inject_fault(emu, "away") == "'away': away takes seconds (0-600), e.g. `away 10`"
+        assert inject_fault(emu, "stall soon") == "'stall soon': 'soon' is not a number of seconds"
+        assert inject_fault(emu, "unplug").startswith("'unplug': not a fault; one of drop, away S, stall S")
+        assert inject_fault(emu, "") == ""
+        assert inject_fault(emu, "protective_stop") == "injected: protective_stop"
+        assert emu.safety_mode != 1  # SAFETY_NORMAL
+        assert inject_fault(emu, "clear") == "injected: clear"
+        assert inject_fault(emu, "away 0.5") == "injected: away 0.5 s"
+        with pytest.raises(ConnectionRefusedError):  # unreachable: refused
+            socket.create_connection((emu.host, RTDE_PORT), timeout=1.0)
+        time.sleep(0.8)
+        socket.create_connection((emu.host, RTDE_PORT), timeout=1.0).close()  # back
+        assert emu.away_count == 1
+    finally:
+        emu.stop()

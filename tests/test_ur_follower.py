@@ -6,6 +6,7 @@ program stopped, a stall, the connection dropped, the controller gone.
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 from pathlib import Path
@@ -75,6 +76,17 @@ def wait_status(out: Outsider, status: str, timeout: float = 20.0, proc=None):
         time.sleep(0.005)
     log = "" if proc is None else f"; the follower (exit {proc.poll()}) log ends:\n" + proc.log_path.read_text()[-3000:]
     raise AssertionError(f"follower status stayed {out.latest().status!r}, expected {status!r}{log}")
+
+
+def wait_new_status(out: Outsider, status: str, since: int, proc, timeout: float = 30.0):
+    """The first state after the `since`-th one with `status` (a restarted follower's own)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for s in out.states[since:]:
+            if s.status == status:
+                return s
+        time.sleep(0.01)
+    raise AssertionError(f"no {status!r} state from the new follower; its log ends:\n" + proc.log_path.read_text()[-3000:])
 
 
 def reset_once_cleared(out: Outsider, timeout: float = 10.0) -> dict:
@@ -155,27 +167,15 @@ def test_controller_faults_stop_the_follower_and_clear_only_by_reset(tmp_path, e
         wait_status(out, "ok")
         assert events(proc, "connection_back"), proc.log_path.read_text()[-2000:]
 
-        # 5. the connections dropped: ur_rtde cannot reopen them in one process (its control interface
-        # reconnects in a loop, restarting the script), so the follower ends: it reports `disconnected`
-        # and exits 1 or, when a servoJ was in flight at the drop, ur_rtde's two reconnections at once
-        # crash it first (SIGSEGV inside librtde, ~1 run in 8 here). Either way nothing runs on after.
-        q_before = emu.q()
-        uploads = emu.get("script_uploads")
+        # 5. the connections dropped: the client process is replaced, the follower stays up and
+        # holds; the stream is followed again (with an approach), the sensor not zeroed again
+        zeroed = emu.get("commands")[8]
         emu.drop_connections()
-        code = proc.wait(timeout=20)
-        text = proc.log_path.read_text()
-        assert code in (1, -11), (code, text[-2000:])
-        if code == 1:
-            lost = events(proc, "crashed")[-1]["error"]
-            assert "ControllerLost" in lost and "connection to the robot controller closed" in lost, lost
-            assert out.latest().status == "disconnected"  # said before it went
-        else:
-            assert "Robot is disconnected, reconnecting" in text, text[-2000:]  # ur_rtde's own, in its crash
-        time.sleep(0.5)  # with the process gone nothing uploads the control script again
-        settled = emu.get("script_uploads")
-        time.sleep(0.5)
-        assert emu.get("script_uploads") == settled <= uploads + 20
-        np.testing.assert_allclose(emu.q(), q_before, atol=2e-3)  # the arm stayed where it was
+        wait_status(out, "disconnected")
+        wait_status(out, "ok", proc=proc)
+        assert proc.poll() is None
+        assert emu.get("commands")[8] == zeroed
+        assert events(proc, "reconnected"), proc.log_path.read_text()[-2000:]
     finally:
         if stream is not None:
             stream.close()
@@ -188,39 +188,98 @@ def test_controller_faults_stop_the_follower_and_clear_only_by_reset(tmp_path, e
     assert steps.max() < 5e-4, steps.max()
 
 
-def test_a_controller_that_stays_away_ends_the_follower(tmp_path, emu, actor_process):  # noqa: F811 - the fixture of test_hostile
-    """The controller gone (its connections closed): the follower reports it and exits non-zero
-    (its restart policy decides what next)."""
+def test_a_controller_that_stays_away_past_reconnect_s_ends_the_follower(tmp_path, emu, actor_process):  # noqa: F811 - the fixture of test_hostile
+    """The controller gone for good (powered down): the follower tries again and again for
+    `reconnect_s`, reporting `disconnected`, then exits non-zero naming the loss (its restart
+    policy decides)."""
     port = free_local_port()
-    cfg = follower_config(tmp_path, "t/ur2", port, emu.host)
+    cfg = follower_config(tmp_path, "t/ur2", port, emu.host, {"actors.follower.reconnect_s": 2.0})
     proc = actor_process(cfg, "follower", port)
     out = Outsider(port, "t/ur2")
     try:
         assert out.latest().status == "holding"
         emu.stop()  # the controller powered down
+        wait_status(out, "disconnected")
         code = proc.wait(timeout=30)
     finally:
         out.close()
     text = proc.log_path.read_text()
-    assert code in (1, -11), (code, text[-2000:])  # -11: ur_rtde crashed in its own reconnection (above)
-    if code == 1:
-        assert "connection to the robot controller closed" in text, text[-2000:]
-        assert out.latest().status == "disconnected"
+    assert code == 1, (code, text[-2000:])
+    assert "the robot controller was lost for" in text and "reconnect_s 2" in text, text[-2000:]
+    assert len(events(proc, "reconnect_failed")) >= 2, text[-2000:]
+    assert out.latest().status == "disconnected"  # said before it went
 
 
-def test_a_controller_that_goes_quiet_past_reconnect_s_ends_the_follower(tmp_path, emu, actor_process):  # noqa: F811 - the fixture of test_hostile
-    """No data on a live connection (a stalled controller) for longer than `reconnect_s`: the same
-    exit, naming the silence; shorter stalls are ridden through (the faults test, `connection_back`)."""
+def test_the_follower_rides_through_drops_stalls_and_an_absent_controller(tmp_path, emu, actor_process):  # noqa: F811 - the fixture of test_hostile
+    """20 dropped connections and 20 stalls at random moments of a followed stream, then the
+    controller unreachable for 10 s: the follower never exits, reports `disconnected` each time,
+    reconnects (a new client process where the old one's connection closed or stayed silent),
+    holds where the arm is and follows the stream again; the sensor is zeroed once, at the start,
+    and the arm never jumps. Then the follower killed and started again in the same launch keeps
+    the sitting's zero; in a new launch it zeroes afresh."""
+    rng = np.random.default_rng(26)
     port = free_local_port()
-    cfg = follower_config(tmp_path, "t/ur3", port, emu.host, {"actors.follower.reconnect_s": 0.5})
-    proc = actor_process(cfg, "follower", port)
-    out = Outsider(port, "t/ur3")
+    cfg = follower_config(tmp_path, "t/ur4", port, emu.host)
+    proc = actor_process(cfg, "follower", port, "--launch", "sitting-1")
+    out = Outsider(port, "t/ur4")
+    stream = None
+    lost = {"drop": 0, "stall": 0}
     try:
-        assert out.latest().status == "holding"
-        emu.delay_next_package(3.0)
-        wait_status(out, "disconnected")
-        assert proc.wait(timeout=30) == 1
+        s0 = wait_status(out, "holding", proc=proc)
+        assert emu.get("commands")[8] == 1  # zeroFtSensor, once
+        stream = Stream(out, s0.position, s0.rotvec)
+        stream.on.set()
+        wait_status(out, "ok", proc=proc)
+        for kind in ("drop", "stall"):
+            for _ in range(20):
+                time.sleep(float(rng.uniform(0.1, 0.8)))  # a random moment of the stream
+                if kind == "drop":
+                    emu.drop_connections()
+                else:
+                    emu.delay_next_package(float(rng.uniform(0.1, 1.6)))
+                wait_status(out, "disconnected", proc=proc)
+                lost[kind] += 1
+                wait_status(out, "ok", timeout=30.0, proc=proc)
+                assert proc.poll() is None
+        # the controller unreachable for 10 s: connections refused all along, then back
+        clients = len(events(proc, "reconnecting"))
+        emu.go_away(10.0)
+        wait_status(out, "disconnected", proc=proc)
+        time.sleep(9.0)
+        assert out.latest().status == "disconnected" and proc.poll() is None
+        servoj_away = emu.get("commands")[CMD_SERVOJ]
+        wait_status(out, "ok", timeout=30.0, proc=proc)
+        assert len(events(proc, "reconnect_failed")) >= 3  # tried, refused, tried again
+        assert len(events(proc, "reconnecting")) > clients
+        assert emu.get("commands")[CMD_SERVOJ] > servoj_away  # followed again after it came back
+        assert emu.get("commands")[8] == 1  # never zeroed again
+        q_before = emu.q()
     finally:
-        out.close()
-    text = proc.log_path.read_text()
-    assert "no data from the robot controller" in text and "reconnect_s 0.5" in text, text[-2000:]
+        if stream is not None:
+            stream.close()
+    states = list(out.states)
+    steps = np.linalg.norm(np.diff(np.array([s.position for s in states]), axis=0), axis=1)
+    reconnected = len(events(proc, "reconnected"))
+    print(f"{lost} losses, {reconnected} reconnections; largest step between states {steps.max() * 1e3:.3f} mm")
+    assert lost == {"drop": 20, "stall": 20}
+    assert steps.max() < 5e-4, steps.max()  # the stream holds one pose: any motion is a fault's doing
+    kept = events(proc, "sensor_zero")[-1]
+    assert kept["kept"] is False
+
+    # a follower that dies (SIGKILL: no chance to clean up) and starts again in the same launch
+    proc.kill()
+    proc.wait(timeout=10)
+    again = actor_process(cfg, "follower", port, "--launch", "sitting-1")
+    back = wait_new_status(out, "holding", len(out.states), again)
+    assert events(again, "sensor_zero")[-1]["kept"] is True
+    assert events(again, "sensor_zero")[-1]["bias"] == kept["bias"]
+    assert emu.get("commands")[8] == 1
+    np.testing.assert_allclose(emu.q(), q_before, atol=2e-3)
+    np.testing.assert_allclose(back.position, states[-1].position, atol=5e-4)
+    again.send_signal(signal.SIGTERM)
+    assert again.wait(timeout=30) == 0
+    fresh = actor_process(cfg, "follower", port, "--launch", "sitting-2")
+    wait_new_status(out, "holding", len(out.states), fresh)
+    assert events(fresh, "sensor_zero")[-1]["kept"] is False
+    assert emu.get("commands")[8] == 2
+    out.close()

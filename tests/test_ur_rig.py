@@ -12,20 +12,26 @@ the measured differences.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 pytest.importorskip("rtde_control", reason="ur-rtde is not installed (pip install ur-rtde==1.6.5)")
 
 from rig import launch_to_end  # noqa: E402
 from ur_emu import start_emulator  # noqa: E402
 
-from actors.runtime import free_local_port  # noqa: E402
+from actors.runtime import free_local_port, zenoh_config  # noqa: E402
+from core.config import ZenohConfig, load_config  # noqa: E402
 from core.io.mcap import read_recording  # noqa: E402
-from core.messages import FollowerState, PoseCommand  # noqa: E402
+from core.keys import RigKeys  # noqa: E402
+from core.messages import FollowerState, PoseCommand, decode  # noqa: E402
 from core.metrics import dtw  # noqa: E402
 from core.recording import decoded  # noqa: E402
 from tools.cli.rig_configs import derive_config  # noqa: E402
@@ -96,7 +102,7 @@ def emu():
 
 
 def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path, emu):
-    ur = {"backend": "ur_rtde", "robot_ip": emu.host}
+    ur = ur_backend = {"backend": "ur_rtde", "robot_ip": emu.host}
     sim = {"backend": "sim"}
     # 1. teleop: the simulated operator on the leader, the follower on the emulated UR, then the sim backend
     runs = {}
@@ -126,6 +132,21 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
         results[name] = json.loads((out / "results.json").read_text())["methods"]
         rec = read_recording(tmp_path / f"rr-{name}" / "refine" / "session.mcap", keep_messages=True)
         assert len(list(decoded(rec.topic(f"{NS}/follower/cmd/pose"), PoseCommand))) > 100  # recorded
+    # 3. the same refinement on the emulated UR with the cable pulled twice, each time at a random
+    # moment of a playback: both playbacks are aborted and run again once the follower is back
+    out = tmp_path / "refine-pulled"
+    cfg = refine(tmp_path / "refine-pulled.toml", tmp_path / "rr-pulled", ur_backend, demo, out)
+    pulls = Puller(emu, np.random.default_rng(26), cfg)
+    run = launch_to_end(cfg, "refine", timeout=300)
+    pulls.join()
+    results["pulled"] = json.loads((out / "results.json").read_text())["methods"]
+    lost = [e for e in log_lines(run.stderr) if e.get("event") == "playback_lost"]
+    print(f"cable pulled {pulls.pulled} times: {[e['lost'] for e in lost]}")
+    assert pulls.pulled == 2 and len(lost) == 2, run.stderr[-3000:]
+    assert all("controller was lost" in e["lost"] for e in lost), lost  # both mid-stream
+    assert not any(e.get("event") == "crashed" for e in log_lines(run.stderr))
+    pulled = results["pulled"]["irlc"]
+    curve_pulled = np.array(pulled["curve_dtw_mm"][str(SPEED)])
     ur, sim = results["ur"]["irlc"], results["sim"]["irlc"]
     curve_ur, curve_sim = np.array(ur["curve_dtw_mm"][str(SPEED)]), np.array(sim["curve_dtw_mm"][str(SPEED)])
     print(
@@ -144,3 +165,59 @@ def test_teleop_and_refinement_on_the_emulated_ur_match_the_sim_backend(tmp_path
     assert abs(best_ur - best_sim) < 0.5  # measured 1.11 / 1.04 mm (from 3.08 / 2.79: the emulated link lags a package)
     assert abs(ur["rms_force_n"][str(SPEED)] / sim["rms_force_n"][str(SPEED)] - 1) < 0.1  # measured 3.64 / 3.85 N
     assert "erased_fraction" not in ur  # a real scene's outcome is not the follower's to report
+    # the pulled cable changed nothing the refinement reports: as many playbacks, what they reach
+    # within what two undisturbed realtime runs differ by (the bound beside the sim backend's, above)
+    print(f"pulled twice: {curve_pulled.round(2).tolist()} mm beside undisturbed {curve_ur.round(2).tolist()}")
+    assert pulled["protective_stops"] == [] and len(curve_pulled) == len(curve_ur)
+    assert abs(curve_pulled[1:].min() - best_ur) < 0.5
+    assert abs(pulled["rms_force_n"][str(SPEED)] / ur["rms_force_n"][str(SPEED)] - 1) < 0.1
+
+
+def log_lines(text: str) -> list[dict]:
+    """The JSON log lines of a launch's stderr."""
+    out = []
+    for line in text.splitlines():
+        with contextlib.suppress(ValueError):
+            if isinstance(event := json.loads(line), dict):
+                out.append(event)
+    return out
+
+
+class Puller(threading.Thread):
+    """Pulls the emulated controller's cable (every connection dropped) twice, each at a random
+    moment 0.3-2.5 s into a playback (its episode's start marker, heard over the rig's router): the
+    first playback, and the third one after it."""
+
+    def __init__(self, emu, rng: np.random.Generator, config: Path) -> None:
+        super().__init__(daemon=True)
+        self.emu, self.rng, self.pulled = emu, rng, 0
+        self.endpoint = load_config(config).zenoh.embedded_router
+        self.starts = 0
+        self._heard = threading.Condition()
+        self.start()
+
+    def _on_episode(self, sample) -> None:
+        with contextlib.suppress(ValueError):
+            if getattr(decode(sample.payload.to_bytes()), "event", "") == "start":
+                with self._heard:
+                    self.starts += 1
+                    self._heard.notify_all()
+
+    def run(self) -> None:
+        deadline = time.monotonic() + 120
+        session = None
+        while session is None and time.monotonic() < deadline:  # the launch starts its router
+            try:
+                session = zenoh.open(zenoh_config(ZenohConfig(mode="client", connect=(self.endpoint,))))
+            except zenoh.ZError:
+                time.sleep(0.2)
+        session.declare_subscriber(RigKeys(NS).episodes, self._on_episode)
+        try:
+            for nth in (1, 4):
+                with self._heard:
+                    self._heard.wait_for(lambda n=nth: self.starts >= n, timeout=120)
+                time.sleep(float(self.rng.uniform(0.3, 2.5)))
+                self.emu.drop_connections()
+                self.pulled += 1
+        finally:
+            session.close()

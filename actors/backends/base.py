@@ -36,6 +36,7 @@ class FollowerHost(Protocol):
 
     params: FollowerParams
     lockstep: bool
+    launch_id: str  # the supervisor run this process belongs to ("" = started by hand)
     controller: FollowerController  # built from the backend's arm: there once the backend is open
 
     def log(self, event: str, **fields: Any) -> None: ...

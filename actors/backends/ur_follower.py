@@ -1,17 +1,16 @@
-"""The real UR5e under the follower actor: the arm through ur_rtde (actors/backends/ur_rtde.py) and
-the supervision of its controller. Each control step the follower asks what the controller reports
-(faults, a stalled or closed connection); a fault clears only once the controller has cleared it; a
-scene reset is a move to the start pose (core/follower.MoveTo); a connection ur_rtde cannot open
-again ends the process without its destructors. The scene itself (ink, the peg) and the task's
-result are the lab's: no camera, no outcome.
+"""The real UR5e under the follower actor: the arm through ur_rtde (actors/backends/ur_rtde.py, its
+client in a process of its own) and the supervision of its controller. Each control step the follower
+asks what the controller reports (faults, a stalled or closed connection); a fault clears only once
+the controller has cleared it; a lost connection gets a new client process, the sensor's zero kept;
+a scene reset is a move to the start pose (core/follower.MoveTo). The scene itself (ink, the peg)
+and the task's result are the lab's: no camera, no outcome.
 """
 
 from __future__ import annotations
 
-import os
-import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -22,13 +21,18 @@ from core.config import RigConfig
 from core.follower import FAULT_GRAVITY, MoveTo
 from core.messages import Header, ResetSceneRequest
 
-CLOSED_GRACE_S = 0.2  # a closed connection: `disconnected` states go out this long before the exit
 MOVE_WAIT_MAX_S = 12.0  # a scene reset must be done within this (the caller's RPC waits 15 s)
+# Data that stops on a live connection for this long (a stalled controller or client) gets a new
+# client; shorter stalls (a late switch, a loaded robot PC) are waited out on the same one.
+STALL_REPLACE_S = 1.0
+CONNECT_ATTEMPT_S = 5.0  # one try to connect (a pulled cable: TCP's own timeout would be minutes)
+RECONNECT_PAUSES_S = (0.2, 0.5, 1.0, 2.0)  # between failed tries (the last one repeats)
+SENSOR_ZERO_FILE = "follower-sensor-zero.json"  # under the rig's out_dir: the sitting's zero (ur_rtde.SensorZero)
 
 
 class ControllerLost(RuntimeError):
-    """The arm's controller is lost (its connection closed, or no data for `reconnect_s`): the actor
-    exits non-zero and its restart policy decides (a restarted follower connects afresh, or fails to start)."""
+    """The arm's controller stayed lost for longer than `reconnect_s`: the actor exits non-zero and
+    its restart policy decides (a restarted follower keeps the sitting's zero, or fails to start)."""
 
 
 class UrFollowerBackend:
@@ -37,11 +41,15 @@ class UrFollowerBackend:
     def __init__(self, host: FollowerHost, rig: RigConfig) -> None:
         p = host.params
         self.host = host
-        self.arm = UrRtdeArm(p.robot_ip, rate_hz=p.rate_hz, tcp_z_m=p.tcp_z_m)
+        zero_file = Path(rig.out_dir) / SENSOR_ZERO_FILE
+        self.arm = UrRtdeArm(p.robot_ip, rate_hz=p.rate_hz, tcp_z_m=p.tcp_z_m, zero_file=zero_file, launch=host.launch_id)
+        host.log("sensor_zero", kept=self.arm.zero_kept, file=str(zero_file), bias=np.round(self.arm.ft_bias, 3).tolist())
         self._move: MoveTo | None = None  # a scene reset in progress
         self._move_done: threading.Event | None = None
         self._move_error: list[Exception] = []
-        self._lost_since: float | None = None
+        self._lost_since: float | None = None  # since when the controller is lost
+        self._reconnect: dict | None = None  # a client being replaced
+        self._attempt = 0  # tries to reconnect since the controller was lost
 
     def camera(self, publish: Callable[[np.ndarray, Header], None]) -> None:
         """No camera of the backend's own (a lab camera publishes on its own)."""
@@ -107,13 +115,19 @@ class UrFollowerBackend:
 
     def watch(self, now_s: float) -> None:
         """What the arm's controller reports, each control step. A fault stops the follower at once
-        (nothing commanded, commands refused, status names it). Data that stops on a live connection
-        (a stalled controller, a late switch) is waited for `reconnect_s`: back, the follower holds
-        where the arm is. A closed connection cannot be opened again in this process
-        (`UrRtdeArm.connection_closed`): after CLOSED_GRACE_S of `disconnected` states the actor exits
-        non-zero (ControllerLost), and so after `reconnect_s` of silence; its restart policy decides."""
+        (nothing commanded, commands refused, status names it). A lost connection is ridden
+        through: data that stops on a live connection (a late switch) is waited for STALL_REPLACE_S;
+        a closed connection, a wedged client or a longer silence gets a new client process, tried
+        again with a growing pause (RECONNECT_PAUSES_S, each try at most CONNECT_ATTEMPT_S). Back,
+        the follower holds where the arm is (a stream starts again with an approach); the sensor's
+        zero is kept. Only a controller lost for longer than `reconnect_s` ends the actor
+        (ControllerLost): its restart policy decides, and a restarted follower keeps the sitting's zero."""
         host, arm = self.host, self.arm
-        c, params = host.controller, host.params
+        c, _params = host.controller, host.params
+        if self._reconnect is not None:
+            self._drive_reconnect(now_s)
+            if self._reconnect is not None:
+                return
         fault = arm.fault()
         if fault is not None and (c.fault is None or FAULT_GRAVITY[fault] > FAULT_GRAVITY[c.fault]):
             c.arm_fault(fault)
@@ -121,44 +135,63 @@ class UrFollowerBackend:
                 "controller_fault",
                 fault=fault,
                 controller_time_s=round(arm.controller_time(), 4),
-                data_age_s=round(arm.data_age_s(), 4),
+                data_age_s=round(min(arm.data_age_s(), 1e6), 4),
                 step=c.step_index,
             )
         if fault != "disconnected":
             if c.fault == "disconnected" and fault is None:
-                # Data again on the same connection (the controller or the link stalled past STALE_DATA_S):
-                # hold where the arm is now; a stream starts again with an approach.
-                host.log("connection_back", after_s=round(now_s - (self._lost_since or now_s), 3))
+                # Data again (the same client after a stall, or a new one): hold where the arm is
+                # now; a stream starts again with an approach.
+                host.log("connection_back", after_s=round(now_s - (self._lost_since or now_s), 3), clients=arm.clients_started)
                 c.clear_fault(now_s)
                 host.restart_stream(None)
             self._lost_since = None
+            self._attempt = 0
             return
         if self._lost_since is None:
             self._lost_since = now_s
-        lost_s = now_s - self._lost_since
-        closed = arm.connection_closed() and lost_s >= CLOSED_GRACE_S
-        if not closed and lost_s <= params.reconnect_s:
+        self._give_up_after(now_s)
+        closed = arm.connection_closed()
+        if closed or arm.wedged() or now_s - self._lost_since >= STALL_REPLACE_S:
+            why = "connection closed" if closed else "client wedged" if arm.wedged() else "no data"
+            self._reconnect = {"connecting": False, "next_s": now_s, "why": why}
+            self._drive_reconnect(now_s)
+
+    def _drive_reconnect(self, now_s: float) -> None:
+        """One step of replacing the client: start a try when its pause is over, see whether it connected."""
+        r, arm = self._reconnect, self.arm
+        if not r["connecting"]:
+            self._give_up_after(now_s)
+            if now_s < r["next_s"]:
+                return
+            self._attempt += 1
+            self.host.log("reconnecting", attempt=self._attempt, why=r["why"], lost_s=round(now_s - self._lost_since, 3))
+            arm.reconnect()
+            r["connecting"] = True
             return
-        # Nothing more goes over a link that failed (a servoStop on it can throw ur_rtde into its
-        # reconnecting loop): the controller holds the arm at its last target.
-        arm.abandoned = True
-        if closed:
+        up = arm.poll_reconnect()
+        if up is None and arm.connecting_s() <= CONNECT_ATTEMPT_S:
+            return
+        if up:
+            self.host.log("reconnected", attempt=self._attempt, lost_s=round(now_s - self._lost_since, 3))
+            self._reconnect = None
+            return
+        error = arm.connect_error() or f"no connection within {CONNECT_ATTEMPT_S:g} s"
+        self.host.log("reconnect_failed", attempt=self._attempt, error=error)
+        pause = RECONNECT_PAUSES_S[min(self._attempt, len(RECONNECT_PAUSES_S)) - 1]
+        self._reconnect = {"connecting": False, "next_s": now_s + pause, "why": "the last try failed"}
+        self._give_up_after(now_s)
+
+    def _give_up_after(self, now_s: float) -> None:
+        lost_s = now_s - self._lost_since
+        if lost_s > self.host.params.reconnect_s:
             raise ControllerLost(
-                f"{params.robot_ip}: the connection to the robot controller closed; ur_rtde cannot open it"
-                " again in this process (its control interface would reconnect in a loop, restarting the"
-                " script): the follower exits and its restart policy decides"
+                f"{self.host.params.robot_ip}: the robot controller was lost for {lost_s:.1f} s"
+                f" (reconnect_s {self.host.params.reconnect_s:g}, {self._attempt} tries to reconnect)"
             )
-        raise ControllerLost(
-            f"{params.robot_ip}: no data from the robot controller for {lost_s:.1f} s (reconnect_s {params.reconnect_s:g})"
-        )
 
     def close(self) -> None:
         self.arm.close()
 
     def exit(self, code: int) -> None:
-        if self.arm.abandoned:
-            # ur_rtde's threads are still reconnecting (UrRtdeArm.connection_closed): its objects'
-            # destructors would join them, maybe forever. The log and the final status are out.
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
+        """Nothing of ur_rtde lives in this process: it ends as any other."""

@@ -7,10 +7,11 @@ child process on its own 127.x.y.z address), three things side by side, interlea
 - bare: ur_rtde's own loop, `initPeriod(); servoJ(q, 0, 0, 0.002, 0.1, 300); waitPeriod(t0)`, a
   slow sinusoid on the last wrist joint;
 - follower: the follower actor's realtime loop without Zenoh: `FollowerController(UrRtdeArm(host),
-  ...)` stepped by `CycleTimer(500)`, a slow reference offered at 50 Hz as the leader's stream
-  would be (10 mm along base y at 0.5 Hz), `controller.state()` built every step as the actor does
-  for its state message, and the arm's `fault()` asked each step where the backend has it (as the
-  UR backend's `watch`, actors/backends/ur_follower.py); the time inside `controller.step()` is reported apart;
+  ...)` (ur_rtde in the backend's client process) stepped by `CycleTimer(500)`, a slow reference
+  offered at 50 Hz as the leader's stream would be (10 mm along base y at 0.5 Hz),
+  `controller.state()` built every step as the actor does for its state message, and the arm's
+  `fault()` asked each step where the backend has it (as the UR backend's `watch`,
+  actors/backends/ur_follower.py); the time inside `controller.step()` is reported apart;
 - idle: the emulator alone (no client connected) for `IDLE_S`, its own late / dropped ticks.
 
 Per run, the client side: the period between cycle starts (perf_counter), its percentiles and the
@@ -22,9 +23,11 @@ it), the emulator's late / dropped ticks over the run, and the age of the data t
 each cycle start (its package's `timestamp` against the emulator's absolute tick schedule). The
 figures are medians over repeats of each run's percentile; the JSON keeps every run.
 
-The receive interface of both loops asks for the backend's outputs and `timestamp` (the backend's
-own recipe, `actors.backends.ur_rtde.RECEIVED`, widened while the arm is built where it lacks it),
-so the emulator and the client's threads do the same work in both; only the Python loop differs.
+The receive interface of both loops asks for the backend's outputs (its recipe,
+`actors.backends.ur_client.RECEIVED`, `timestamp` included), so the emulator does the same work in
+both. The follower's servoJ goes through the backend's client process (actors/backends/ur_client.py:
+shared memory and a wake-up byte), so its latency includes that hop, and its client CPU is the
+follower's process alone (the client process's own is not counted).
 """
 
 from __future__ import annotations
@@ -158,7 +161,7 @@ def _bare(emu: _Emulator, host: str, cycles: int) -> dict:
     import rtde_control
     import rtde_receive
 
-    from actors.backends.ur_rtde import RECEIVED
+    from actors.backends.ur_client import RECEIVED
 
     ctrl = rtde_control.RTDEControlInterface(host, float(RATE_HZ))
     recv = rtde_receive.RTDEReceiveInterface(host, float(RATE_HZ), _with_timestamp(RECEIVED))
@@ -206,29 +209,24 @@ def _follower(emu: _Emulator, host: str, cycles: int) -> dict:
     from core.safety import SafetyLimits
     from core.timing import CycleTimer
 
-    saved = backend.RECEIVED
-    backend.RECEIVED = _with_timestamp(saved)  # read when UrRtdeArm connects: the data's age, below
-    try:
-        arm = backend.UrRtdeArm(host, rate_hz=RATE_HZ)
-    finally:
-        backend.RECEIVED = saved
+    arm = backend.UrRtdeArm(host, rate_hz=RATE_HZ)  # its client process reads the timestamp: the data's age, below
     starts, sent, stamps, step_s, body_s = (np.empty(cycles) for _ in range(5))
     try:
         c = FollowerController(arm, backend.ur_tool_offset(), SafetyLimits(), time.monotonic(), rate_hz=RATE_HZ)
         p0, r0 = c.pose.translation.copy(), c.pose.rotation.copy()
         omega = 2 * np.pi * SINE_HZ
         axis = np.array([0.0, FOLLOWER_AMPLITUDE_M, 0.0])
-        receive = arm.receive
         watch = getattr(arm, "fault", None)  # a backend that reports its controller's faults: the actor asks each step
         before = emu.counters()
         cpu0 = time.process_time()
+        child_cpu0 = _process_cpu_s(arm.client.proc.pid)
         timer = CycleTimer(RATE_HZ)
         t_begin = time.perf_counter()
         perf, monotonic, sin = time.perf_counter, time.monotonic, np.sin
         for i in range(cycles):
             t = perf()
             starts[i] = t
-            stamps[i] = receive.getTimestamp()
+            stamps[i] = arm.controller_time()
             now = monotonic()
             if watch is not None and (fault := watch()) is not None:
                 raise RuntimeError(f"the arm reported {fault!r} at cycle {i} of the bench")
@@ -245,6 +243,7 @@ def _follower(emu: _Emulator, host: str, cycles: int) -> dict:
             timer.wait()
         t_end = time.perf_counter()
         cpu = time.process_time() - cpu0
+        child_cpu = _process_cpu_s(arm.client.proc.pid) - child_cpu0
         after = emu.counters()
         status, resyncs = c.status, timer.resyncs
     finally:
@@ -256,10 +255,17 @@ def _follower(emu: _Emulator, host: str, cycles: int) -> dict:
     out["step_us"] = _stats_us(step_s[warm:])
     out["body_us"] = _stats_us(body_s[warm:])  # [fault check +] offer + step + state, the loop's own work
     out["watches_controller"] = watch is not None
+    out["client_process_cpu"] = round(child_cpu / (t_end - starts[0]), 3)  # ur_rtde's process, beside the follower's
     out["resyncs"] = resyncs
     out["status"] = status
     out["controller"] = _controller_side(emu, before, after, starts, sent, stamps, t_end)
     return out
+
+
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _with_timestamp(names: list[str]) -> list[str]:
@@ -280,7 +286,7 @@ def _client_side(starts: np.ndarray, t_end: float, cpu_s: float) -> dict:
         "over_2_5ms": round(_share_over(periods, 2.5e-3), 5),
         "over_4ms": round(_share_over(periods, 4e-3), 5),
         "mean_rate_hz": round(len(periods) / float(starts[-1] - starts[warm]), 2) if len(periods) else None,
-        "client_cpu": round(cpu_s / wall, 3) if wall > 0 else None,  # this process, ur_rtde's threads included
+        "client_cpu": round(cpu_s / wall, 3) if wall > 0 else None,  # this process (bare: ur_rtde's threads included)
     }
 
 
@@ -424,6 +430,8 @@ def servoj_table(result: dict) -> str:
     work = "fault check+offer+step+state" if fol.get("watches_controller") else "offer+step+state"
     lines.append(f"| loop body ({work}) p50 / p99 (us) | — | {_fmt(bd['p50'])} / {_fmt(bd['p99'])} | — |")
     row("client CPU (of a core)", bare["client_cpu"], fol["client_cpu"], unit="%")
+    if fol.get("client_process_cpu") is not None:
+        row("the follower's ur_rtde process CPU (of a core)", None, fol["client_process_cpu"], unit="%")
     bc, fc = bare["controller"], fol["controller"]
     lines.append("| **controller side (emulator)** | | | |")
     pct_rows("setpoint inter-arrival", bc["interarrival_us"], fc["interarrival_us"], r["interarrival_us"])

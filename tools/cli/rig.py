@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import Any
 
 from core.config import ACTOR_KINDS
 from core.tasks import TASKS
@@ -102,44 +103,58 @@ def cmd_router(args: argparse.Namespace) -> int:
     return run_router(config, args.host)
 
 
-def operator_rpc(args: argparse.Namespace, actor: str | None, verb: str, request: dict | None, no_reply: str) -> dict | None:
-    """Call `actor`'s RPC `verb` (None: the config's scheduler) as the operator `--as` names, with the
-    operator's own credentials; the reply, or None after printing why there was none (`no_reply`) or
-    what the actor refused. The session, just opened, first waits until it knows the actor's
-    queryable (Zenoh's matching status; a query sent at once, in peer mode, reached none)."""
+def operator_call(
+    config, operator: str, host: str | None, actor: str | None, verb: str, request: dict | None, timeout_s: float
+) -> tuple[str, Any]:
+    """Call `actor`'s RPC `verb` (None: the config's scheduler) as `operator`, with the operator's
+    own credentials: ("ok", reply), ("refused", the actor's error) or ("no_reply", None). The
+    session, just opened, first waits until it knows the actor's queryable (Zenoh's matching status;
+    a query sent at once, in peer mode, reached none)."""
     import contextlib
 
     import msgpack
 
     from actors.runtime import open_session, wait_until
-    from core.config import load_config
     from core.keys import RigKeys
     from core.network import Identity
 
-    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
     if actor is None:
         actor = next((a.name for a in config.actors.values() if a.kind == "scheduler"), None)
         if actor is None:
-            raise ValueError(f"{args.config}: no scheduler actor to {verb}")
+            raise ValueError(f"{config.path}: no scheduler actor to {verb}")
     key = RigKeys(config.rig.namespace).rpc(actor, verb)
-    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
-    session = open_session(config, Identity("operator", args.operator), host)
+    session = open_session(config, Identity("operator", operator), host)
     try:
         querier = session.declare_querier(key)
         with contextlib.suppress(TimeoutError):  # asked anyway after the timeout: no reply says so
-            wait_until(lambda: querier.matching_status.matching, f"nothing answers {key}", args.timeout)
+            wait_until(lambda: querier.matching_status.matching, f"nothing answers {key}", timeout_s)
         querier.undeclare()
         payload = None if request is None else msgpack.packb(request)
-        replies = list(session.get(key, payload=payload, timeout=args.timeout))
+        replies = list(session.get(key, payload=payload, timeout=timeout_s))
     finally:
         session.close()
     if not replies:
+        return "no_reply", None
+    if replies[0].ok is None:
+        return "refused", msgpack.unpackb(replies[0].err.payload.to_bytes())
+    return "ok", msgpack.unpackb(replies[0].ok.payload.to_bytes())
+
+
+def operator_rpc(args: argparse.Namespace, actor: str | None, verb: str, request: dict | None, no_reply: str) -> dict | None:
+    """`operator_call` as the operator `--as` names, on the config and host of `args`: the reply, or
+    None after printing why there was none (`no_reply`) or what the actor refused."""
+    from core.config import load_config
+
+    config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
+    host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
+    outcome, detail = operator_call(config, args.operator, host, actor, verb, request, args.timeout)
+    if outcome == "no_reply":
         print(no_reply)
         return None
-    if replies[0].ok is None:
-        print(f"refused: {msgpack.unpackb(replies[0].err.payload.to_bytes())}")
+    if outcome == "refused":
+        print(f"refused: {detail}")
         return None
-    return msgpack.unpackb(replies[0].ok.payload.to_bytes())
+    return detail
 
 
 def cmd_reset(args: argparse.Namespace) -> int:
@@ -175,8 +190,27 @@ def cmd_view(args: argparse.Namespace) -> int:
     config = load_config(args.config, config_overrides(with_router_port(args)), paths=False)
     host = args.host or (next(iter(config.hosts)) if len(config.hosts) == 1 else None)
     page_port = args.page_port if args.page else None
+    confirm = None
+    if args.operator is not None:
+        if not args.page:
+            raise ValueError("--operator: the operator's keys are on the page: add --page")
+        if config.zenoh.security == "mtls" and args.operator not in config.zenoh.operators:
+            have = ", ".join(config.zenoh.operators) or "none"
+            raise ValueError(f"{args.config}: --operator {args.operator!r} is not one of [zenoh] operators (have: {have})")
+
+        def confirm(request: dict) -> tuple[str, Any]:
+            return operator_call(config, args.operator, host, None, "confirm", {"operator": args.operator, **request}, 5.0)
+
     return run_view(
-        config, host=host, ws_host=args.bind, port=args.port, viewer=args.viewer, rate_hz=args.rate, page_port=page_port
+        config,
+        host=host,
+        ws_host=args.bind,
+        port=args.port,
+        viewer=args.viewer,
+        rate_hz=args.rate,
+        page_port=page_port,
+        confirm=confirm,
+        operator=args.operator,
     )
 
 
@@ -243,6 +277,11 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     view.add_argument("--rate", type=float, default=50.0, help="most follower transforms/poses per second (default 50)")
     view.add_argument("--page", action="store_true", help="also serve a live browser page, for people without Foxglove")
     view.add_argument("--page-port", type=int, default=8080, help="the page's HTTP port, on --bind (default 8080)")
+    view.add_argument(
+        "--operator",
+        metavar="NAME",
+        help="with --page: the page's keys (r ready, i/n inserted, e erased) confirm a waiting scheduler as this operator",
+    )
     add_router_port_option(view, starts_rig=False)
     view.set_defaults(func=cmd_view)
 

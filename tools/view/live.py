@@ -36,6 +36,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from actors.runtime import open_session, write_log_line
@@ -227,9 +228,12 @@ def run_view(
     viewer: str | None = None,
     rate_hz: float = DEFAULT_RATE_HZ,
     page_port: int | None = None,
+    confirm: Callable[[dict], tuple[str, Any]] | None = None,
+    operator: str | None = None,
 ) -> int:
     """Serve until SIGINT or SIGTERM; with `page_port`, the browser page too (tools/view/page.py),
-    on the same address as the WebSocket server."""
+    on the same address as the WebSocket server; with `confirm` (the call of the scheduler's confirm
+    RPC as `operator`), the page's operator keys."""
     import foxglove
 
     from tools.view.page import PageFeed, PageServer
@@ -246,13 +250,15 @@ def run_view(
     feed = PageFeed(config.rig.namespace) if page_port is not None else None
     try:
         if feed is not None:  # before the subscribers, so a port in use fails before anything is declared
-            page = PageServer(feed, host=ws_host, port=page_port)
+            page = PageServer(feed, host=ws_host, port=page_port, confirm=confirm, operator=operator)
         view = View(config, session, context, rate_hz=rate_hz, sink=feed.on_message if feed is not None else None)
         server = foxglove.start_server(name=f"hasten {config.rig.namespace}", host=ws_host, port=port, context=context)
         url = f"ws://{ws_host}:{server.port}"
         line = {"event": "serving", "url": url, "namespace": config.rig.namespace, "as": f"{ident.role}:{ident.name}"}
         if page is not None:
             line["page"] = page.start().url
+            if confirm is not None:
+                line["operator"] = operator
         write_log_line(sys.stderr, line)
         stop.wait()
     finally:
@@ -271,6 +277,7 @@ def run_view(
                 "rate_limited_states": skipped,
                 "published": dict(view.channels.counts) if view is not None else {},
                 **({"page_events": feed.sent} if feed is not None else {}),
+                **({"page_confirmed": page.confirmed} if page is not None and confirm is not None else {}),
             },
         )
     return 0

@@ -21,20 +21,30 @@ A page that connects first gets the last of each (a `hello` with the newest stat
 episodes), then the stream. Each page has its own bounded queue: a slow page loses its oldest events,
 it never slows the view.
 
-Read-only by construction: the HTTP server answers `GET /` (the page) and `GET /events` (the stream)
-and nothing else (other paths 404, other methods 501); nothing a page sends is read past the request
-line, and the feed has no way to reach Zenoh (it only receives decoded messages from the view).
+Read-only unless an operator is named: the HTTP server answers `GET /` (the page) and `GET /events`
+(the stream) and nothing else (other paths 404, other methods 501); nothing a page sends is read past
+the request line, and the feed has no way to reach Zenoh (it only receives decoded messages from the
+view). With `hasten view --page --operator alice` the page also shows the operator's keys (`r` the
+scene is ready, `i` / `n` inserted or not, `e` the erased fraction typed beside it) and the server
+answers `POST /confirm`, which calls the waiting scheduler's `@rpc/confirm` as that operator, with
+the operator's own credentials (the lab profile's ACL lets only operators call it). A POST is taken
+only as JSON (a cross-site form cannot send it without the browser asking first, which this server
+never allows), at most `MAX_CONFIRM_BYTES`, carrying the page's token (random per view, served in the
+page), with nothing but the token and one outcome; anything else is refused with the reason.
 """
 
 from __future__ import annotations
 
 import base64
 import contextlib
+import hmac
 import io
 import json
 import queue
+import secrets
 import threading
 import time
+from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
@@ -47,6 +57,37 @@ CAMERA_RATE_HZ = 4.0
 QUEUE_EVENTS = 256  # per page: past this its oldest events go
 KEEPALIVE_S = 5.0
 PAGE_FILE = Path(__file__).with_name("page.html")
+MAX_CONFIRM_BYTES = 1024
+OPERATOR_PLACEHOLDER = b"/*OPERATOR*/null"  # in page.html: what the page knows of its operator
+
+
+def confirm_request(body: bytes, token: str) -> dict:
+    """A page's `POST /confirm` body as the scheduler's confirm request (without its operator), or
+    ValueError naming what is wrong with it."""
+    try:
+        raw = json.loads(body)
+    except ValueError:
+        raise ValueError("the body is not JSON") from None
+    if not isinstance(raw, dict):
+        raise ValueError("the body is not a JSON object")
+    if not isinstance(raw.get("token"), str) or not hmac.compare_digest(raw["token"], token):
+        raise PermissionError("token: not this page's (reload the page)")
+    extra = set(raw) - {"token", "erased_fraction", "inserted"}
+    if extra:
+        raise ValueError(f"unknown field(s): {', '.join(sorted(extra))}")
+    request = {}
+    if "erased_fraction" in raw:
+        erased = raw["erased_fraction"]
+        if isinstance(erased, bool) or not isinstance(erased, int | float) or not 0.0 <= erased <= 1.0:
+            raise ValueError(f"erased_fraction: a number from 0 to 1, got {erased!r}")
+        request["erased_fraction"] = float(erased)
+    if "inserted" in raw:
+        if not isinstance(raw["inserted"], bool):
+            raise ValueError(f"inserted: true or false, got {raw['inserted']!r}")
+        request["inserted"] = raw["inserted"]
+    if len(request) > 1:
+        raise ValueError("give one outcome: erased_fraction or inserted")
+    return request
 
 
 def _t(header) -> float:
@@ -171,11 +212,24 @@ def _put_dropping_oldest(q: queue.Queue, item: bytes) -> None:
 
 
 class PageServer:
-    """`GET /` the page, `GET /events` the feed's server-sent events; nothing else."""
+    """`GET /` the page, `GET /events` the feed's server-sent events; with `confirm` (the operator's
+    call of the scheduler's confirm RPC: a request -> ("ok", reply) | ("refused", why) | ("no_reply",
+    None)) and `operator`, `POST /confirm` too; nothing else."""
 
-    def __init__(self, feed: PageFeed, host: str = "127.0.0.1", port: int = DEFAULT_PAGE_PORT) -> None:
+    def __init__(
+        self,
+        feed: PageFeed,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PAGE_PORT,
+        confirm: Callable[[dict], tuple[str, Any]] | None = None,
+        operator: str | None = None,
+    ) -> None:
         self.feed = feed
-        self.page = PAGE_FILE.read_bytes()
+        self.confirm = confirm
+        self.token = secrets.token_urlsafe(24)
+        known = json.dumps({"name": operator, "token": self.token}) if confirm is not None else "null"
+        self.page = PAGE_FILE.read_bytes().replace(OPERATOR_PLACEHOLDER, known.encode())
+        self.confirmed = 0  # POST /confirm calls the scheduler answered
         self._stopping = threading.Event()
         server = self
 
@@ -193,6 +247,43 @@ class PageServer:
                     self._events()
                 else:
                     self._send(404, "text/plain; charset=utf-8", b"not found\n")
+
+            def do_POST(self) -> None:
+                if server.confirm is None:  # read-only: no method but GET
+                    self.send_error(501, "Unsupported method ('POST')")
+                    return
+                if self.path.split("?", 1)[0] != "/confirm":
+                    self._send(404, "text/plain; charset=utf-8", b"not found\n")
+                    return
+                self.close_connection = True  # the body may not have been read: no reuse of this connection
+                ctype = self.headers.get("Content-Type", "").split(";", 1)[0].strip().lower()
+                try:
+                    length = int(self.headers.get("Content-Length", ""))
+                except ValueError:
+                    length = -1
+                if ctype != "application/json":
+                    self._json(415, {"ok": False, "error": f"Content-Type must be application/json, got {ctype!r}"})
+                elif not 0 < length <= MAX_CONFIRM_BYTES:
+                    self._json(413, {"ok": False, "error": f"Content-Length must be 1..{MAX_CONFIRM_BYTES}"})
+                else:
+                    try:
+                        request = confirm_request(self.rfile.read(length), server.token)
+                    except PermissionError as exc:
+                        self._json(403, {"ok": False, "error": str(exc)})
+                        return
+                    except ValueError as exc:
+                        self._json(400, {"ok": False, "error": str(exc)})
+                        return
+                    outcome, detail = server.confirm(request)
+                    if outcome == "ok":
+                        server.confirmed += 1
+                        self._json(200, {"ok": True, "reply": detail})
+                    else:
+                        why = detail if outcome == "refused" else "no reply: no scheduler waits for an operator"
+                        self._json(200, {"ok": False, "error": str(why)})
+
+            def _json(self, code: int, body: dict) -> None:
+                self._send(code, "application/json", json.dumps(body).encode())
 
             def _send(self, code: int, ctype: str, body: bytes) -> None:
                 self.send_response(code)

@@ -130,6 +130,12 @@ class Controller:
         self.sim_time += DT
         self.tick += 1
 
+    def skip(self, ticks: int) -> None:
+        """Ticks dropped from the schedule: the controller's clock (RTDE's `timestamp`, its time
+        since start) advances by them as a real controller's does; the arm is not stepped."""
+        self.sim_time += ticks * DT
+        self.tick += ticks
+
     def update_state(self) -> None:
         """What the controller reports now (RTDE's output variables by name)."""
         sim = self.sim

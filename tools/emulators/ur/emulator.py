@@ -62,6 +62,8 @@ class UrEmulator:
         self.dropped_ticks = 0
         self._delay_once = 0.0
         self._t_start = 0.0
+        self._away_until = 0.0
+        self.away_count = 0  # times the controller went unreachable (`go_away`)
 
     sim = _read("controller", "sim")
     q0 = _read("controller", "q0")
@@ -88,6 +90,12 @@ class UrEmulator:
         self.stop()
 
     def start(self) -> None:
+        self._listen()
+        with self.controller.lock:
+            self.controller.update_state()
+        self._spawn(self._sender)
+
+    def _listen(self) -> None:
         for name, handler in (("rtde", self.rtde.serve), ("dashboard", self.dashboard.serve), ("script", self.script.serve)):
             srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -100,23 +108,16 @@ class UrEmulator:
             srv.listen(8)
             self._servers.append(srv)
             self._spawn(self._accept_loop, srv, handler)
-        with self.controller.lock:
-            self.controller.update_state()
-        self._spawn(self._sender)
 
     def stop(self) -> None:
         self._stop.set()
-        for s in self._servers:
-            with contextlib.suppress(OSError):
-                s.shutdown(socket.SHUT_RDWR)
-            s.close()
+        self._close_listeners()
         self.drop_connections()
         for s in list(self.dashboard.sockets) + list(self.script.sockets):
             close_socket(s)
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
-        self._servers.clear()
 
     def _spawn(self, target, *args) -> None:
         t = threading.Thread(target=target, args=args, daemon=True, name=f"ur-emu-{target.__name__}")
@@ -174,6 +175,32 @@ class UrEmulator:
         """Close every RTDE connection (a cable pulled for a moment)."""
         self.rtde.drop_connections()
 
+    def go_away(self, seconds: float) -> None:
+        """The controller unreachable for `seconds` (a cable out, a switch rebooting): every
+        connection closed and none accepted (refused) until then; the controller runs on, the
+        program holding the arm at its last target, and its zero of the F/T sensor stays."""
+        self._away_until = time.monotonic() + float(seconds)
+        self._close_listeners()
+        self.drop_connections()
+        for s in list(self.dashboard.sockets) + list(self.script.sockets):
+            close_socket(s)
+        self.away_count += 1
+
+        def back() -> None:
+            while not self._stop.is_set() and time.monotonic() < self._away_until:
+                time.sleep(0.01)
+            if not self._stop.is_set():
+                self._listen()
+
+        self._spawn(back)
+
+    def _close_listeners(self) -> None:
+        for s in self._servers:
+            with contextlib.suppress(OSError):
+                s.shutdown(socket.SHUT_RDWR)
+            s.close()
+        self._servers.clear()
+
     def delay_next_package(self, seconds: float) -> None:
         """The next data package goes out `seconds` late (the schedule then catches up)."""
         self._delay_once = float(seconds)
@@ -197,6 +224,8 @@ class UrEmulator:
             if behind > MAX_CATCH_UP_TICKS:
                 self.dropped_ticks += behind
                 next_t += behind * DT
+                with ctl.lock:
+                    ctl.skip(behind)  # the arm is not stepped, but the controller's clock keeps time
                 behind = 0
             with ctl.lock:
                 for _ in range(1 + behind):

@@ -1,11 +1,13 @@
 """Running the emulator: on a free loopback address of its own, in a child process driven through a
-pipe (`EmulatorProcess`), or from the command line (`python -m tools.emulators.ur`)."""
+pipe (`EmulatorProcess`), or from the command line (`python -m tools.emulators.ur`), which takes
+faults to inject on stdin, a line each (`FAULTS`: `drop`, `away 10`, ...)."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import socket
+import sys
 import threading
 import time
 
@@ -164,9 +166,48 @@ def main(argv: list[str] | None = None) -> None:
     profile = get_profile(args.profile, parse_set(args.plant))
     with UrEmulator(args.host, task=args.task, profile=profile, verbose=args.verbose) as emu:
         print(f"UR emulator on {args.host}: RTDE {RTDE_PORT}, dashboard {DASHBOARD_PORT}, script {SCRIPT_PORT}", flush=True)
+        print(f"faults, a line each on stdin: {', '.join(FAULTS)}", flush=True)
         try:
-            while True:
+            for line in sys.stdin:
+                print(inject_fault(emu, line), flush=True)
+            while True:  # stdin closed (run in the background): serve until Ctrl-C
                 time.sleep(1.0)
         except KeyboardInterrupt:
             pass
         print(f"ticks {emu.tick}, late {emu.late_ticks}, dropped {emu.dropped_ticks}")
+
+
+# The faults the command line injects, a line each: what a rehearsal of the lab's bad day needs.
+FAULTS = {
+    "drop": "every RTDE connection closed (a cable pulled for a moment)",
+    "away S": "unreachable for S seconds (a cable out, a switch rebooting): connections closed and refused",
+    "stall S": "the next data package S seconds late",
+    "protective_stop": "a protective stop",
+    "emergency_stop": "an emergency stop",
+    "clear": "the stop cleared (the pendant's unlock)",
+    "stop_program": "the program stopped (the Stop button)",
+}
+
+
+def inject_fault(emu: UrEmulator, line: str) -> str:
+    """One fault from a command line (`FAULTS`); what happened, or why nothing did."""
+    name, *rest = line.split() or [""]
+    try:
+        seconds = float(rest[0]) if rest else None
+    except ValueError:
+        return f"{line.strip()!r}: {rest[0]!r} is not a number of seconds"
+    if name in ("away", "stall") and (seconds is None or not 0 < seconds <= 600):
+        return f"{line.strip()!r}: {name} takes seconds (0-600), e.g. `{name} 10`"
+    actions = {
+        "drop": emu.drop_connections,
+        "away": lambda: emu.go_away(seconds),
+        "stall": lambda: emu.delay_next_package(seconds),
+        "protective_stop": emu.protective_stop,
+        "emergency_stop": emu.emergency_stop,
+        "clear": emu.clear_safety,
+        "stop_program": emu.stop_program,
+    }
+    if name not in actions:
+        return f"{line.strip()!r}: not a fault; one of {', '.join(FAULTS)}" if name else ""
+    actions[name]()
+    return f"injected: {name}" + (f" {seconds:g} s" if seconds is not None else "")
