@@ -462,3 +462,41 @@ def servoj_table(result: dict) -> str:
         " ur_rtde's waitPeriod paces from initPeriod, a little over 2 ms, so the bare loop's phase slides through the tick."
     )
     return "\n".join(lines) + "\n"
+
+
+def results_file(result: dict, command: str) -> dict:
+    """The docs results file of a run (docs/results/servoj.json): its provenance and the table
+    docs/benchmarks.md shows (`hasten docs tables` renders it)."""
+    from tools.bench.provenance import provenance
+
+    med = result["median"]
+    bare, fol = med["bare"], med["follower"]
+    bc, fc = bare["controller"], fol["controller"]
+
+    def us(d: dict, keys=("p50", "p90", "p99", "p999", "max")) -> str:
+        return " / ".join(f"{d[k]:,.0f}" for k in keys) + " µs"
+
+    def pct(x: float) -> str:
+        return f"{100 * x:.2f} %"
+
+    ms = lambda d: f"{d['p50'] / 1000:.2f} / {d['p99'] / 1000:.2f} ms"  # noqa: E731
+    p99_ratio = fol["period_us"]["p99"] / bare["period_us"]["p99"]
+    inter_ratio = fc["interarrival_us"]["p99"] / bc["interarrival_us"]["p99"]
+    rows = [
+        ["client period p50 / p90 / p99 / p99.9 / max", us(bare["period_us"]), us(fol["period_us"]), f"p99 {p99_ratio:.2f}"],
+        ["periods > 2.5 ms / > 4 ms", f"{pct(bare['over_2_5ms'])} / {pct(bare['over_4ms'])}",
+         f"{pct(fol['over_2_5ms'])} / {pct(fol['over_4ms'])}", ""],
+        ["mean rate", f"{bare['mean_rate_hz']:.1f} Hz", f"{fol['mean_rate_hz']:.1f} Hz", ""],
+        ["the follower's step (FDCC + servoJ handed to the client) p50 / p99", "", us(fol["step_us"], ("p50", "p99")), ""],
+        ["CPU of a core: the loop's process / ur_rtde's client process", f"{pct(bare['client_cpu'])} (one process)",
+         f"{pct(fol['client_cpu'])} / {pct(fol['client_process_cpu'])}", ""],
+        ["controller side: setpoint inter-arrival p99", f"{bc['interarrival_us']['p99']:,.0f} µs",
+         f"{fc['interarrival_us']['p99']:,.0f} µs", f"{inter_ratio:.2f}"],
+        ["controller ticks with a fresh setpoint", pct(bc["fresh_tick_share"]), pct(fc["fresh_tick_share"]), ""],
+        ["setpoint latency (client's servoJ to the controller's pickup) p50 / p99", ms(bc["setpoint_latency_us"]),
+         ms(fc["setpoint_latency_us"]), ""],
+        ["data age at the client's cycle start p50 / p99", ms(bc["data_age_us"]), ms(fc["data_age_us"]), ""],
+        ["emulator late ticks per 1,000", f"{bc['late_per_1000_ticks']:g}", f"{fc['late_per_1000_ticks']:g}", ""],
+    ]  # fmt: skip
+    columns = ["measure", "bare ur_rtde loop", "follower loop", "follower / bare"]
+    return {**provenance(command), "tables": {"servoj": {"columns": columns, "rows": rows}}}

@@ -27,11 +27,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_servoj(args: argparse.Namespace) -> int:
-    from tools.bench.servoj import bench_servoj, servoj_table
+    from tools.bench.servoj import bench_servoj, results_file, servoj_table
 
     with stdout_to_stderr(args.json):
         result = bench_servoj(**given(args, "duration_s", "repeats"))
     print_json(result) if args.json else print(servoj_table(result), end="")
+    write_results(args, "servoj", ("repeats", "duration_s"), lambda command: results_file(result, command))
     return 0
 
 
@@ -55,9 +56,12 @@ def cmd_bench_refine(args: argparse.Namespace) -> int:
 
 def write_results(args: argparse.Namespace, bench: str, options: tuple[str, ...], make: Callable[[str], dict]) -> None:
     """With `--results FILE`: the docs results file `make(command)` gives, `command` being
-    `hasten bench BENCH` with the `options` the user gave."""
+    `hasten bench BENCH` with the `options` (dests) the user gave, as they typed them."""
     if args.results:
-        command = f"hasten bench {bench}" + "".join(f" --{k.replace('_', '-')} {v}" for k, v in given(args, *options).items())
+        flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}  # noqa: SLF001
+        command = f"hasten bench {bench}" + "".join(
+            f" {flags[k]} {v:g}" if isinstance(v, float) else f" {flags[k]} {v}" for k, v in given(args, *options).items()
+        )
         args.results.write_text(json.dumps(make(command), indent=1) + "\n")
 
 
@@ -170,7 +174,8 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_servoj_p.add_argument("--json", action="store_true", help=json_help)
     bench_servoj_p.add_argument("--duration", dest="duration_s", type=float, help="seconds per loop run (default 5)")
     bench_servoj_p.add_argument("--repeats", type=positive_int, help="runs of each loop, interleaved (default 5)")
-    bench_servoj_p.set_defaults(func=cmd_bench_servoj)
+    bench_servoj_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/servoj.json)")
+    bench_servoj_p.set_defaults(func=cmd_bench_servoj, parser=bench_servoj_p)
     bench_refine_p = bench_sub.add_parser("refine", help="I2RLC schedule wall vs simulated time, DTW cost")
     bench_refine_p.add_argument("--json", action="store_true", help=json_help)
     bench_refine_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
@@ -202,7 +207,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_lock_p.add_argument(
         "--results", type=Path, help="also write the docs results file (e.g. docs/results/bench-lockstep.json)"
     )
-    bench_lock_p.set_defaults(func=cmd_bench_lockstep)
+    bench_lock_p.set_defaults(func=cmd_bench_lockstep, parser=bench_lock_p)
     bench_studies_p = bench_sub.add_parser(
         "studies", help="one study on this machine and on a two-node Ray cluster (ray start): wall, overhead per point"
     )
@@ -210,7 +215,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_studies_p.add_argument("--points", type=positive_int, help="in-process refinements in the study (default 12)")
     bench_studies_p.add_argument("--repeats", type=positive_int, help="interleaved runs of each engine (default 3)")
     bench_studies_p.add_argument("--results", type=Path, help="also write the docs results file")
-    bench_studies_p.set_defaults(func=cmd_bench_studies)
+    bench_studies_p.set_defaults(func=cmd_bench_studies, parser=bench_studies_p)
     bench_hostile_p = bench_sub.add_parser(
         "hostile", help="the realtime follower's loop under hostile payloads (stalls) and a malformed flood"
     )
@@ -218,7 +223,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_hostile_p.add_argument("--seconds", type=float, help="per payload class and repeat (default 2)")
     bench_hostile_p.add_argument("--repeats", type=positive_int, help="interleaved rounds of every class (default 3)")
     bench_hostile_p.add_argument("--results", type=Path, help="also write the docs results file")
-    bench_hostile_p.set_defaults(func=cmd_bench_hostile)
+    bench_hostile_p.set_defaults(func=cmd_bench_hostile, parser=bench_hostile_p)
     bench_act_p = bench_sub.add_parser("act", help="ACT chunk inference latency, training steps/s, parameters")
     bench_act_p.add_argument("--json", action="store_true", help=json_help)
     bench_act_p.add_argument("--repeats", type=positive_int, help="(default: the benchmark's)")
