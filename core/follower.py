@@ -35,11 +35,14 @@ from core.timing import CONTROL_RATE_HZ, first_step, steps_per_tick
 
 IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 ZEROING_SAMPLES = 25  # 50 ms of the arm at rest after a scene reset, before zeroing (fills both filters)
-FORCE_NOISE_N = 1.0  # the watchdog hold: a filtered force below this is noise
-CONTACT_FORCE_N = 2.0  # the watchdog hold: a force along the tool axis above this is a contact (below: a sensor offset)
+# The watchdog hold's trim (`FollowerController._trim_hold`): the drift from where the hold began,
+# integrated into the held reference at this gain (1/s; 60 made the curved board's hold ring), at most
+# HOLD_TRIM_MAX_M (3 N at 300 N/m: a person pushing the arm is yielded to, not fought).
+HOLD_TRIM_GAIN_PER_S = 30.0
 # How grave a controller's fault is: a graver one seen while stopped renames the stop (the operator
 # must be told of an emergency stop even when the program's stop was seen first).
 FAULT_GRAVITY = {"disconnected": 0, "script_stopped": 0, "protective_stop": 1, "emergency_stop": 2}
+HOLD_TRIM_MAX_M = 0.01  # the hold's trim against drift: at most this (3 N at 300 N/m)
 HOLD_FORCE_MAX_N = 10.0  # the watchdog hold keeps at most this force (K^-1 F: 33 mm at 300 N/m)
 
 
@@ -156,6 +159,8 @@ class FollowerController:
         self.fault: str | None = None
         self.q_cmd = q  # the last joint command
         self.step_index = 0  # the next control step's index (lockstep: the producer's tick x 10 + i)
+        # The watchdog hold in progress: (its equilibrium position, rotation, where the tool was, the trim).
+        self._hold: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def status(self) -> str:
@@ -194,7 +199,21 @@ class FollowerController:
     def offer(self, position: np.ndarray, rotation: np.ndarray, now_s: float) -> str | None:
         return self.gate.offer(position, rotation, now_s)
 
+    def _trim_hold(self) -> None:
+        """The hold keeps the tool where it was when the hold began. The equilibrium holds the force
+        the tool felt then, but a sliding tool's friction is gone once it stops (a soft contact
+        creeps until no tangential force is left) and the sensor's noise is in it: what that misses
+        shows as drift of the measured pose, integrated into the held reference (an integral on
+        position: the tool's own FK, nothing of the scene)."""
+        p_eq, r_eq, x0, trim = self._hold
+        trim += HOLD_TRIM_GAIN_PER_S * self.dt * (x0 - self._pose_h[:3, 3])
+        n = math.sqrt(trim @ trim)
+        if n > HOLD_TRIM_MAX_M:
+            trim *= HOLD_TRIM_MAX_M / n
+        self.gate.retarget(p_eq + trim, r_eq)
+
     def reset_stop(self, now_s: float) -> None:
+        self._hold = None
         self.fdcc.reset(self.q)
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
@@ -296,6 +315,10 @@ class FollowerController:
             self.q_cmd = self.fdcc.state.q  # brake: hold the joints where the stop caught them
         else:
             was_stale = self.gate.stale
+            if not was_stale:
+                self._hold = None
+            elif self._hold is not None:
+                self._trim_hold()
             p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             if self.gate.stale and not was_stale:
                 # Watchdog hold: keep the tool where it *is*. The gated target leads a moving arm by its
@@ -305,7 +328,9 @@ class FollowerController:
                 # (`equilibrium`). The kept virtual velocity must not carry on.
                 self.fdcc.reset(q)
                 if self.limits.watchdog_hold == "in_place":
-                    self.gate.retarget(*self.equilibrium(q, w))  # the tracked target glides there, speed-limited
+                    p_hold, r_hold = self.equilibrium(q, w)
+                    self.gate.retarget(p_hold, r_hold)  # the tracked target glides there, speed-limited
+                    self._hold = (p_hold, r_hold, self.kin.fk(q).translation.copy(), np.zeros(3))
                     p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
             self._pose_h = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path
@@ -320,28 +345,19 @@ class FollowerController:
         """Where to hold so that the tool stays at FK(q) under `w_sensor`, this step's filtered
         reading. FDCC rests where K (x_ref - x) + F = 0, so x_ref = x - R K^-1 R^T F (F, tau in base
         axes; K diagonal in the compliance frame = TCP axes, as FDCC's spring), likewise for the
-        rotation. Of F, a force within the filtered noise is none (its K^-1 F alone would move the
-        tool by a millimetre); in contact (a force along the tool axis) only the part along the
-        axis is kept: the tangential force of a sliding tool is friction, gone once it stops
-        (holding it pushed the tool on by millimetres in the wiping tasks). In free space all of it
-        is the sensor's offset, kept. A contact whose normal is far from the tool axis (the curved
-        board's slopes) loses its tangential part too, and the tool settles by up to
-        ~N sin(slope) / K (measured: `hasten study hold`)."""
+        rotation. All of F is held, whatever its direction (a contact's normal force however the
+        surface is tilted, the sensor's offset: FDCC already sits at x = x_ref + K^-1 F under it), at
+        most HOLD_FORCE_MAX_N (a harder push is yielded to, not held against). What changes once the
+        tool stops (kinetic friction) is the trim's to correct (`_trim_hold`)."""
         here = self.kin.fk(q)
         rot = here.rotation
         w = self.to_tcp.base(w_sensor, rot)
         f = w[:3]
-        if f @ f < FORCE_NOISE_N**2:  # nothing to hold against but the sensor's noise
-            return here.translation, rot
-        k = np.maximum(np.asarray(self.fdcc.gains.stiffness, float), 1e-9)
         magnitude = math.sqrt(f @ f)
-        if magnitude > HOLD_FORCE_MAX_N:  # a push harder than a tool's pressing is yielded to, not held against
+        if magnitude > HOLD_FORCE_MAX_N:
             f = f * (HOLD_FORCE_MAX_N / magnitude)
-        offset = rot @ ((rot.T @ f) / k[:3])
-        axis = rot[:, 2]
-        if abs(f @ axis) > CONTACT_FORCE_N:
-            offset = axis * (axis @ offset)
-        p = here.translation - offset
+        k = np.maximum(np.asarray(self.fdcc.gains.stiffness, float), 1e-9)
+        p = here.translation - rot @ ((rot.T @ f) / k[:3])
         r = pin.exp3(-(rot @ ((rot.T @ w[3:]) / k[3:]))) @ rot
         return p, r
 

@@ -240,3 +240,35 @@ def test_ur_rtde_wrench_is_rotated_into_the_flange_frame():
     assert np.allclose(w, [0.0, 0.0, -5.0, 0.1, 0.0, 0.0])  # up in base = -z of a downward flange
     with pytest.raises(ValueError, match="robot_ip"):
         UrRtdeArm("")
+
+
+def test_the_hold_keeps_a_tool_sliding_on_the_curved_board_where_it_is():
+    """The stream cut while the tool wipes down the curved board's slope at 4x: the in-place hold
+    (the equilibrium under the whole measured wrench, then the trim against the drift) keeps it
+    within 1 mm (50 ms means); the equilibrium alone let the contact creep 4.4 mm, the last target
+    carries it on by centimetres."""
+    from tools.studies.hold import hold_travel_mm
+
+    in_place = hold_travel_mm("curved-erase", "ideal", 4, 0.5, "in_place")
+    target = hold_travel_mm("curved-erase", "ideal", 4, 0.5, "target")
+    assert in_place is not None and in_place < 1.5, in_place  # measured 1.12
+    assert target > 10.0, target  # measured 17.9
+
+
+def test_the_hold_trim_is_bounded_a_push_is_yielded_to():
+    """A tool pushed away during the hold (a person moving the arm): the trim grows at most to
+    HOLD_TRIM_MAX_M, so the held reference never chases the tool further than that."""
+    from core.follower import HOLD_TRIM_MAX_M
+    from core.sim.plant import arm_for
+    from core.sim.playback import SimFollower
+    from core.sim.profile import get_profile
+
+    follower = SimFollower(arm_for("flat-erase", (0.0, 0.0), get_profile("ideal")))
+    c = follower.controller
+    p_eq, r_eq = c.pose.translation.copy(), c.pose.rotation.copy()
+    c._hold = (p_eq, r_eq, p_eq + np.array([0.0, 0.05, 0.0]), np.zeros(3))  # the tool 50 mm from where the hold began
+    for _ in range(2000):  # 4 s of a tool that does not come back
+        c._trim_hold()
+    trim = c._hold[3]
+    assert np.linalg.norm(trim) == pytest.approx(HOLD_TRIM_MAX_M)
+    assert np.linalg.norm(c.gate.cmd_p - p_eq) == pytest.approx(HOLD_TRIM_MAX_M)

@@ -478,8 +478,12 @@ def test_every_class_of_hostile_payload_is_refused_and_counted_and_the_loop_runs
         "from actors.runtime import zenoh_config\nfrom core.config import ZenohConfig\n"
         f"s = zenoh.open(zenoh_config(ZenohConfig(mode='client', connect=('tcp/127.0.0.1:{port}',))))\n"
         f"pub = s.declare_publisher('{ns}/follower/cmd/pose', congestion_control=zenoh.CongestionControl.BLOCK)\n"
+        # Sent once the route to the follower's subscriber is known, and flushed before closing: a
+        # put before that, or still queued at the close, is lost on the way (seen once: 48 of 1,300).
+        "import time\nt = time.monotonic()\n"
+        "while not pub.matching_status.matching and time.monotonic() - t < 10: time.sleep(0.01)\n"
         f"for p in msgpack.unpackb(open(sys.argv[1], 'rb').read()): pub.put(p)\n"
-        "s.close()\n"
+        "time.sleep(1.0)\ns.close()\n"
     )
     try:
         first = legit.latest()

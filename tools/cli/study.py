@@ -60,10 +60,12 @@ def cmd_study_peg_plant(args: argparse.Namespace) -> int:
 
 
 def cmd_study_hold(args: argparse.Namespace) -> int:
-    from tools.studies.hold import bench_hold, hold_table
+    from tools.studies.hold import bench_hold, hold_table, results_file
 
     result = bench_hold()
     print_json(result) if args.json else print(hold_table(result))
+    if args.results:
+        args.results.write_text(json.dumps(results_file(result, "hasten study hold"), indent=1) + "\n")
     return 0
 
 
@@ -109,6 +111,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_peg_p.set_defaults(func=cmd_study_peg_plant)
     bench_hold_p = study_sub.add_parser("hold", help="tool travel after the stream stops: hold in place vs the last target")
     bench_hold_p.add_argument("--json", action="store_true", help=json_help)
+    bench_hold_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/hold.json)")
     bench_hold_p.set_defaults(func=cmd_study_hold)
     bench_methods_p = study_sub.add_parser(
         "methods", help="playback, IRLC, I2RLC, LIRLC on several demonstrations, sphere vs task bound (in-process)"

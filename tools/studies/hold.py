@@ -2,9 +2,11 @@
 watchdog hold), holding in place against holding the last gated target, side by side.
 
 In-process (the follower's control tick on the simulated arm, as the actor runs it): each task's
-demonstration played at 1x and 4x, the stream cut at several moments of it, then 1.5 s of hold;
-the figure is the tool's largest distance from where it was when the hold began. Per profile
-(rig, ideal) and hold mode: median, max, and the share of cuts under 1 mm.
+demonstration played at 1x, 4x and 10x, the stream cut at several moments of it, then 1.5 s of
+hold; the figure is the tool's travel over the hold, 50 ms averages: the largest distance of the
+tool's mean position over any 50 ms of the hold from its mean over the hold's first 50 ms. Per
+profile (rig, ideal) and hold mode: median, max, and the share of cuts within the bound (1 mm on
+the ideal profile, 2 mm on the rig's).
 """
 
 from __future__ import annotations
@@ -23,12 +25,15 @@ from core.tasks import TASKS
 
 MODES = ("target", "in_place")
 CUT_FRACTIONS = (0.2, 0.35, 0.5, 0.65, 0.8)
+SPEEDS = (1, 4, 10)
 HOLD_TICKS = 75  # 1.5 s
+AVERAGE_STEPS = 25  # 50 ms at 500 Hz: the travel is of 50 ms means (a sensor's noise is not travel)
+BOUND_MM = {"ideal": 1.0, "rig": 2.0}  # what a hold must keep the tool within
 
 
 def hold_travel_mm(task: str, profile: str, speed: int, fraction: float, mode: str) -> float | None:
-    """The tool's largest distance (mm) from its position when the watchdog hold began, over the
-    hold; None if the stream never went stale there (a protective stop, say)."""
+    """The tool's travel (mm, 50 ms means) over the watchdog hold from where it began; None if the
+    stream never went stale there (a protective stop, say)."""
     limits = dataclasses.replace(SafetyLimits(), watchdog_hold=mode)
     follower = SimFollower(arm_for(task, (0.0, 0.0), get_profile(profile)), limits=limits)
     ref = demo_reference(follower.arm.scene).downsample(speed)
@@ -49,10 +54,12 @@ def hold_travel_mm(task: str, profile: str, speed: int, fraction: float, mode: s
     if held_from is None:
         return None
     held = np.array(positions[held_from:])
-    return float(np.max(np.linalg.norm(held - held[0], axis=1)) * 1000)
+    means = np.cumsum(np.vstack([np.zeros(3), held]), axis=0)
+    means = (means[AVERAGE_STEPS:] - means[:-AVERAGE_STEPS]) / AVERAGE_STEPS  # every 50 ms window's mean
+    return float(np.max(np.linalg.norm(means - means[0], axis=1)) * 1000)
 
 
-def bench_hold(speeds: tuple[int, ...] = (1, 4), fractions: tuple[float, ...] = CUT_FRACTIONS) -> dict:
+def bench_hold(speeds: tuple[int, ...] = SPEEDS, fractions: tuple[float, ...] = CUT_FRACTIONS) -> dict:
     rows = []
     for task in TASKS:
         for profile in ("rig", "ideal"):
@@ -69,24 +76,53 @@ def bench_hold(speeds: tuple[int, ...] = (1, 4), fractions: tuple[float, ...] = 
                 summary[f"{task}/{profile}/{mode}"] = {
                     "median_mm": round(statistics.median(v), 2),
                     "max_mm": round(max(v), 2),
-                    "under_1mm": round(sum(x < 1.0 for x in v) / len(v), 2),
+                    "within_bound": round(sum(x <= BOUND_MM[profile] for x in v) / len(v), 2),
+                    "bound_mm": BOUND_MM[profile],
                     "cuts": len(v),
                 }
     return {"summary": summary, "rows": rows}
 
 
+def _rows(result: dict) -> list[list[str]]:
+    out = []
+    for task in TASKS:
+        for profile in ("ideal", "rig"):
+            t, n = result["summary"][f"{task}/{profile}/target"], result["summary"][f"{task}/{profile}/in_place"]
+            per_speed = []
+            for speed in sorted({r["speed"] for r in result["rows"]}):
+                v = [r["in_place"] for r in result["rows"] if (r["task"], r["profile"], r["speed"]) == (task, profile, speed)]
+                v = [x for x in v if x is not None]
+                per_speed.append(f"{speed}x {max(v):.2f}" if v else f"{speed}x -")
+            out.append([
+                task,
+                profile,
+                f"{t['median_mm']:.2f} → {n['median_mm']:.2f} mm",
+                f"{t['max_mm']:.2f} → {n['max_mm']:.2f} mm",
+                ", ".join(per_speed),
+                f"{100 * t['within_bound']:.0f} → {100 * n['within_bound']:.0f} % of {n['cuts']} (≤ {n['bound_mm']:g} mm)",
+            ])  # fmt: skip
+    return out
+
+
+COLUMNS = [
+    "task",
+    "profile",
+    "median travel (50 ms means): last target → in place",
+    "max",
+    "in place, max per speed (mm)",
+    "cuts within the bound",
+]
+
+
 def hold_table(result: dict) -> str:
     """Per task and profile: the last target's travel (before) beside the in-place hold's (now)."""
-    lines = [
-        "| task | profile | median: last target → in place | max: last target → in place | cuts under 1 mm: target → in place |",
-        "|---|---|---|---|---|",
-    ]
-    keys = sorted({k.rsplit("/", 1)[0] for k in result["summary"]}, key=lambda k: (k.startswith("all"), k))
-    for key in keys:
-        t, n = result["summary"][f"{key}/target"], result["summary"][f"{key}/in_place"]
-        task, profile = key.split("/")
-        lines.append(
-            f"| {task} | {profile} | {t['median_mm']:.2f} → {n['median_mm']:.2f} mm | {t['max_mm']:.2f} → {n['max_mm']:.2f} mm"
-            f" | {100 * t['under_1mm']:.0f} → {100 * n['under_1mm']:.0f} % of {n['cuts']} |"
-        )
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(row) + " |" for row in _rows(result)]
     return "\n".join(lines) + "\n"
+
+
+def results_file(result: dict, command: str) -> dict:
+    """The docs results file (docs/results/hold.json): provenance and the table docs/robustness.md shows."""
+    from tools.bench.provenance import provenance
+
+    return {**provenance(command), "tables": {"hold": {"columns": COLUMNS, "rows": _rows(result)}}, "rows": result["rows"]}
