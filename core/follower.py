@@ -35,10 +35,13 @@ from core.timing import CONTROL_RATE_HZ, first_step, steps_per_tick
 
 IK_TOLERANCE_M = 1e-4  # a scene reset whose pose the arm cannot reach is refused
 ZEROING_SAMPLES = 25  # 50 ms of the arm at rest after a scene reset, before zeroing (fills both filters)
-# The watchdog hold's trim (`FollowerController._trim_hold`): the drift from where the hold began,
-# integrated into the held reference at this gain (1/s; 60 made the curved board's hold ring), at most
-# HOLD_TRIM_MAX_M (3 N at 300 N/m: a person pushing the arm is yielded to, not fought).
-HOLD_TRIM_GAIN_PER_S = 30.0
+# The watchdog hold's trim (`FollowerController._trim_hold`): the drift from where the hold began, in
+# the held reference in proportion (the tool that coasts on is pulled back at once: a stiffer hold) and
+# integrated (what creeps on is taken back), at most HOLD_TRIM_MAX_M together (3 N at 300 N/m: a
+# person pushing the arm is yielded to, not fought). Chosen on `hasten study hold`: proportional
+# 0, 0.5, 1, 2, 4, 8 took the worst rig cuts at 10x from 3.7 to 2.0-2.6 mm; integral 60 /s rang.
+HOLD_TRIM_PROPORTIONAL = 8.0
+HOLD_TRIM_INTEGRAL_PER_S = 30.0
 # How grave a controller's fault is: a graver one seen while stopped renames the stop (the operator
 # must be told of an emergency stop even when the program's stop was seen first).
 FAULT_GRAVITY = {"disconnected": 0, "script_stopped": 0, "protective_stop": 1, "emergency_stop": 2}
@@ -203,14 +206,19 @@ class FollowerController:
         """The hold keeps the tool where it was when the hold began. The equilibrium holds the force
         the tool felt then, but a sliding tool's friction is gone once it stops (a soft contact
         creeps until no tangential force is left) and the sensor's noise is in it: what that misses
-        shows as drift of the measured pose, integrated into the held reference (an integral on
-        position: the tool's own FK, nothing of the scene)."""
+        shows as drift of the measured pose, put back into the held reference (proportional and
+        integral on position: the tool's own FK, nothing of the scene)."""
         p_eq, r_eq, x0, trim = self._hold
-        trim += HOLD_TRIM_GAIN_PER_S * self.dt * (x0 - self._pose_h[:3, 3])
+        err = x0 - self._pose_h[:3, 3]
+        trim += HOLD_TRIM_INTEGRAL_PER_S * self.dt * err
         n = math.sqrt(trim @ trim)
         if n > HOLD_TRIM_MAX_M:
             trim *= HOLD_TRIM_MAX_M / n
-        self.gate.retarget(p_eq + trim, r_eq)
+        correction = trim + HOLD_TRIM_PROPORTIONAL * err
+        n = math.sqrt(correction @ correction)
+        if n > HOLD_TRIM_MAX_M:
+            correction *= HOLD_TRIM_MAX_M / n
+        self.gate.retarget(p_eq + correction, r_eq)
 
     def reset_stop(self, now_s: float) -> None:
         self._hold = None

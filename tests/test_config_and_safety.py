@@ -251,13 +251,14 @@ def test_the_hold_keeps_a_tool_sliding_on_the_curved_board_where_it_is():
 
     in_place = hold_travel_mm("curved-erase", "ideal", 4, 0.5, "in_place")
     target = hold_travel_mm("curved-erase", "ideal", 4, 0.5, "target")
-    assert in_place is not None and in_place < 1.5, in_place  # measured 1.12
+    assert in_place is not None and in_place < 1.0, in_place  # measured 0.52
     assert target > 10.0, target  # measured 17.9
 
 
 def test_the_hold_trim_is_bounded_a_push_is_yielded_to():
-    """A tool pushed away during the hold (a person moving the arm): the trim grows at most to
-    HOLD_TRIM_MAX_M, so the held reference never chases the tool further than that."""
+    """A tool pushed away during the hold (a person moving the arm): the trim, proportional and
+    integral together, is at most HOLD_TRIM_MAX_M, so the held reference never chases the tool
+    further than that."""
     from core.follower import HOLD_TRIM_MAX_M
     from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
