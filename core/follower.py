@@ -164,6 +164,7 @@ class FollowerController:
         self.step_index = 0  # the next control step's index (lockstep: the producer's tick x 10 + i)
         # The watchdog hold in progress: (its equilibrium position, rotation, where the tool was, the trim).
         self._hold: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._hold_cmd = np.zeros(3)  # the gate's target the hold set last (anything else ends the hold)
 
     @property
     def status(self) -> str:
@@ -207,8 +208,12 @@ class FollowerController:
         the tool felt then, but a sliding tool's friction is gone once it stops (a soft contact
         creeps until no tangential force is left) and the sensor's noise is in it: what that misses
         shows as drift of the measured pose, put back into the held reference (proportional and
-        integral on position: the tool's own FK, nothing of the scene)."""
+        integral on position: the tool's own FK, nothing of the scene). Whatever else commands the
+        gate since (a scene reset, a move to the start pose) ends the hold: its target is not ours."""
         p_eq, r_eq, x0, trim = self._hold
+        if not (np.array_equal(self.gate.cmd_p, self._hold_cmd) and np.array_equal(self.gate.cmd_r, r_eq)):
+            self._hold = None
+            return
         err = x0 - self._pose_h[:3, 3]
         trim += HOLD_TRIM_INTEGRAL_PER_S * self.dt * err
         n = math.sqrt(trim @ trim)
@@ -218,7 +223,8 @@ class FollowerController:
         n = math.sqrt(correction @ correction)
         if n > HOLD_TRIM_MAX_M:
             correction *= HOLD_TRIM_MAX_M / n
-        self.gate.retarget(p_eq + correction, r_eq)
+        self._hold_cmd = p_eq + correction
+        self.gate.retarget(self._hold_cmd, r_eq)
 
     def reset_stop(self, now_s: float) -> None:
         self._hold = None
@@ -250,6 +256,7 @@ class FollowerController:
         self.fdcc.reset(self.q)
         self.pose = self.kin.fk(self.q)
         self.wrench_base = np.zeros(6)
+        self._hold = None  # a hold of the scene before: not this one's
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
     def scene_pose_joints(self, pose: pin.SE3) -> np.ndarray:
@@ -339,6 +346,7 @@ class FollowerController:
                     p_hold, r_hold = self.equilibrium(q, w)
                     self.gate.retarget(p_hold, r_hold)  # the tracked target glides there, speed-limited
                     self._hold = (p_hold, r_hold, self.kin.fk(q).translation.copy(), np.zeros(3))
+                    self._hold_cmd = self.gate.cmd_p
                     p_ref, r_ref = self.gate.target(now_s, self.dt, watchdog)
             self.q_cmd = self.fdcc.step(q, p_ref, r_ref, w)
             self._pose_h = self.fdcc.measured_pose  # FDCC's own FK of q: no second FK in the 500 Hz path

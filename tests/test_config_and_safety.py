@@ -267,9 +267,45 @@ def test_the_hold_trim_is_bounded_a_push_is_yielded_to():
     follower = SimFollower(arm_for("flat-erase", (0.0, 0.0), get_profile("ideal")))
     c = follower.controller
     p_eq, r_eq = c.pose.translation.copy(), c.pose.rotation.copy()
-    c._hold = (p_eq, r_eq, p_eq + np.array([0.0, 0.05, 0.0]), np.zeros(3))  # the tool 50 mm from where the hold began
+    c.gate.retarget(p_eq, r_eq)  # as the hold begins: its equilibrium commanded
+    c._hold, c._hold_cmd = (p_eq, r_eq, p_eq + np.array([0.0, 0.05, 0.0]), np.zeros(3)), c.gate.cmd_p  # the tool 50 mm off
     for _ in range(2000):  # 4 s of a tool that does not come back
         c._trim_hold()
     trim = c._hold[3]
     assert np.linalg.norm(trim) == pytest.approx(HOLD_TRIM_MAX_M)
     assert np.linalg.norm(c.gate.cmd_p - p_eq) == pytest.approx(HOLD_TRIM_MAX_M)
+
+
+def test_a_scene_reset_or_a_move_ends_the_hold():
+    """A hold in progress (its trim retargets the gate each step) ends when anything else commands
+    the gate: a scene reset elsewhere stays there, a retarget (a move to the start pose) is obeyed."""
+    from core.sim.demos import demo_reference
+    from core.sim.plant import arm_for
+    from core.sim.playback import SimFollower
+    from core.sim.profile import get_profile
+
+    follower = SimFollower(arm_for("flat-erase", (0.0, 0.0), get_profile("ideal")))
+    c = follower.controller
+    ref = demo_reference(follower.arm.scene).downsample(4)
+    follower.start_at(ref)
+    t0 = c.step_index * c.dt
+
+    def run(ticks: int, stream: int = 0) -> None:
+        for k in range(ticks):
+            if k < stream:
+                pose = ref.pose(k)
+                c.offer(pose.translation, pose.rotation, t0 + k * 0.02)
+            for _ in range(c.steps_per_tick):
+                c.step(c.step_index * c.dt, watchdog=True)
+
+    run(60, stream=50)  # the stream stops: the hold begins and trims
+    assert c.gate.stale and c._hold is not None
+    held = c.pose.translation.copy()
+    far = pin.SE3(c.pose.rotation, held + np.array([0.0, 0.08, 0.04]))
+    c.reset_scene(far, 0, c.step_index * c.dt)
+    run(25)  # 0.5 s
+    assert np.linalg.norm(c.pose.translation - far.translation) < 2e-3  # not driven back to the old hold
+    target = c.pose.translation + np.array([0.0, -0.03, 0.0])
+    c.gate.retarget(target, c.pose.rotation)  # what a move to the start pose does
+    run(25)
+    assert np.linalg.norm(c.pose.translation - target) < 3e-3

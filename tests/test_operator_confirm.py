@@ -43,10 +43,11 @@ def wait_for(log: Path, event: str, count: int, proc: subprocess.Popen, timeout:
         time.sleep(0.1)
 
 
-def test_the_scheduler_waits_for_the_operator_and_keeps_the_outcome_they_give(tmp_path):
-    port = free_local_port()
+def waiting_rig(tmp_path: Path, ns: str, port: int) -> tuple[Path, Path, subprocess.Popen]:
+    """A peg demonstration recorded, then its refinement launched (one playback at 2x) with the
+    scheduler waiting for an operator before and after it: the config, the launch's log, the launch."""
     common = {"rig.task": "peg-in-hole", "rig.out_dir": str(tmp_path), "zenoh.operators": ["alice"]}
-    teleop = derive_config("sim-teleop", tmp_path / "teleop.toml", namespace="test/confirm", port=port, changes=common)
+    teleop = derive_config("sim-teleop", tmp_path / "teleop.toml", namespace=ns, port=port, changes=common)
     launch_to_end(teleop, "demo")
     changes = {
         **common,
@@ -56,15 +57,17 @@ def test_the_scheduler_waits_for_the_operator_and_keeps_the_outcome_they_give(tm
         "actors.scheduler.heldout": 0,
         "actors.scheduler.confirm": "outcome",
     }
-    cfg = derive_config("sim-refine", tmp_path / "refine.toml", namespace="test/confirm", port=port, changes=changes)
+    cfg = derive_config("sim-refine", tmp_path / "refine.toml", namespace=ns, port=port, changes=changes)
     log = tmp_path / "refine.log"
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "refine", "--quiet"],
-        cwd=ROOT,
-        env=ENV,
-        stderr=log.open("w"),
-        stdout=subprocess.DEVNULL,
-    )
+        cwd=ROOT, env=ENV, stderr=log.open("w"), stdout=subprocess.DEVNULL,
+    )  # fmt: skip
+    return cfg, log, proc
+
+
+def test_the_scheduler_waits_for_the_operator_and_keeps_the_outcome_they_give(tmp_path):
+    cfg, log, proc = waiting_rig(tmp_path, "test/confirm", free_local_port())
     try:
         ready = wait_for(log, "waiting_for_operator", 1, proc)
         assert ready["phase"] == "ready" and ready["playback"] == "playback 2x #1"
@@ -118,7 +121,7 @@ def test_the_operator_confirms_from_the_page_with_a_key_press(tmp_path):
 
     import pytest
     import websockets
-    from test_view_page import CHROMIUM, DevTools
+    from test_view_page import CHROMIUM, DevTools, page_socket, start_chromium
 
     from actors.runtime import wait_listening
 
@@ -127,23 +130,7 @@ def test_the_operator_confirms_from_the_page_with_a_key_press(tmp_path):
             raise AssertionError(f"{CHROMIUM} is missing (CI installs it)")
         pytest.skip(f"needs Debian's Chromium at {CHROMIUM}")
     port, ws_port, page_port = free_local_port(), free_local_port(), free_local_port()
-    common = {"rig.task": "peg-in-hole", "rig.out_dir": str(tmp_path), "zenoh.operators": ["alice"]}
-    teleop = derive_config("sim-teleop", tmp_path / "teleop.toml", namespace="test/page", port=port, changes=common)
-    launch_to_end(teleop, "demo")
-    changes = {
-        **common,
-        "actors.scheduler.speeds": [2],
-        "actors.scheduler.iterations": 1,
-        "actors.scheduler.methods": ["playback"],
-        "actors.scheduler.heldout": 0,
-        "actors.scheduler.confirm": "outcome",
-    }
-    cfg = derive_config("sim-refine", tmp_path / "refine.toml", namespace="test/page", port=port, changes=changes)
-    log = tmp_path / "refine.log"
-    rig = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "launch", str(cfg), "--session", "refine", "--quiet"],
-        cwd=ROOT, env=ENV, stderr=log.open("w"), stdout=subprocess.DEVNULL,
-    )  # fmt: skip
+    cfg, log, rig = waiting_rig(tmp_path, "test/page", port)
     view_log = tmp_path / "view.log"
     cmd = ["view", "--config", str(cfg), "--port", str(ws_port), "--page", "--page-port", str(page_port), "--operator", "alice"]
     view = subprocess.Popen([sys.executable, "-m", "tools.cli", *cmd], cwd=ROOT, env=ENV, stderr=view_log.open("w"))
@@ -163,27 +150,11 @@ def test_the_operator_confirms_from_the_page_with_a_key_press(tmp_path):
         assert not [x for x in log.read_text().splitlines() if '"event": "operator_confirmed"' in x]
 
         profile = tmp_path / "chrome"
-        chrome = subprocess.Popen(
-            [str(CHROMIUM), "--headless=new", "--disable-gpu", "--no-sandbox", "--disable-dev-shm-usage",
-             "--remote-debugging-port=0", "--remote-allow-origins=*", f"--user-data-dir={profile}", "--no-first-run", url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
+        chrome = start_chromium(profile, url)
 
         async def operate() -> list:
-            port_file = profile / "DevToolsActivePort"
             deadline = time.monotonic() + 30
-            while not (port_file.exists() and port_file.read_text().strip()):
-                assert time.monotonic() < deadline and chrome.poll() is None, "Chromium gave no DevTools port"
-                await asyncio.sleep(0.1)
-            devtools = int(port_file.read_text().split()[0])
-            while True:
-                with urllib.request.urlopen(f"http://127.0.0.1:{devtools}/json/list", timeout=5) as r:
-                    pages = [t for t in json.load(r) if t["type"] == "page" and t["url"].startswith(url)]
-                if pages:
-                    break
-                assert time.monotonic() < deadline, "Chromium opened no page"
-                await asyncio.sleep(0.1)
-            async with websockets.connect(pages[0]["webSocketDebuggerUrl"], max_size=None) as ws:
+            async with websockets.connect(await page_socket(chrome, profile, url, deadline), max_size=None) as ws:
                 dt = DevTools(ws)
                 while not await dt.evaluate("!!(window.hastenView && !document.getElementById('operator').hidden)"):
                     assert time.monotonic() < deadline, "the page shows no operator keys"

@@ -58,32 +58,42 @@ class DevTools:
         return (await self.call("Runtime.evaluate", expression=expr, returnByValue=True))["result"].get("value")
 
 
-async def look(profile: Path, url: str, timeout_s: float = 30.0) -> tuple[bytes, dict, str]:
-    """Open `url` in a headless Chromium; once 30 states and a camera frame arrived: the screenshot
-    (PNG), the page's element boxes and its DOM."""
+def start_chromium(profile: Path, url: str) -> subprocess.Popen:
+    """A headless Chromium on `url` (its profile in `profile`), its DevTools port on a file there."""
     profile.mkdir()
-    chrome = subprocess.Popen(
+    return subprocess.Popen(
         [str(CHROMIUM), "--headless=new", "--disable-gpu", "--no-sandbox", "--disable-dev-shm-usage",
          "--window-size=1000,700", "--remote-debugging-port=0", "--remote-allow-origins=*",
          f"--user-data-dir={profile}", "--no-first-run", url],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip
+
+
+async def page_socket(chrome: subprocess.Popen, profile: Path, url: str, deadline: float) -> str:
+    """The DevTools WebSocket of the page Chromium opened on `url`, once it has one."""
+    port_file = profile / "DevToolsActivePort"
+    while not (port_file.exists() and port_file.read_text().strip()):
+        assert time.monotonic() < deadline and chrome.poll() is None, "Chromium gave no DevTools port"
+        await asyncio.sleep(0.1)
+    port = int(port_file.read_text().split()[0])
+    while True:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5) as r:
+            pages = [t for t in json.load(r) if t["type"] == "page" and t["url"].startswith(url)]
+        if pages:
+            return pages[0]["webSocketDebuggerUrl"]
+        assert time.monotonic() < deadline, "Chromium opened no page"
+        await asyncio.sleep(0.1)
+
+
+async def look(profile: Path, url: str, timeout_s: float = 30.0) -> tuple[bytes, dict, str]:
+    """Open `url` in a headless Chromium; once 30 states and a camera frame arrived: the screenshot
+    (PNG), the page's element boxes and its DOM."""
+    chrome = start_chromium(profile, url)
     try:
         deadline = time.monotonic() + timeout_s
-        port_file = profile / "DevToolsActivePort"
-        while not (port_file.exists() and port_file.read_text().strip()):
-            assert time.monotonic() < deadline and chrome.poll() is None, "Chromium gave no DevTools port"
-            await asyncio.sleep(0.1)
-        port = int(port_file.read_text().split()[0])
-        while True:
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5) as r:
-                pages = [t for t in json.load(r) if t["type"] == "page" and t["url"].startswith(url)]
-            if pages:
-                break
-            assert time.monotonic() < deadline, "Chromium opened no page"
-            await asyncio.sleep(0.1)
-        async with websockets.connect(pages[0]["webSocketDebuggerUrl"], max_size=None) as ws:
+        socket_url = await page_socket(chrome, profile, url, deadline)
+        async with websockets.connect(socket_url, max_size=None) as ws:
             dt = DevTools(ws)
             counts = None
             while time.monotonic() < deadline:

@@ -47,6 +47,7 @@ SAFETY_BIT_PROTECTIVE_STOP, SAFETY_BIT_ROBOT_ESTOP, SAFETY_BIT_ESTOP = 1 << 2, 1
 # package or two (a loaded robot PC, a switch) must not stop the arm; a pulled cable must.
 STALE_DATA_S = 0.05
 SCRIPT_START_S = 1.0  # a re-uploaded control script must be running within this
+READING_S = 0.0005  # a reading of the client's state serves every call within this (a quarter period)
 CONNECT_TIMEOUT_S = 15.0  # the first connection at start (the control interface uploads its script)
 ZERO_REFUSE_N = 15.0  # no zeroing while the sensor reads more than this (a tool in contact)
 TARE_S = 0.2  # after zeroFtSensor: the sensor averaged this long (100 packages), the rest subtracted
@@ -123,6 +124,8 @@ class UrRtdeArm:
         self.client: UrClient | None = None
         self.clients_started = 0
         self._last: ClientState | None = None  # the last reading of a live client (what q() and wrench() report)
+        self._read: ClientState | None = None  # the last `_reading` and when it was taken
+        self._read_at = -1.0
         self._connect_now(CONNECT_TIMEOUT_S)
         self.ft_bias = np.zeros(6)
         kept = SensorZero.load(zero_file, robot_ip, launch, self.controller_time()) if zero_file else None
@@ -158,6 +161,7 @@ class UrRtdeArm:
         (`poll_reconnect`). The controller holds the arm at its last target meanwhile."""
         if self.client is not None:
             self.client.kill()
+        self._read_at = -1.0  # nothing read from the old client is served again
         self.client = UrClient(self.robot_ip, self.rate_hz)
         self.clients_started += 1
 
@@ -179,14 +183,18 @@ class UrRtdeArm:
         """How long the current client has been connecting (or running)."""
         return time.monotonic() - self.client.started_at
 
-    def _reading(self) -> ClientState | None:
-        """The client's state now, or None when there is no live client to read."""
+    def _reading(self, fresh: bool = False) -> ClientState | None:
+        """The client's state, or None when there is no live client to read. Within READING_S of
+        the last reading the same one (one control step's fault check, q and wrench then come from
+        one data package, read once), unless `fresh`."""
+        now = time.monotonic()
+        if not fresh and now - self._read_at < READING_S:
+            return self._read
         c = self.client
-        if c is None or c.connected() is not True or not c.alive():
-            return None
-        s = c.state()
-        if s.phase == CONNECTED:
+        s = None if c is None or c.connected() is not True or not c.alive() else c.state()
+        if s is not None and s.phase == CONNECTED:
             self._last = s
+        self._read, self._read_at = s, now
         return s
 
     # --- zeroing (once per sitting) -----------------------------------------------------------------
@@ -214,7 +222,7 @@ class UrRtdeArm:
         samples, last = [], None
         deadline = time.monotonic() + duration_s
         while time.monotonic() < deadline:
-            s = self._reading()
+            s = self._reading(fresh=True)
             if s is not None and s.stamp != last:
                 samples.append(self._flange_wrench(s))
                 last = s.stamp
@@ -286,7 +294,7 @@ class UrRtdeArm:
         # Running once the packages show it: fault() reads them, and on a loaded machine they arrive
         # a few periods after the script started.
         deadline = time.monotonic() + SCRIPT_START_S
-        while (s := self._reading()) is None or s.runtime_state != RUNTIME_PLAYING:
+        while (s := self._reading(fresh=True)) is None or s.runtime_state != RUNTIME_PLAYING:
             if time.monotonic() > deadline:
                 raise RuntimeError(
                     f"{self.robot_ip}: the control script did not start within {SCRIPT_START_S} s (remote control on?)"
