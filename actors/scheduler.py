@@ -61,6 +61,7 @@ def refinement_config(params: SchedulerParams, task: str) -> RefinementConfig:
         bound=bound,
         methods=params.methods,
         heldout=params.heldout,
+        calibration_s=params.calibration_s,
         lead=lead,
     )
 

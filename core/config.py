@@ -207,6 +207,7 @@ class SchedulerParams:
     start_timeout_s: float = 60.0
     methods: tuple[str, ...] = METHODS
     heldout: int = RefinementConfig.heldout  # fresh-noise replays of each method's final reference at each speed (0: none)
+    calibration_s: float = RefinementConfig.calibration_s  # each sitting's calibration hold (core/refine/sittings.py; 0: none)
     # The operator in the loop (`hasten confirm`): "none"; "ready": before each playback the scheduler
     # waits until an operator confirms (the board re-inked, the peg put back); "outcome": and after
     # each, for the outcome the operator judged (erased fraction, inserted), kept beside the measured.
@@ -463,7 +464,9 @@ def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
         _non_negative(getattr(p, key), f"{where}.{key}")
     _non_negative(p.max_tangent_deviation_m, f"{where}.max_tangent_deviation_m")
     try:
-        RefinementConfig(speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods, heldout=p.heldout)
+        RefinementConfig(
+            speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods, heldout=p.heldout, calibration_s=p.calibration_s
+        )
         LeadConfig(speeds=tuple(p.lirlc_speeds), iterations=p.lirlc_iterations, gain=p.lirlc_gain, lead=p.lirlc_lead)
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None

@@ -574,11 +574,14 @@ class MoveTo:
         if c.status in STOPPED_STATUS:
             raise RuntimeError(f"the move to the start pose was stopped: {c.status}")
         p, r = self.waypoints[self.index]
-        pose = c.pose
+        # Judged where FDCC rests the tool under what the sensor reads, not on the tool's pose: a
+        # sensor's error b (every sitting has one) rests the tool at K^-1 b from the target (1 N:
+        # 3.3 mm), which the move must neither chase nor wait for (it timed out on a 1 N bias).
+        p_rest, r_rest = c.equilibrium(c.q, c._filtered)
         last = self.index == len(self.waypoints) - 1
         near = (
-            np.linalg.norm(pose.translation - p) < (MOVE_TOLERANCE_M if last else MOVE_VIA_TOLERANCE_M)
-            and np.linalg.norm(pin.log3(r @ pose.rotation.T)) < MOVE_TOLERANCE_RAD
+            np.linalg.norm(p_rest - p) < (MOVE_TOLERANCE_M if last else MOVE_VIA_TOLERANCE_M)
+            and np.linalg.norm(pin.log3(r @ r_rest.T)) < MOVE_TOLERANCE_RAD
             and not c.gate.approaching
         )
         if near and not last:
@@ -592,7 +595,7 @@ class MoveTo:
         else:
             self.settled_since = None
         if now_s > self.deadline_s:
-            err = np.linalg.norm(pose.translation - p) * 1000
+            err = np.linalg.norm(p_rest - p) * 1000
             raise TimeoutError(
                 f"the arm did not reach waypoint {self.index + 1} of {len(self.waypoints)} within"
                 f" {self.duration_s:.1f} s ({err:.1f} mm off)"

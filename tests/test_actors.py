@@ -289,6 +289,12 @@ def test_scheduler_refines_a_recorded_demo_over_zenoh_and_resumes_from_its_check
     assert {("i2rlc:heldout", 2), ("i2rlc:heldout", 3), ("irlc:heldout", 3), ("playback:new-sitting", 3)} <= methods
     assert set(m["i2rlc"]["heldout_dtw_mm"]) == {"2", "3"} and m["i2rlc"]["heldout_dtw_mm"]["3"]["mean"] > 0
     assert set(m["irlc"]["heldout_new_sitting_dtw_mm"]) == {"3"}
+    # the sittings' calibration holds go through the actors too: one after each method's final, one in
+    # each new sitting; on the ideal plant (no sensor error) the tool rests where it is held
+    assert {("irlc:calibration", 3), ("i2rlc:new-sitting:calibration", 3), ("i2rlc:new-sitting:unadapted", 3)} <= methods
+    refined_in = results["sittings"]["refined_in"]
+    assert set(refined_in) == set(results["methods_run"]) >= {"playback", "irlc", "i2rlc"}
+    assert all(np.linalg.norm(o["offset"][:3]) < 1e-3 for o in refined_in.values()), refined_in
     # A second run resumes from the checkpoint: every execution replayed, the same results.
     second = subprocess.run(cmd + ["--session", "r2"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stderr[-3000:]

@@ -309,3 +309,36 @@ def test_a_scene_reset_or_a_move_ends_the_hold():
     c.gate.retarget(target, c.pose.rotation)  # what a move to the start pose does
     run(25)
     assert np.linalg.norm(c.pose.translation - target) < 3e-3
+
+
+def test_a_move_to_the_start_pose_settles_where_the_sensors_bias_rests_the_tool():
+    """A real arm's scene reset (MoveTo) in a sitting whose sensor reads 3 N wrong: FDCC rests the
+    tool K^-1 b off the target, so the move is judged at the compliance equilibrium. It settles (on
+    the tool's pose it timed out) with the tool where the bias puts it, not chasing the target."""
+    from core.follower import MoveTo
+    from core.sim.plant import arm_for
+    from core.sim.playback import SimFollower
+    from core.sim.profile import get_profile
+
+    profile = get_profile("rig").with_overrides({"seed": 4, "ft.bias_force_std_n": 3.0, "ft.drift_force_std_n_per_min": 0.0})
+    follower = SimFollower(arm_for("flat-erase", (0.0, 0.0), profile))
+    c = follower.controller
+    c.reset_scene(c.pose, 0, 0.0, session=7)
+    error = follower.arm.sensor_error()
+    assert np.linalg.norm(error[:3]) > 2.0  # the sitting's bias, as drawn
+    target = pin.SE3(c.pose.rotation, c.pose.translation + np.array([0.0, 0.03, 0.0]))
+    now = c.step_index * c.dt
+    move = MoveTo(c, target, 0.0, now)
+    done = False
+    while not done and now < move.deadline_s:
+        c.step(now, watchdog=True)
+        now = c.step_index * c.dt
+        done = move.advance(now)
+    assert done, "the move to the start pose did not settle"
+    force_base = c.to_tcp.base(error, c.pose.rotation)[:3]
+    expected = target.translation + force_base / np.asarray(c.fdcc.gains.stiffness[:3])  # x = x_ref + K^-1 F at rest
+    off = np.linalg.norm(c.pose.translation - target.translation)
+    assert off > 0.004, f"the tool rests {off * 1000:.1f} mm from the target: the bias should show"
+    miss = np.linalg.norm(c.pose.translation - expected)
+    # within a third of the offset: the torque's error and the 0.2 s settle account for the rest
+    assert miss < np.linalg.norm(expected - target.translation) / 3, (off, miss)

@@ -174,18 +174,25 @@ def test_compare_methods_with_lirlc_and_heldout_replays():
     assert ("lirlc:new-sitting", 4, 3) in labels
     # each playback names its sitting, noise realisation and sitting time: a held-out replay sits in
     # its final's sitting at the final's time with a fresh realisation; a new sitting starts at 0
+    # a calibration hold ends each method's sitting, after its final, and starts each new sitting
     final = {(p.method, p.speed): p for p in playbacks if ":" not in p.method}
     new_sittings: set[int] = set()
     for p in playbacks:
         if p.method.endswith(":heldout"):
             of = final[(p.method.removesuffix(":heldout"), p.speed)]
             assert (p.session, p.session_time_s, p.replay) == (of.session, of.session_time_s, p.iteration) and p.replay > 0
-        elif p.method.endswith(":new-sitting"):
-            assert p.session not in {q.session for q in final.values()} and p.replay == p.iteration
+        elif ":new-sitting" in p.method:
+            assert p.session not in {q.session for q in final.values()}
             assert (p.session_time_s == 0.0) == (p.session not in new_sittings)
+            assert (p.session_time_s == 0.0) <= p.method.endswith(":calibration")  # a sitting starts with its hold
             new_sittings.add(p.session)
+        elif p.method.endswith(":calibration"):
+            of = final[(p.method.removesuffix(":calibration"), p.speed)]
+            assert p.session == of.session and p.session_time_s > of.session_time_s and p.replay > 0
         else:
             assert p.replay == 0
+    assert labels.count(("lirlc:calibration", 4, 1)) == 1 and ("lirlc:new-sitting:unadapted", 4, 3) in labels
+    assert len({p.replay for p in playbacks if p.method.endswith(":calibration")}) == 3 + 3 * 3  # each hold its own noise
     i2 = [p for p in playbacks if p.method == "i2rlc"]
     assert len({p.session for p in i2}) == 1 and i2[1].session_time_s > i2[0].session_time_s + 5.0  # a reset between
     assert sorted(result.finals) == sorted(
@@ -293,3 +300,43 @@ def test_the_il_pipeline_sees_which_finals_a_refinement_wrote(tmp_path):
     assert _refined(path, "i2rlc", 6) and _refined(path, "lirlc") and _refined(path, "lirlc", 10)
     assert not _refined(path, "lirlc", 6) and not _refined(path, "irlc")
     assert not _refined(tmp_path / "missing.npz", "i2rlc")
+
+
+class RestOffsetPlant(LagPlant):
+    """LagPlant in sittings: each sitting's sensor error rests the tool `offset` away from the
+    reference (FDCC's K^-1 b), the same on every playback of the sitting."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.offsets: dict[int, np.ndarray] = {}
+
+    def __call__(self, ref: PoseTrajectory, playback: Playback | None = None) -> Run:
+        session = 0 if playback is None else playback.session
+        rng = np.random.default_rng(session)
+        off = self.offsets.setdefault(session, rng.normal(0.0, 0.004, 3))
+        run = super().__call__(PoseTrajectory(ref.positions - off, ref.rotations, ref.rate_hz), playback)
+        return Run(run.measured, run.forces)
+
+
+def test_a_final_adapted_to_a_new_sitting_tracks_as_in_its_own():
+    """Each sitting rests the tool a few mm off (its own sensor error). Replayed as it is, a final
+    misses by the sittings' difference; adapted from the two calibration holds, as in its own sitting."""
+    from core.refine.sittings import SittingOffset, adapt, calibration_hold, rest_offset
+
+    demo = arc_demo(601)
+    config = RefinementConfig(speeds=[2, 4], iterations=3, methods=("lirlc",), lead=LeadConfig(speeds=(2, 4), iterations=3))
+    plant = RestOffsetPlant()
+    m = compare_methods(plant, demo, config, "arc", clock=SessionClock(5.0)).results["methods"]["lirlc"]
+    same = m["heldout_dtw_mm"]["4"]["mean"]
+    adapted = m["heldout_new_sitting_dtw_mm"]["4"]["mean"]
+    as_is = m["heldout_new_sitting_unadapted_dtw_mm"]["4"]["mean"]
+    assert adapted == pytest.approx(same, abs=0.05), (same, adapted, as_is)
+    assert as_is > same + 1.0, (same, adapted, as_is)
+    # the hold's offset is the rest offset, in the tool's frame; adapting moves each pose by the difference
+    hold = calibration_hold(demo.reference.pose(0), 50.0)
+    offset = rest_offset(hold, plant(hold, Playback("x:calibration", 1, 1, 77)).measured)
+    assert np.allclose(offset.offset[:3], plant.offsets[77], atol=1e-6) and offset.spread_m < 1e-9
+    moved = adapt(line(), offset, SittingOffset(np.zeros(6), 0.0))
+    assert np.allclose(moved.positions - line().positions, plant.offsets[77], atol=1e-9)
+    with pytest.raises(ValueError, match="6 finite numbers"):
+        SittingOffset.from_json({"offset": [0.0, 1.0, float("nan"), 0, 0, 0]})

@@ -4,9 +4,10 @@ held-out replays, and the results (results.json's shape, `results_table_md`)."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import pinocchio as pin
 
 from core.refine.methods import (
     Demonstration,
@@ -20,8 +21,9 @@ from core.refine.methods import (
     matched_irlc_iterations,
     playback,
 )
-from core.refine.sessions import HELDOUT, NEW_SITTING, SessionClock
+from core.refine.sessions import CALIBRATION, HELDOUT, NEW_SITTING, UNADAPTED, SessionClock
 from core.refine.settings import LABELS, Bound, RefinementConfig, TaskBound, as_speed
+from core.refine.sittings import SittingOffset, adapt, calibration_hold, rest_offset
 
 
 @dataclass
@@ -33,6 +35,9 @@ class RefinementResult:
 
     results: dict
     finals: dict[tuple[str, int], Iteration]
+    # each method's sitting's calibration (core/refine/sittings.py), taken after its last playback: what
+    # its finals are adapted from in another sitting (results.json "sittings" keeps it too)
+    refined_in: dict[str, SittingOffset] = field(default_factory=dict)
 
     @property
     def table_md(self) -> str:
@@ -51,14 +56,15 @@ def compare_methods(
     """Playback, IRLC (matched budget, from scratch at each speed), I2RLC and lirlc over
     `config.speeds` (lirlc over its own `config.lead.speeds`); then every method's final reference
     at every speed replayed under `config.heldout` fresh noise realisations in its own sitting, and
-    at the top speed as often in new sittings (the sensor zeroed again). `clock`: the run's sitting
+    at the top speed as often in new sittings (the sensor zeroed again), each adapted to its sitting
+    by a calibration hold there (and as it is, the ablation; `heldout`). `clock`: the run's sitting
     clock, one for every method (a held-out replay sits at its final's time), with the rig's time
     between playbacks (`SessionClock(profile.ft.reset_duration_s)` on a simulated one)."""
     speeds = config.speeds
     finals: dict[tuple[str, int], Iteration] = {}
 
     def report(it: Iteration) -> None:
-        if not it.method.endswith((HELDOUT, NEW_SITTING)):
+        if not _is_replay(it.method):
             finals[(it.method, it.speed)] = it  # the last one seen per method and speed is the final
         if progress is not None:
             progress(it)
@@ -144,8 +150,9 @@ def compare_methods(
         methods["irlc"]["playbacks_to_top_speed"] = matched_irlc_iterations(max(speeds), config.iterations, speeds)
     if "playback" in config.methods:
         methods["playback"]["playbacks_to_top_speed"] = 1
-    if config.heldout:
-        heldout(execute, demo, finals, methods, config.heldout, report, clock)
+    sittings: dict = {}
+    if config.heldout or config.calibration_s:
+        sittings = heldout(execute, demo, finals, methods, config.heldout, report, clock, config.calibration_s)
     results = {
         "task": task,
         "gain": config.gain,
@@ -157,12 +164,22 @@ def compare_methods(
         "methods_run": list(config.methods),
         "methods": methods,
     }
-    return RefinementResult(results, finals)
+    refined_in = {}
+    if sittings:
+        results["sittings"] = {k: v for k, v in sittings.items() if k != "offsets"}
+        refined_in = sittings["offsets"]
+    return RefinementResult(results, finals, refined_in)
+
+
+def _is_replay(method: str) -> bool:
+    """A held-out replay or a calibration hold: not a playback of the method's own."""
+    return HELDOUT in method or NEW_SITTING in method or method.endswith(CALIBRATION)
 
 
 def planned_playbacks(config: RefinementConfig) -> int:
     """How many playbacks `compare_methods` runs with `config` (none stopped early): each method's
-    own, then its held-out replays (every final in its sitting, the top one in new sittings)."""
+    own, then its held-out replays (every final in its sitting, the top one in new sittings) and its
+    calibration holds (one in its sitting; in each new sitting one, and the final also unadapted)."""
     speeds, lead = config.speeds, config.lead_schedule
     own = {
         "playback": len(speeds),
@@ -171,7 +188,9 @@ def planned_playbacks(config: RefinementConfig) -> int:
         "lirlc": lead.playbacks,
     }
     finals = {"playback": len(speeds), "i2rlc": len(i2rlc_stages(speeds)), "irlc": len(speeds), "lirlc": len(lead.speeds)}
-    return sum(own[m] + config.heldout * (finals[m] + 1) for m in config.methods)
+    calibrating = 1 if config.calibration_s else 0
+    per_method = {m: own[m] + config.heldout * (finals[m] + 1) + calibrating * (1 + 2 * config.heldout) for m in config.methods}
+    return sum(per_method.values())
 
 
 def _bound_json(bound: Bound) -> dict | list | None:
@@ -190,29 +209,87 @@ def heldout(
     k: int,
     report: Callable[[Iteration], None],
     clock: SessionClock,
-) -> None:
+    calibration_s: float = 0.0,
+) -> dict:
     """Each final reference (not a protective stop's) replayed `k` times with fresh noise in its
-    method's sitting: `heldout_dtw_mm` and `heldout_<outcome>` {speed: {mean, sd}}; at each method's
-    top speed also `k` times in new sittings: `heldout_new_sitting_dtw_mm`."""
+    method's sitting: `heldout_dtw_mm` and `heldout_<outcome>` {speed: {mean, sd}}. With
+    `calibration_s`, each method's sitting then ends with a calibration hold at the demonstration's
+    start pose (`refined_in`). At each method's top speed its final is replayed in `k` new sittings
+    (the sensor zeroed again): there a calibration hold first, then the final adapted to that
+    sitting (`heldout_new_sitting_dtw_mm`, `..._<outcome>`) and as it is (`heldout_new_sitting_unadapted_*`,
+    the ablation); without `calibration_s`, only as it is (`heldout_new_sitting_dtw_mm`).
+    Gives {"calibration_s", "pose", "refined_in", "new_sittings", "offsets"} ({} without `calibration_s`)."""
     by_method: dict[str, list[int]] = {}
     for (method, n), it in finals.items():
         if not it.protective_stop:
             by_method.setdefault(method, []).append(n)
+    hold = calibration_hold(demo.reference.pose(0), demo.reference.rate_hz, calibration_s) if calibration_s else None
+
+    def calibrate(label: str, speed: float, iteration: int) -> SittingOffset | None:
+        it = _play(execute, clock, label + CALIBRATION, speed, iteration, iteration, hold, hold)
+        report(it)
+        return None if it.protective_stop else rest_offset(hold, it.measured)
+
+    def replays(method: str, n: float, suffix: str, references: list) -> list[Iteration]:
+        desired, _ = demo.at_speed(n)
+        runs = [_play(execute, clock, method + suffix, n, r, r, ref, desired) for r, ref in references]
+        for it in runs:
+            report(it)
+        return runs
+
+    def record(m: dict, prefix: str, n: float, runs: list[Iteration], outcomes: bool) -> None:
+        m.setdefault(f"{prefix}_dtw_mm", {})[str(n)] = _mean_sd([it.dtw_mm for it in runs])
+        m.setdefault(f"{prefix}_protective_stops", {})[str(n)] = sum(it.protective_stop for it in runs)
+        if outcomes:
+            for key in runs[0].outcome or {}:
+                values = [float(it.outcome[key]) for it in runs if it.outcome and key in it.outcome]
+                m.setdefault(f"{prefix}_{key}", {})[str(n)] = _mean_sd(values)
+
+    offsets: dict[str, SittingOffset] = {}
+    new_offsets: dict[str, list] = {}
     for method, ns in by_method.items():
         m = methods[method]
-        plan = [(n, HELDOUT, "heldout") for n in sorted(ns)] + [(max(ns), NEW_SITTING, "heldout_new_sitting")]
-        for n, suffix, prefix in plan:
-            final = finals[(method, n)]
-            desired, _ = demo.at_speed(n)
-            runs = [_play(execute, clock, method + suffix, n, r, r, final.reference, desired) for r in range(1, k + 1)]
-            for it in runs:
-                report(it)
-            m.setdefault(f"{prefix}_dtw_mm", {})[str(n)] = _mean_sd([it.dtw_mm for it in runs])
-            m.setdefault(f"{prefix}_protective_stops", {})[str(n)] = sum(it.protective_stop for it in runs)
-            if suffix == HELDOUT:
-                for key in runs[0].outcome or {}:
-                    values = [float(it.outcome[key]) for it in runs if it.outcome and key in it.outcome]
-                    m.setdefault(f"heldout_{key}", {})[str(n)] = _mean_sd(values)
+        top = max(ns)
+        if k:
+            for n in sorted(ns):
+                final = finals[(method, n)]
+                record(m, "heldout", n, replays(method, n, HELDOUT, [(r, final.reference) for r in range(1, k + 1)]), True)
+        if hold is not None:
+            own = calibrate(method, top, 1)
+            if own is not None:
+                offsets[method] = own
+        final = finals[(method, top)]
+        if not k:
+            continue
+        if method not in offsets:  # no calibration (or it stopped): the final as it is
+            record(
+                m,
+                "heldout_new_sitting",
+                top,
+                replays(method, top, NEW_SITTING, [(r, final.reference) for r in range(1, k + 1)]),
+                True,
+            )
+            continue
+        adapted, unadapted = [], []
+        for r in range(1, k + 1):
+            there = calibrate(method + NEW_SITTING, top, r)
+            new_offsets.setdefault(method, []).append(None if there is None else there.as_json())
+            if there is not None:
+                adapted += replays(method, top, NEW_SITTING, [(r, adapt(final.reference, there, offsets[method]))])
+            unadapted += replays(method, top, NEW_SITTING + UNADAPTED, [(r, final.reference)])
+        if adapted:
+            record(m, "heldout_new_sitting", top, adapted, True)
+        record(m, "heldout_new_sitting_unadapted", top, unadapted, True)
+    if hold is None:
+        return {}
+    p = demo.reference.pose(0)
+    return {
+        "calibration_s": calibration_s,
+        "pose": [round(float(v), 6) for v in (*p.translation, *pin.log3(p.rotation))],
+        "refined_in": {method: o.as_json() for method, o in offsets.items()},
+        "new_sittings": new_offsets,
+        "offsets": offsets,
+    }
 
 
 def _mean_sd(values: list[float]) -> dict:

@@ -5,6 +5,7 @@ every executor (the in-process follower, the scheduler actor), which derives non
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -72,18 +73,25 @@ class Playback:
 
 HELDOUT = ":heldout"  # a label's method suffix: a held-out replay of that method's final reference, same sitting
 NEW_SITTING = ":new-sitting"  # the same, in a sitting of its own (the sensor zeroed again: a fresh bias)
+UNADAPTED = ":unadapted"  # after NEW_SITTING: the final replayed as it is, not adapted to the sitting (the ablation)
+CALIBRATION = ":calibration"  # a sitting's calibration hold (core/refine/sittings.py), in the sitting its label names
 
 
 def replay_of(method: str, iteration: int) -> int:
     """The noise realisation index of a labelled playback (`PoseTrajectory.noise_run`): held-out
-    replays are numbered by their iteration, everything else is replay 0."""
-    return int(iteration) if method.endswith((HELDOUT, NEW_SITTING)) else 0
+    replays are numbered by their iteration, a calibration hold has realisations of its own
+    (per label: two sittings' holds at one pose do not share noise), everything else is replay 0."""
+    if method.endswith(CALIBRATION):
+        return 1000 + 100 * (zlib.crc32(method.encode()) % 1000) + int(iteration)
+    return int(iteration) if HELDOUT in method or NEW_SITTING in method else 0
 
 
 def sensor_session(method: str, speed: int, iteration: int = 0) -> int:
     """The sensor session of a run of `method` at `speed` (see above). A held-out replay continues
-    its method's session; a new-sitting replay k has a session of its own."""
-    if method.endswith(NEW_SITTING):
+    its method's session; a new-sitting replay k has a session of its own, which every method's
+    replay k (and that sitting's calibration hold) shares; a calibration sits in its label's sitting."""
+    method = method.removesuffix(CALIBRATION)
+    if NEW_SITTING in method:
         return 9000 + 10 * int(iteration)
     method = method.removesuffix(HELDOUT)
     fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2, "lirlc": 4}

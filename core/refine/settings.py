@@ -114,6 +114,11 @@ METHODS = ("playback", "irlc", "i2rlc", "lirlc")
 LABELS = {"playback": "playback", "irlc": "IRLC", "i2rlc": "I2RLC", "lirlc": "LIRLC"}  # as tables and plots name them
 SPEEDS = (2, 3, 4, 5, 6, 7, 8, 9, 10)  # the paper's N = 10
 SPHERE_BOUND = (0.03, 0.3)  # m, rad: the default bound, a sphere around the demonstration's reference
+# A sitting's calibration hold (core/refine/sittings.py): the demonstration's start pose held this long
+# under FDCC, which settles within ~0.6 s of a reset at the paper's 300 N/m; its offset is the mean after
+# CALIBRATION_SETTLED_S.
+CALIBRATION_S = 1.5
+CALIBRATION_SETTLED_S = 0.8
 
 
 @dataclass
@@ -127,11 +132,18 @@ class RefinementConfig:
     methods: tuple[str, ...] = METHODS  # which to run (an IL dataset needs only one)
     lead: LeadConfig = field(default_factory=LeadConfig)  # the lirlc method's schedule and parts
     heldout: int = 3  # K: fresh noise realisations each final reference is replayed under (0: none)
+    # Each method's sitting ends with a calibration hold of this long, and each new sitting starts with
+    # one; a final replayed there is adapted to it (core/refine/sittings.py). 0: no holds, finals replayed as they are.
+    calibration_s: float = CALIBRATION_S
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             raise ValueError(f"methods must be some of {', '.join(METHODS)}, got {list(self.methods)}")
+        if self.calibration_s and self.calibration_s <= CALIBRATION_SETTLED_S:
+            raise ValueError(
+                f"calibration_s must be 0 (none) or > {CALIBRATION_SETTLED_S} s (it settles first), got {self.calibration_s}"
+            )
         if self.heldout < 0:
             raise ValueError(f"heldout must be >= 0 replays, got {self.heldout}")
         if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
