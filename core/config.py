@@ -465,7 +465,12 @@ def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
     _non_negative(p.max_tangent_deviation_m, f"{where}.max_tangent_deviation_m")
     try:
         RefinementConfig(
-            speeds=list(p.speeds), iterations=p.iterations, gain=p.gain, methods=p.methods, heldout=p.heldout, calibration_s=p.calibration_s
+            speeds=list(p.speeds),
+            iterations=p.iterations,
+            gain=p.gain,
+            methods=p.methods,
+            heldout=p.heldout,
+            calibration_s=p.calibration_s,
         )
         LeadConfig(speeds=tuple(p.lirlc_speeds), iterations=p.lirlc_iterations, gain=p.lirlc_gain, lead=p.lirlc_lead)
     except ValueError as exc:
