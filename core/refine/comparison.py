@@ -103,7 +103,7 @@ def compare_methods(
             lambda: i2rlc(execute, demo, max(speeds), config.iterations, config.gain, config.bound, i2rlc_stages(speeds), clock),
             config.iterations,
         ),
-        "lirlc": (lambda: lirlc(execute, demo, config.lead_schedule, config.bound, clock), config.lead.iterations),
+        "lirlc": (lambda: lirlc(execute, demo, config.lead_schedule, config.bound, clock), None),
     }
     for name, (run, last_iteration) in incremental.items():
         if name not in config.methods:
@@ -115,7 +115,9 @@ def compare_methods(
             every_playback(name, it)
             m["playbacks"] += 1
             curve.append(it.dtw_mm)
-            if it.iteration == last_iteration and (name == "lirlc" or it.speed in speeds):
+            m.setdefault("curve_speeds", []).append(it.speed)  # the speed of each playback of the curves
+            # a stage's last playback is its final (lirlc's adaptive schedule plays a stage as often as it needs)
+            if it.last_at_speed if name == "lirlc" else (it.iteration == last_iteration and it.speed in speeds):
                 m["dtw_mm"][str(it.speed)] = it.dtw_mm
                 m["rms_force_n"][str(it.speed)] = it.rms_force_n
                 m["curve_dtw_mm"][str(it.speed)] = list(curve)

@@ -70,6 +70,7 @@ class Iteration:
     forces: np.ndarray | None = None  # (T, 3) contact force per sample, for plots
     outcome: dict | None = None  # the task's result after this execution, if the executor reports it
     desired: PoseTrajectory | None = None  # tau_hat_n, what `measured` was compared with (DTW), for plots
+    last_at_speed: bool = False  # lirlc: the stage's last playback (its final at this speed), known when yielded
 
     def summary(self) -> dict:
         return {
@@ -209,12 +210,14 @@ def i2rlc(
 def lirlc(
     execute: Execute, demo: Demonstration, config: LeadConfig, bound: Bound = None, clock: SessionClock | None = None
 ) -> Iterator[Iteration]:
-    """Lead-compensated incremental refinement over `config.speeds` (see LeadConfig)."""
+    """Lead-compensated incremental refinement over `config.speeds` (see LeadConfig), each stage
+    `config.iterations` playbacks or, `config.adaptive`, as many as `replay_stage` says."""
     clock = _clock(clock)
     corrections: list[tuple[int, np.ndarray]] = []  # (speed, correction the stage ended with)
     lag = 0
     update = 0
-    for n in config.speeds:
+    budget = config.playbacks
+    for stage, n in enumerate(config.speeds):
         desired, first = demo.at_speed(n)
         forces = demo.forces_at_speed(n)
         if not corrections:
@@ -226,9 +229,14 @@ def lirlc(
                 s0, c0 = corrections[-2]
                 c = c + (n - s1) / (s1 - s0) * (c - resample_correction(c0, len(first)))
             ref = bounded(with_correction(first, c), first, forces, bound)
-        for i in range(1, config.iterations + 1):
+        i = 0
+        while True:
+            i += 1
             update += 1
             it = _play(execute, clock, "lirlc", n, i, update, ref, desired)
+            later = len(config.speeds) - stage - 1
+            again = replay_stage(config, it, i, later, budget - update) if config.adaptive else i < config.iterations
+            it.last_at_speed = not again
             yield it
             if it.protective_stop:
                 return
@@ -238,7 +246,22 @@ def lirlc(
             if config.force_backoff is not None:
                 new = back_off(new, ref, it.forces, config.force_backoff, config.backoff_m_per_n, lag)
             new = bounded(new, first, forces, bound)
-            if i < config.iterations:
+            if again:
                 ref = new
             else:
                 corrections.append((n, correction_of(new if config.carry_update else ref, first)))
+                break
+
+
+def replay_stage(config: LeadConfig, it: Iteration, played_here: int, later_stages: int, budget_left: int) -> bool:
+    """The adaptive schedule's rule (LeadConfig): after `it`, the `played_here`-th playback at its
+    speed, with `later_stages` stages after it and `budget_left` playbacks left: play this speed again?"""
+    reserve = later_stages + 1 if later_stages else 0  # one at each later stage, a second at the top
+    if played_here >= config.iterations or budget_left - 1 < reserve:
+        return False
+    peak = float(np.linalg.norm(it.forces, axis=1).max()) if it.forces is not None and len(it.forces) else 0.0
+    if config.force_backoff is not None and peak > config.force_backoff:
+        return True  # the back-off has drawn the reference back: try it before going faster
+    if later_stages == 0:
+        return played_here == 1 or it.dtw_mm > config.accept_mm  # the top: what is left of the budget, while it helps
+    return played_here < config.playbacks_per_stage and it.dtw_mm > config.accept_mm

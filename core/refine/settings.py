@@ -76,7 +76,17 @@ class LeadConfig:
     `force_backoff` (off: None): where the next playback would press harder than `force_backoff` N (a
     fraction of the protective stop's limit), predicted from this playback's force and how much deeper
     the update goes, the reference is drawn back along that force (`back_off`): the update backs off
-    instead of tripping the stop."""
+    instead of tripping the stop.
+
+    `adaptive` (off: each stage `iterations` playbacks): how many playbacks a stage gets is chosen
+    from what each one measured (`replay_stage`), within a budget of `playbacks_per_stage` times the
+    stages (8 to 10x over 2, 4, 7, 10). After a playback at stage n, replay at n (the update applied)
+    if it pressed harder than `force_backoff`; below the top, if its DTW is above `accept_mm` and n
+    has had fewer than `playbacks_per_stage`; at the top, after its first playback there, and then
+    while its DTW is above `accept_mm`. Else go on to the next stage (one whose first playback was
+    within `accept_mm` is left at once: its budget goes to the top). A replay is made only while the
+    budget left covers one playback at each later stage and a second at the top, never more than
+    `iterations` at one speed. The final is the last playback at the top."""
 
     speeds: tuple[float, ...] = (2, 4, 7, 10)
     iterations: int = 3
@@ -87,6 +97,9 @@ class LeadConfig:
     max_lag: int = 25
     force_backoff: float | None = 25.0  # N: half the follower's 50 N protective stop
     backoff_m_per_n: float = 1.0 / 300.0  # FDCC's compliance along a contact, 1/K_c (the paper's 300 N/m)
+    adaptive: bool = False
+    accept_mm: float = 1.0  # adaptive: a stage whose playback tracked within this needs no replay
+    playbacks_per_stage: int = 2  # adaptive: the budget, this many times the stages
 
     def __post_init__(self) -> None:
         if not self.speeds or min(self.speeds) <= 1 or sorted(set(self.speeds)) != list(self.speeds):
@@ -95,12 +108,18 @@ class LeadConfig:
             raise ValueError(f"lirlc iterations must be >= 1, got {self.iterations}")
         if not self.gain > 0:
             raise ValueError(f"lirlc gain must be > 0, got {self.gain}")
+        if self.adaptive and (not self.accept_mm > 0 or self.playbacks_per_stage < 1):
+            raise ValueError(
+                f"lirlc adaptive: accept_mm must be > 0 and playbacks_per_stage >= 1,"
+                f" got {self.accept_mm} and {self.playbacks_per_stage}"
+            )
         if self.force_backoff is not None and not self.force_backoff > 0:
             raise ValueError(f"lirlc force_backoff must be > 0 N or None, got {self.force_backoff}")
 
     @property
     def playbacks(self) -> int:
-        return len(self.speeds) * self.iterations
+        """The playbacks of the schedule: exactly (fixed), at most (adaptive)."""
+        return len(self.speeds) * (min(self.playbacks_per_stage, self.iterations) if self.adaptive else self.iterations)
 
     def up_to(self, top: float, asked: list[float] | tuple[float, ...] = ()) -> LeadConfig:
         """The schedule for a refinement whose top speed is `top`: its stages below `top`, every speed

@@ -163,6 +163,9 @@ def cmd_bench_zenoh(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench = sub.add_parser("bench", help="performance benchmarks: rates, latencies, costs (studies: hasten study)")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
+    from tools.cli.study import add_methods_parser
+
+    add_methods_parser(bench_sub, json_help, "bench")  # the method comparison over seeds (also `hasten study methods`)
     # Repeats and sizes left out are the benchmark functions' own defaults.
     bench_sim_p = bench_sub.add_parser("sim", help="MuJoCo vs MuJoCo + FDCC + sensing, per scene")
     bench_sim_p.add_argument("--json", action="store_true", help=json_help)

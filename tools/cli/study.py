@@ -70,23 +70,68 @@ def cmd_study_hold(args: argparse.Namespace) -> int:
 
 
 def cmd_study_methods(args: argparse.Namespace) -> int:
-    from tools.studies.methods import ablations_table, bench_ablations, bench_methods, methods_table
+    from tools.studies.methods import ablations_table, bench_ablations, bench_methods, methods_table, results_file
 
     tasks = {"tasks": (args.task,)} if args.task else {}
-    bounds = {"bounds": (args.bound,)} if args.bound else {}
     with stdout_to_stderr(args.json):
         if args.ablations:
             result = bench_ablations(**tasks, **given(args, "demos", "heldout"))
         else:
             try:
                 result = bench_methods(
-                    **tasks, **given(args, "demos", "heldout", "speeds", "methods", "at", "out", "ray", "parallel"), **bounds
+                    **tasks, **given(args, "demos", "heldout", "speeds", "arms", "methods", "at", "out", "ray", "parallel")
                 )
-            except StudyError as exc:
+            except (StudyError, ValueError) as exc:
                 print(f"hasten study methods: {exc}", file=sys.stderr)
                 return 2
     print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
+    if args.results and not args.ablations:
+        flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}  # noqa: SLF001
+        typed = {k: v for k, v in vars(args).items() if k in flags and k not in ("results", "json", "out", "parallel", "ray")}
+        words = [f"{flags[k]} {_typed(v)}" for k, v in typed.items() if v not in (None, False)]
+        command = " ".join(
+            [f"hasten {args.command_name} methods", *words, "--out runs/<name>"]
+            if args.out
+            else [f"hasten {args.command_name} methods", *words]
+        )
+        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
     return 1 if result.get("failed") else 0
+
+
+def _typed(value: object) -> str:
+    """A parsed option as it is typed: lists comma-joined, speeds as ranges."""
+    if isinstance(value, (list, tuple)):
+        if value and all(isinstance(v, (int, float)) for v in value):
+            return speeds_text(list(value))
+        return ",".join(map(str, value))
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def add_methods_parser(sub: argparse._SubParsersAction, json_help: str, command_name: str = "study") -> None:
+    """`hasten study methods`, also `hasten bench methods`: one parser, one command."""
+    from tools.studies.methods import ARMS, DEFAULT_ARMS, PEG_ARMS
+
+    p = sub.add_parser(
+        "methods",
+        help="the refinement methods over demonstrations 0..N-1, in arms (bounds, the paper's protocol, adaptive), in-process",
+    )
+    p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
+    p.add_argument("--demos", type=positive_int, help="demonstrations per task, operator and plant seeds 0..N-1 (default 10)")
+    p.add_argument("--heldout", type=positive_int, help=f"fresh-noise replays per final (default {RefinementConfig.heldout})")
+    p.add_argument("--speeds", type=speeds_arg, help=f"refined speeds (default {speeds_text(list(SPEEDS))}), e.g. 2-10,12,15")
+    p.add_argument(
+        "--arms",
+        type=lambda text: tuple(a for a in text.split(",") if a),
+        help=f"of {', '.join(ARMS)} (default {','.join(DEFAULT_ARMS)}; the peg's {','.join(PEG_ARMS)})",
+    )
+    p.add_argument("--methods", type=methods_arg, help="only these of each arm's methods")
+    p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")
+    p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
+    p.add_argument("--out", type=Path, help="keep each run's results here, and resume from them")
+    p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/methods-<task>.json)")
+    add_engine_arguments(p)
+    p.add_argument("--json", action="store_true", help=json_help)
+    p.set_defaults(func=cmd_study_methods, parser=p, command_name=command_name)
 
 
 def cmd_study_act_lerobot(args: argparse.Namespace) -> int:
@@ -113,25 +158,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_hold_p.add_argument("--json", action="store_true", help=json_help)
     bench_hold_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/hold.json)")
     bench_hold_p.set_defaults(func=cmd_study_hold)
-    bench_methods_p = study_sub.add_parser(
-        "methods", help="playback, IRLC, I2RLC, LIRLC on several demonstrations, sphere vs task bound (in-process)"
-    )
-    bench_methods_p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
-    bench_methods_p.add_argument("--demos", type=positive_int, help="demonstrations per task (default 3)")
-    bench_methods_p.add_argument(
-        "--heldout", type=positive_int, help=f"fresh-noise replays per final (default {RefinementConfig.heldout})"
-    )
-    bench_methods_p.add_argument(
-        "--speeds", type=speeds_arg, help=f"refined speeds (default {speeds_text(list(SPEEDS))}), e.g. 2-10,12,15"
-    )
-    bench_methods_p.add_argument("--methods", type=methods_arg, help="(default: all four)")
-    bench_methods_p.add_argument("--bound", choices=("sphere", "task"), help="one bound (default: both)")
-    bench_methods_p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")
-    bench_methods_p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
-    bench_methods_p.add_argument("--out", type=Path, help="keep each run's results here, and resume from them")
-    add_engine_arguments(bench_methods_p)
-    bench_methods_p.add_argument("--json", action="store_true", help=json_help)
-    bench_methods_p.set_defaults(func=cmd_study_methods)
+    add_methods_parser(study_sub, json_help)
     bench_actlr_p = study_sub.add_parser(
         "act-lerobot", help="LeRobot's own ACT vs hasten's ACT on one LeRobot dataset hasten wrote (held-out error)"
     )

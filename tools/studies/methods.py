@@ -1,11 +1,13 @@
-"""`hasten study methods`: the four refinement methods on several demonstrations of each task, in-process
-on the simulator (the rig profile), with the 30 mm sphere and with the task-shaped bound, side by side.
+"""`hasten study methods` (also `hasten bench methods`): the refinement methods on demonstrations 0..N-1
+of a task, in-process on the simulator (the rig profile), in arms side by side (ARMS: the task-shaped
+bound, the 30 mm sphere, the paper's own protocol unbounded, LIRLC's adaptive schedule).
 
-Each (task, demonstration d, bound) is one `hasten refine` run (core.refine.compare_methods) on plant seed d
-(the sittings' sensor bias and drift differ from run to run, not only the operator's demonstration); the table
-shows, per method at the top speed, the held-out DTW (mean over the demonstrations of each one's mean
-over K fresh noise realisations, and the spread over demonstrations), the erased fraction or insertion
-depth the same way, the RMS force, the playbacks to the top speed and the protective stops.
+Each (task, arm, demonstration d) is one `hasten refine` run (core.refine.compare_methods) on operator
+and plant seed d (the sittings' sensor bias and drift differ from run to run, not only the operator's
+demonstration). Per method at the top speed (or `--at`), over the demonstrations: the held-out DTW in
+the refinement's sitting and in new sittings (adapted by a calibration hold, and as it is), the erased
+fraction or insertion depth, the playbacks, the protective stops; means with bootstrap 95 % intervals
+over the demonstrations, and every demonstration's own figures (the per-seed table).
 """
 
 from __future__ import annotations
@@ -14,12 +16,17 @@ import dataclasses
 import json
 import statistics
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from core.refine import (
+    LABELS,
     METHODS,
     SPEEDS,
     SPHERE_BOUND,
+    Bound,
     Demonstration,
     LeadConfig,
     RefinementConfig,
@@ -33,7 +40,29 @@ from core.sim.profile import get_profile
 from core.sim.teleop import demonstrate
 from tools.studies.engine import Point, failed, run_study
 
-BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound}
+BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound, "none": lambda task: None}
+
+
+@dataclass(frozen=True)
+class Arm:
+    """A row group of the bench: the bound, the methods it runs, changes to LIRLC's LeadConfig."""
+
+    bound: str
+    methods: tuple[str, ...]
+    lead: tuple[tuple[str, object], ...] = ()
+    label: str = ""
+
+
+ARMS = {
+    "task": Arm("task", METHODS, label="task bound"),
+    "sphere": Arm("sphere", ("i2rlc", "lirlc"), label="sphere 30 mm"),
+    # the paper's own protocol: gain 0.4, 3 playbacks per stage (RefinementConfig's defaults), no bound
+    "paper": Arm("none", ("i2rlc",), label="the paper's protocol (gain 0.4, I = 3, unbounded)"),
+    "adaptive": Arm("task", ("lirlc",), (("adaptive", True),), label="task bound, adaptive schedule"),
+    "adaptive-sphere": Arm("sphere", ("lirlc",), (("adaptive", True),), label="sphere 30 mm, adaptive schedule"),
+}
+DEFAULT_ARMS = ("task", "sphere", "paper", "adaptive")
+PEG_ARMS = ("task", "sphere", "adaptive", "adaptive-sphere")  # the peg: either bound, fixed and adaptive
 
 
 # Each part of lirlc switched off alone (LeadConfig's fields), for `--ablations`.
@@ -58,6 +87,7 @@ def run_one(
     lead: LeadConfig | None = None,
     speeds: list[float] | None = None,
     bound_limits: dict[str, float] | None = None,
+    bound_shape: Bound = None,
 ) -> dict:
     # demonstration d on plant seed d: each run's sittings draw their own sensor bias and drift, so that a
     # method is not judged on one lucky or unlucky sitting (each method has a sitting of its own)
@@ -67,7 +97,11 @@ def run_one(
     demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
     config = RefinementConfig(
         speeds=list(speeds or SPEEDS),
-        bound=task_bound(task, **bound_limits) if bound_limits else BOUNDS[bound](task),
+        bound=bound_shape
+        if bound_shape is not None
+        else task_bound(task, **bound_limits)
+        if bound_limits
+        else BOUNDS[bound](task),
         methods=methods,
         heldout=heldout,
         lead=lead or LeadConfig(),
@@ -116,50 +150,70 @@ def ablations_table(result: dict) -> str:
 
 
 def method_point(args: dict, workdir: Path) -> dict:
-    """One (task, bound, demonstration) of the bench as a study point (tools/studies/engine.py)."""
+    """One (task, arm, demonstration) of the bench as a study point (tools/studies/engine.py)."""
+    lead = dataclasses.replace(LeadConfig(), **dict(args.get("lead", {})))
     return run_one(
-        args["task"], args["demo"], args["bound"], heldout=args["heldout"], methods=tuple(args["methods"]), speeds=args["speeds"]
+        args["task"],
+        args["demo"],
+        args["bound"],
+        heldout=args["heldout"],
+        methods=tuple(args["methods"]),
+        speeds=args["speeds"],
+        lead=lead,
     )
 
 
 def bench_methods(
     tasks: tuple[str, ...] = ("flat-erase", "curved-erase", "peg-in-hole"),
-    demos: int = 3,
+    demos: int = 10,
     heldout: int = RefinementConfig.heldout,
     speeds: list[float] | None = None,
-    methods: tuple[str, ...] = METHODS,
-    bounds: tuple[str, ...] = tuple(BOUNDS),
+    arms: tuple[str, ...] | None = None,
+    methods: tuple[str, ...] | None = None,
     at: float | None = None,
     out: Path | None = None,
     ray: str | None = None,
     parallel: int = 1,
+    resamples: int = 10_000,
 ) -> dict:
-    """Every (task, bound, demonstration) refined with `methods` over `speeds` (default 2..10); the
-    summary at speed `at` (default: each method's top speed). Each is a study point: in `out` (resumable;
-    None: a scratch folder), `parallel` at once here or as Ray tasks on the cluster at `ray`."""
-    points = [
-        Point(
-            f"{task}-{bound}-demo{d}",
-            "tools.studies.methods:method_point",
-            {"task": task, "bound": bound, "demo": d, "heldout": heldout, "methods": list(methods), "speeds": speeds},
-        )
-        for task in tasks
-        for bound in bounds
-        for d in range(demos)
-    ]
+    """Every (task, arm, demonstration 0..demos-1) refined over `speeds` (default 2..10); the summary
+    at speed `at` (default: each method's top). `arms`: names in ARMS (default DEFAULT_ARMS, the peg's
+    PEG_ARMS); `methods` keeps only those methods of each arm. Each is a study point: in `out`
+    (resumable; None: a scratch folder), `parallel` at once here or as Ray tasks on the cluster at `ray`."""
+    unknown = [a for a in arms or () if a not in ARMS]
+    if unknown:
+        raise ValueError(f"unknown arms {unknown}: choose from {', '.join(ARMS)}")
+    points = []
+    for task in tasks:
+        for name in arms or (PEG_ARMS if task == "peg-in-hole" else DEFAULT_ARMS):
+            arm = ARMS[name]
+            ms = [m for m in arm.methods if methods is None or m in methods]
+            if not ms:
+                continue
+            for d in range(demos):
+                args = {"task": task, "bound": arm.bound, "demo": d, "heldout": heldout, "methods": ms, "speeds": speeds}
+                if arm.lead:
+                    args["lead"] = dict(arm.lead)
+                points.append((name, Point(f"{task}-{name}-demo{d}", "tools.studies.methods:method_point", args)))
     with tempfile.TemporaryDirectory(prefix="hasten-methods-") as scratch:
         folder = Path(out) if out else Path(scratch)
-        outcomes = run_study(points, folder, ray=ray, parallel=parallel, label="methods")
+        outcomes = run_study([p for _, p in points], folder, ray=ray, parallel=parallel, label="methods")
         runs = []
-        for p in points:
+        for name, p in points:
             o = outcomes[p.key]
             if o.result is None:
                 continue
             wall_s = o.wall_s if o.wall_s is not None else json.loads((folder / p.key / "run.json").read_text())["wall_s"]
-            runs.append(
-                {"task": p.args["task"], "bound": p.args["bound"], "demo": p.args["demo"], "wall_s": wall_s, "results": o.result}
-            )
-    return {"runs": runs, "summary": summarise(runs, at), "failed": failed(outcomes)}
+            runs.append({"task": p.args["task"], "arm": name, "demo": p.args["demo"], "wall_s": wall_s, "results": o.result})
+    return {
+        "runs": runs,
+        "summary": summarise(runs, at, resamples),
+        "per_seed": per_seed(runs, at),
+        "at": at,
+        "demos": demos,
+        "heldout": heldout,
+        "failed": failed(outcomes),
+    }
 
 
 def _top(values: dict, at: float | None = None) -> tuple[str, object] | None:
@@ -173,61 +227,273 @@ def _top(values: dict, at: float | None = None) -> tuple[str, object] | None:
     return n, values[n]
 
 
-def summarise(runs: list[dict], at: float | None = None) -> dict:
-    """Per task/bound/method at speed `at` (None: the top), and the speeds any playback stopped at."""
+def _mean_of(values: dict, at: float | None) -> float | None:
+    top = _top(values, at)
+    return None if top is None else top[1]["mean"] if isinstance(top[1], dict) else top[1]
+
+
+OUTCOMES = ("erased_fraction", "insertion_depth_mm")
+
+
+def seed_figures(m: dict, at: float | None) -> dict:
+    """One demonstration's figures of one method at speed `at` (None: its top)."""
+    outcome = next((k for k in OUTCOMES if f"heldout_{k}" in m), None)
+    top = _top(m.get("heldout_dtw_mm", {}), at) or _top(m.get("dtw_mm", {}), at)
+    speed = None if top is None else top[0]
+    first = first_within(m, speed, 1.5) if speed else None
+    return {
+        "speed": speed,
+        "heldout_dtw_mm": _mean_of(m.get("heldout_dtw_mm", {}), at),
+        "new_sitting_dtw_mm": _mean_of(m.get("heldout_new_sitting_dtw_mm", {}), at),
+        "new_sitting_unadapted_dtw_mm": _mean_of(m.get("heldout_new_sitting_unadapted_dtw_mm", {}), at),
+        "outcome": None if outcome is None else _mean_of(m.get(f"heldout_{outcome}", {}), at),
+        "new_sitting_outcome": None if outcome is None else _mean_of(m.get(f"heldout_new_sitting_{outcome}", {}), at),
+        "rms_force_n": _mean_of(m.get("rms_force_n", {}), at),
+        "playbacks_to_top_speed": m.get("playbacks_to_top_speed"),
+        "playbacks_to_1_5_mm": first,
+        "stops": len(m.get("protective_stops", [])),
+        "heldout_stops": sum(m.get("heldout_protective_stops", {}).values())
+        + sum(m.get("heldout_new_sitting_protective_stops", {}).values())
+        + sum(m.get("heldout_new_sitting_unadapted_protective_stops", {}).values()),
+        "max_peak_force_n": m.get("max_peak_force_n"),
+    }
+
+
+def first_within(m: dict, speed: str, mm: float) -> int | None:
+    """The playbacks of the method up to its first at `speed` within `mm` DTW (its own playback, not a
+    held-out replay; None: none was): an incremental method's curve runs over all its speeds
+    (`curve_speeds` says which), IRLC's at a speed is its run there from scratch."""
+    curve = m.get("curve_dtw_mm", {}).get(speed)
+    if curve is None:  # the playback: one per speed
+        v = m.get("dtw_mm", {}).get(speed)
+        return 1 if v is not None and v <= mm else None
+    at = m.get("curve_speeds")
+    for k, v in enumerate(curve):
+        if (at is None or float(at[k]) == float(speed)) and v is not None and v <= mm:
+            return k + 1
+    return None
+
+
+def bootstrap_ci(values: list[float], resamples: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """The 95 % percentile bootstrap interval of the mean of `values` (over demonstrations)."""
+    a = np.asarray(values, float)
+    if len(a) < 2:
+        return (float(a.mean()), float(a.mean())) if len(a) else (float("nan"), float("nan"))
+    rng = np.random.default_rng(seed)
+    means = a[rng.integers(0, len(a), size=(resamples, len(a)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def _stat(values: list, resamples: int) -> dict:
+    vals = [float(v) for v in values if v is not None]
+    if not vals:
+        return {"mean": None, "ci95": None, "min": None, "max": None, "n": 0}
+    lo, hi = bootstrap_ci(vals, resamples)
+    return {"mean": statistics.fmean(vals), "ci95": [lo, hi], "min": min(vals), "max": max(vals), "n": len(vals)}
+
+
+FIGURES = (
+    "heldout_dtw_mm",
+    "new_sitting_dtw_mm",
+    "new_sitting_unadapted_dtw_mm",
+    "outcome",
+    "new_sitting_outcome",
+    "rms_force_n",
+)
+
+
+def per_seed(runs: list[dict], at: float | None = None) -> dict:
+    """{task/arm/method: {demo: seed_figures}}."""
     out: dict = {}
     for r in runs:
-        for method, m in r["results"]["methods"].items():
-            if method not in r["results"]["methods_run"]:
-                continue
-            key = f"{r['task']}/{r['bound']}/{method}"
-            row = out.setdefault(
-                key, {"heldout_dtw_mm": [], "dtw_mm": [], "rms_force_n": [], "outcome": [], "stops": 0, "stop_speeds": []}
-            )
-            top = _top(m.get("heldout_dtw_mm", {}), at)
-            row["heldout_dtw_mm"].append(top[1]["mean"] if top else None)
-            final = _top(m.get("dtw_mm", {}), at)
-            row["dtw_mm"].append(final[1] if final else None)
-            force = _top(m.get("rms_force_n", {}), at)
-            row["rms_force_n"].append(force[1] if force else None)
-            for okey in ("heldout_erased_fraction", "heldout_insertion_depth_mm"):
-                o = _top(m.get(okey, {}), at)
-                if o:
-                    row["outcome"].append(o[1]["mean"])
-            row["stops"] += len(m.get("protective_stops", []))
-            row["stop_speeds"] += [s["speed"] for s in m.get("protective_stops", [])]
-            row["not_inserted"] = row.get("not_inserted", 0) + len(m.get("not_inserted", []))
-            row["max_peak_force_n"] = max(row.get("max_peak_force_n", 0.0), m.get("max_peak_force_n", 0.0))
-            row["top_speed"] = top[0] if top else None
-            row["playbacks_to_top_speed"] = m.get("playbacks_to_top_speed")
-    for row in out.values():
-        for k in ("heldout_dtw_mm", "dtw_mm", "rms_force_n", "outcome"):
-            vals = [v for v in row[k] if v is not None]
-            row[k] = {
-                "mean": statistics.fmean(vals) if vals else None,
-                "min": min(vals) if vals else None,
-                "max": max(vals) if vals else None,
-                "n": len(vals),
-            }
+        res = r["results"]
+        for method in res["methods_run"]:
+            out.setdefault(f"{r['task']}/{r['arm']}/{method}", {})[str(r["demo"])] = seed_figures(res["methods"][method], at)
     return out
 
 
-def methods_table(result: dict) -> str:
-    lines = [
-        "| task | bound | method | playbacks to top | held-out DTW at top, mm (min–max over demos) | final DTW mm "
-        "| RMS force N | erased / inserted mm, held out | protective stops |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+def summarise(runs: list[dict], at: float | None = None, resamples: int = 10_000) -> dict:
+    """Per task/arm/method at speed `at` (None: the top): each figure's mean, bootstrap 95 % interval and
+    range over demonstrations, the stops; per task, LIRLC over I2RLC per demonstration (task bound)."""
+    seeds = per_seed(runs, at)
+    out: dict = {}
+    for key, by_demo in seeds.items():
+        rows = list(by_demo.values())
+        row = {f: _stat([x[f] for x in rows], resamples) for f in FIGURES}
+        for f in ("playbacks_to_top_speed", "playbacks_to_1_5_mm"):
+            row[f] = _stat([x[f] for x in rows], resamples)
+        row["reached_1_5_mm"] = sum(x["playbacks_to_1_5_mm"] is not None for x in rows)
+        row["speed"] = next((x["speed"] for x in rows if x["speed"]), None)
+        row["stops"] = sum(x["stops"] for x in rows)
+        row["heldout_stops"] = sum(x["heldout_stops"] for x in rows)
+        row["stopped_demos"] = sorted(int(d) for d, x in by_demo.items() if x["stops"])
+        row["max_peak_force_n"] = max((x["max_peak_force_n"] or 0.0) for x in rows)
+        row["demos"] = len(rows)
+        out[key] = row
+    return out
+
+
+def ratios(result: dict, task: str, num: str, den: str, figure: str = "heldout_dtw_mm") -> dict | None:
+    """`num` over `den` (task/arm/method keys) per demonstration both have: each ratio, the mean and its
+    bootstrap interval, and on how many demonstrations it is <= 0.8."""
+    a, b = result["per_seed"].get(f"{task}/{num}"), result["per_seed"].get(f"{task}/{den}")
+    if not a or not b:
+        return None
+    both = sorted(int(d) for d in a if d in b and a[d][figure] and b[d][figure])
+    r = [a[str(d)][figure] / b[str(d)][figure] for d in both]
+    if not r:
+        return None
+    return {"per_demo": dict(zip(map(str, both), r, strict=True)), **_stat(r, 10_000), "at_most_0_8": sum(x <= 0.8 for x in r)}
+
+
+def below_playback(result: dict, task: str) -> dict[str, list[int]]:
+    """Per task/arm/method: the demonstrations whose held-out outcome (erased fraction) is below the naive
+    playback's at the same speed (the task arm's playback), by more than a point."""
+    base = result["per_seed"].get(f"{task}/task/playback", {})
+    out = {}
+    for key, by in result["per_seed"].items():
+        if not key.startswith(f"{task}/") or key.endswith("/playback"):
+            continue
+        worse = [
+            int(d)
+            for d, x in by.items()
+            if d in base
+            and x["outcome"] is not None
+            and base[d]["outcome"] is not None
+            and base[d]["speed"] == x["speed"]
+            and task != "peg-in-hole"
+            and x["outcome"] < base[d]["outcome"] - 0.01
+        ]
+        out[key] = sorted(worse)
+    return out
+
+
+def _fmt(x: dict, fmt: str = "{:.2f}") -> str:
+    if x["mean"] is None:
+        return "–"
+    lo, hi = x["ci95"]
+    return f"{fmt.format(x['mean'])} [{fmt.format(lo)}, {fmt.format(hi)}]"
+
+
+SUMMARY_COLUMNS = [
+    "task",
+    "arm",
+    "method",
+    "speed",
+    "playbacks",
+    "held-out DTW mm, same sitting",
+    "new sitting, adapted",
+    "new sitting, as it is",
+    "erased / inserted mm, held out",
+    "new sitting",
+    "stops (refinement / replays)",
+]
+
+
+def summary_rows(result: dict) -> list[list[str]]:
+    rows = []
     for key, row in result["summary"].items():
-        task, bound, method = key.split("/")
-
-        def f(x: dict, fmt: str = "{:.3f}") -> str:
-            return "stop" if x["mean"] is None else fmt.format(x["mean"])
-
-        h = row["heldout_dtw_mm"]
-        spread = "" if h["mean"] is None else f" ({h['min']:.2f}–{h['max']:.2f}, {h['n']} demos)"
-        lines.append(
-            f"| {task} | {bound} | {method} | {row['playbacks_to_top_speed']} | {f(h)}{spread} | {f(row['dtw_mm'])} "
-            f"| {f(row['rms_force_n'], '{:.2f}')} | {f(row['outcome'])} | {row['stops']} |"
+        task, arm, method = key.split("/")
+        fmt = "{:.1f}" if task == "peg-in-hole" else "{:.3f}"
+        pb = row["playbacks_to_top_speed"]
+        playbacks = (
+            "–"
+            if pb["mean"] is None
+            else f"{pb['mean']:.0f}"
+            if pb["min"] == pb["max"]
+            else f"{pb['mean']:.1f} ({pb['min']:.0f}–{pb['max']:.0f})"
         )
+        stops = f"{row['stops']} / {row['heldout_stops']}"
+        if row["stopped_demos"]:
+            stops += f" (demos {', '.join(map(str, row['stopped_demos']))})"
+        rows.append(
+            [
+                task,
+                ARMS[arm].label if arm in ARMS else arm,
+                LABELS.get(method, method),
+                f"{row['speed']}x" if row["speed"] else "–",
+                playbacks,
+                _fmt(row["heldout_dtw_mm"]),
+                _fmt(row["new_sitting_dtw_mm"]),
+                _fmt(row["new_sitting_unadapted_dtw_mm"]),
+                _fmt(row["outcome"], fmt),
+                _fmt(row["new_sitting_outcome"], fmt),
+                stops,
+            ]
+        )
+    return rows
+
+
+def per_seed_rows(result: dict) -> tuple[list[str], list[list[str]]]:
+    """Held-out DTW (same sitting / new sitting adapted) per demonstration and method."""
+    demos = sorted({int(d) for by in result["per_seed"].values() for d in by})
+    columns = ["task / arm / method", *[f"demo {d}" for d in demos]]
+    rows = []
+    for key, by in result["per_seed"].items():
+        task, arm, method = key.split("/")
+        cells = []
+        for d in demos:
+            x = by.get(str(d))
+            if x is None or x["heldout_dtw_mm"] is None:
+                cells.append("stop" if x and x["stops"] else "–")
+                continue
+            new = "" if x["new_sitting_dtw_mm"] is None else f" / {x['new_sitting_dtw_mm']:.2f}"
+            cells.append(f"{x['heldout_dtw_mm']:.2f}{new}" + (" (stop)" if x["stops"] else ""))
+        rows.append([f"{task} / {arm} / {LABELS.get(method, method)}", *cells])
+    return columns, rows
+
+
+def methods_table(result: dict) -> str:
+    lines = ["| " + " | ".join(SUMMARY_COLUMNS) + " |", "|---" * len(SUMMARY_COLUMNS) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in summary_rows(result)]
+    columns, rows = per_seed_rows(result)
+    lines += ["", "Held-out DTW per demonstration, mm (same sitting / new sitting adapted):", ""]
+    lines += ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    tasks = sorted({k.split("/")[0] for k in result["summary"]})
+    for task in tasks:
+        for num in ("task/lirlc", "adaptive/lirlc"):
+            r = ratios(result, task, num, "task/i2rlc")
+            if r:
+                lines.append(
+                    f"\n{task}: {num} over task/i2rlc, held-out DTW: mean {r['mean']:.2f}"
+                    f" [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}], <= 0.8 on {r['at_most_0_8']} of {r['n']} demonstrations"
+                )
+        if task != "peg-in-hole":
+            worse = {k: v for k, v in below_playback(result, task).items() if v}
+            lines.append(
+                f"\n{task}: erased less than the naive playback (held out, > 1 point): "
+                + ("; ".join(f"{k} on demos {', '.join(map(str, v))}" for k, v in worse.items()) or "none")
+            )
     return "\n".join(lines)
+
+
+def results_file(result: dict, command: str) -> dict:
+    """The docs results file: provenance, the summary and per-seed tables, and the figures behind them."""
+    from tools.bench.provenance import provenance
+
+    columns, rows = per_seed_rows(result)
+    ratio = {
+        f"{task}/{num}": ratios(result, task, num, "task/i2rlc")
+        for task in sorted({k.split("/")[0] for k in result["summary"]})
+        for num in ("task/lirlc", "adaptive/lirlc")
+    }
+    return {
+        **provenance(command),
+        "demos": result["demos"],
+        "heldout_replays": result["heldout"],
+        "tables": {
+            "summary": {"columns": SUMMARY_COLUMNS, "rows": summary_rows(result)},
+            "per-seed": {"columns": columns, "rows": rows},
+        },
+        "summary": result["summary"],
+        "per_seed": result["per_seed"],
+        "ratios_over_i2rlc": {k: v for k, v in ratio.items() if v},
+        "erased_below_playback": {
+            task: below_playback(result, task)
+            for task in sorted({k.split("/")[0] for k in result["summary"]})
+            if task != "peg-in-hole"
+        },
+        "wall_s": round(sum(r["wall_s"] for r in result["runs"]), 1),
+    }
