@@ -74,6 +74,7 @@ class ReferenceProducer(Actor):
     """An actor that plays references on the follower, one recorded episode each (`execute`)."""
 
     episode_kind = "playback"  # the episodes' kind: playback | rollout
+    _kind = "playback"  # the kind of the episode being played (execute's)
 
     def connect(self, wait_for: tuple[str, ...], start_timeout_s: float, journal: Path) -> None:
         """Wait for the rig (`wait_for`), subscribe to the follower's state, open the command and
@@ -174,7 +175,7 @@ class ReferenceProducer(Actor):
         abort = Episode(
             event="abort",
             episode=ep.episode,
-            kind=self.episode_kind,
+            kind=self._kind if playback is not None else self.episode_kind,  # (unnamed: a restarted producer's)
             task=self.config.rig.task,
             header=Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick),
             **_episode_label(playback),
@@ -236,11 +237,13 @@ class ReferenceProducer(Actor):
             raise RuntimeError(f"could not abort the open episode: the recorder was lost {MAX_ATTEMPTS} times in a row")
 
     # --- one playback ---------------------------------------------------------------------------------
-    def execute(self, reference: PoseTrajectory, playback: Playback, key: str) -> Execution:
-        """Play `reference` as one episode, `playback` naming it; a run that lost the follower or the
-        recorder is aborted and run again (the scene reset makes it the same run). The journal's
-        episode stays open until its result is saved (a checkpoint, a rollout row): `_resume`
-        decides by that."""
+    def execute(self, reference: PoseTrajectory, playback: Playback, key: str, kind: str | None = None) -> Execution:
+        """Play `reference` as one episode, `playback` naming it, of `kind` (None: the producer's
+        `episode_kind`; a rollouts' calibration hold is a playback, not a dataset's episode); a run that
+        lost the follower or the recorder is aborted and run again (the scene reset makes it the same
+        run). The journal's episode stays open until its result is saved (a checkpoint, a rollout
+        row): `_resume` decides by that."""
+        self._kind = kind or self.episode_kind
         for attempt in range(1, MAX_ATTEMPTS + 1):
             try:
                 return self._play(reference, playback, key)
@@ -279,7 +282,7 @@ class ReferenceProducer(Actor):
         header = Header(t_ns=self._t_ns(ep.first_tick), tick=ep.first_tick)
         task = self.config.rig.task
         label = _episode_label(playback)
-        start = Episode(event="start", episode=ep.episode, kind=self.episode_kind, task=task, header=header, **label)
+        start = Episode(event="start", episode=ep.episode, kind=self._kind, task=task, header=header, **label)
         self.episode_pub.put(encode(start))
         states: list[FollowerState] = []
         period = 1.0 / reference.rate_hz
@@ -312,7 +315,7 @@ class ReferenceProducer(Actor):
         end = Episode(
             event="end",
             episode=ep.episode,
-            kind=self.episode_kind,
+            kind=self._kind,
             task=self.config.rig.task,
             header=Header(t_ns=self._t_ns(end_tick), tick=end_tick),
             **label,

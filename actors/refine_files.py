@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from core.refine import Execute, ExecutionLike, Iteration, Playback, RefinementResult, as_speed
+from core.refine.sittings import SittingOffset
 from core.se3 import PoseTrajectory
 
 
@@ -142,3 +143,25 @@ def load_reference(path: str | Path, method: str, speed: float = 0) -> tuple[Pos
         if speed not in speeds:
             raise ValueError(f"{path}: no {method} reference at {speed}x (speeds there: {speeds})")
         return PoseTrajectory(data[f"{method}.{speed}.p"], data[f"{method}.{speed}.r"]), speed
+
+
+def load_sitting(results: str | Path, method: str) -> tuple[PoseTrajectory, SittingOffset] | None:
+    """What a refinement's results.json says of `method`'s sitting: the calibration hold's pose (as a
+    one-sample trajectory) and the offset the sitting showed there (None: the refinement calibrated
+    no sitting, or not this method's). A malformed entry is a ValueError naming the file and field."""
+    path = Path(results)
+    if not path.exists():
+        return None
+    sittings = json.loads(path.read_text()).get("sittings")
+    if not sittings or method not in sittings.get("refined_in", {}):
+        return None
+    try:
+        pose = np.asarray(sittings["pose"], float)
+        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"a pose is 6 finite numbers (x, y, z, rotation vector), got {sittings['pose']!r}")
+        offset = SittingOffset.from_json(sittings["refined_in"][method])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: sittings.refined_in.{method}: {exc}") from None
+    import pinocchio as pin
+
+    return PoseTrajectory(pose[None, :3], pin.exp3(pose[3:])[None]), offset

@@ -3,9 +3,13 @@ rollout: the IL dataset (paper §IV-D; core/rollouts.py).
 
 It loads `method`'s final reference at `speed` from a refinement's references.npz and plays `count`
 noisy copies of it (drawn in order from `seed`), each through actors/producer.py as one episode,
-in the rollouts' sensor sitting. A restarted actor skips the rollouts it finished (the same draws,
-from the seed). Writes rollouts.json; it logs each rollout (`rollout`) and how many it plans
-(`planned`), from which the CLI draws progress.
+in the rollouts' sensor sitting. That sitting is not the refinement's: before the first rollout and
+after every `calibrate_every` a calibration hold (an episode of kind playback, in no dataset), and
+each rollout's reference adapted from the refinement's sitting to the last hold's
+(core/refine/sittings.py; the refinement's results.json says where and what its sitting showed).
+A restarted actor skips the rollouts it finished (the same draws, from the seed) and holds again
+before the next. Writes rollouts.json; it logs each rollout (`rollout`), each hold (`calibration`)
+and how many it plans (`planned`), from which the CLI draws progress.
 """
 
 from __future__ import annotations
@@ -16,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from actors.producer import ReferenceProducer, newest_session
-from actors.refine_files import load_reference
+from actors.refine_files import load_reference, load_sitting
 from core.config import RolloutParams
-from core.refine import SessionClock
-from core.rollouts import RolloutNoise, noisy_reference, rollout_playback
+from core.refine import CALIBRATION_S, SessionClock, SittingOffset, adapt, calibration_hold, rest_offset
+from core.rollouts import RolloutNoise, calibration_playback, noisy_reference, rollout_playback
 
 
 class RolloutsActor(ReferenceProducer):
@@ -44,12 +48,28 @@ class RolloutsActor(ReferenceProducer):
         rng = np.random.default_rng(params.seed)
         self.done_keys = {f"rollout-{k}" for k in self.journal.rows}
         self.resume()
+        sitting = load_sitting(references.parent / "results.json", params.method) if params.calibrate_every else None
+        if params.calibrate_every and sitting is None:
+            self.log("warning", note="the refinement calibrated no sitting: its reference is rolled out as refined")
+        hold = None if sitting is None else calibration_hold(sitting[0].pose(0), reference.rate_hz, CALIBRATION_S)
+        here: SittingOffset | None = None  # the last hold's
         self.log("planned", task=rig.task, rollouts=params.count)
+        block_hold = None  # this block's hold: its place in the sitting's time
         for k in range(params.count):
             noisy = noisy_reference(reference, noise, rng)  # drawn in order whether or not it runs again
+            if hold is not None and k % params.calibrate_every == 0:
+                block_hold = calibration_playback(clock, speed, k // params.calibrate_every + 1, hold)  # likewise
             playback = rollout_playback(clock, params.method, speed, k + 1, noisy)  # likewise
             if str(k) in self.journal.rows:
                 continue
+            if block_hold is not None and (k % params.calibrate_every == 0 or here is None):
+                # (a restarted actor holds again at its block's hold: the same place in the sitting's time)
+                measured = self.execute(hold, block_hold, key=f"calibration-{k}", kind="playback")
+                self.journal.finish()
+                here = rest_offset(hold, measured.measured)
+                self.log("calibration", before=k + 1, offset_mm=[round(1000 * v, 3) for v in here.offset[:3]])
+            if here is not None:
+                noisy = adapt(noisy, here, sitting[1])
             ex = self.execute(noisy, playback, key=f"rollout-{k}")
             row = {
                 "rollout": k + 1,

@@ -194,7 +194,9 @@ class SchedulerParams:
     gain: float = RefinementConfig.gain  # l
     max_deviation_m: float = SPHERE_BOUND[0]  # bound on a refined reference's distance from the demo's (0: none)
     max_deviation_rad: float = SPHERE_BOUND[1]
-    bound_shape: str = "sphere"  # sphere (max_deviation_m any way) | task (core.refine.task_bound: the task's own shape)
+    # task (core.refine.task_bound: the task's own shape; what every method is evaluated with, docs/refinement.md)
+    # | sphere (max_deviation_m any way). The one default: hasten demo, hasten refine and the configs read it.
+    bound_shape: str = "task"
     max_normal_deviation_m: float = TaskBound.normal_m  # bound_shape "task": along the contact normal where the demo touched
     max_tangent_deviation_m: float = 0.0  # bound_shape "task": along the surface (0: the task's own, TASK_BOUND_SHAPES)
     # LIRLC's schedule and gain (core.refine.settings.LeadConfig; `hasten tune` writes tuned ones)
@@ -229,6 +231,7 @@ class RolloutParams:
     start_noise_m: float = _ROLLOUTS.noise.start_sigma_m
     fade_fraction: float = _ROLLOUTS.noise.fade_fraction
     seed: int = _ROLLOUTS.seed
+    calibrate_every: int = _ROLLOUTS.calibrate_every  # a calibration hold before the first and every this many (0: none)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
 
@@ -482,7 +485,7 @@ def _check_rollouts(p: RolloutParams, rig: RigConfig, where: str) -> None:
     _positive(p.start_timeout_s, f"{where}.start_timeout_s")
     try:
         noise = RolloutNoise(p.noise_m, p.noise_rad, p.noise_cutoff_hz, p.start_noise_m, p.fade_fraction)
-        RolloutConfig(p.method, p.speed, p.count, noise, p.seed)
+        RolloutConfig(p.method, p.speed, p.count, noise, p.seed, p.calibrate_every)
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 

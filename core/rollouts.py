@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from core.refine.sessions import Playback, SessionClock, sensor_session
+from core.refine.sessions import CALIBRATION, Playback, SessionClock, replay_of, sensor_session
 
 if TYPE_CHECKING:
     from core.se3 import PoseTrajectory
@@ -55,12 +55,18 @@ class RolloutConfig:
     count: int = 30  # the paper: 30 for the peg at 10x
     noise: RolloutNoise = field(default_factory=RolloutNoise)
     seed: int = 0
+    # The rollouts run in a sitting of their own: a calibration hold before the first and after every
+    # `calibrate_every` (the sensor drifts: 0.2 N/min is 0.7 mm in a minute at 300 N/m), and the reference
+    # adapted to it from its refinement's sitting (core/refine/sittings.py). 0: no holds, played as refined.
+    calibrate_every: int = 10
 
     def __post_init__(self) -> None:
         if self.count < 1:
             raise ValueError(f"rollouts must be >= 1, got {self.count}")
         if self.speed < 0:
             raise ValueError(f"rollout speed must be >= 0 (0: the highest refined), got {self.speed}")
+        if self.calibrate_every < 0:
+            raise ValueError(f"rollouts calibrate_every must be >= 0 (0: never), got {self.calibrate_every}")
 
 
 # The erasing IL dataset (paper §IV-D, 10 rollouts per demonstration at 6x): 20 per demonstrated
@@ -106,3 +112,10 @@ def rollout_playback(clock: SessionClock, method: str, speed: float, number: int
     copy: in the rollouts' sitting of their own, with that copy's own sensor noise (replay 0)."""
     session = sensor_session("rollout", speed)
     return Playback(method, speed, number, session, 0, clock.start(session, reference.duration_s))
+
+
+def calibration_playback(clock: SessionClock, speed: float, number: int, hold: PoseTrajectory) -> Playback:
+    """The rollouts' `number`-th calibration hold (1-based), in their sitting, with noise of its own."""
+    label = "rollout" + CALIBRATION
+    session = sensor_session(label, speed)
+    return Playback(label, speed, number, session, replay_of(label, number), clock.start(session, hold.duration_s))

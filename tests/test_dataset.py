@@ -17,9 +17,11 @@ from core.sim.scenes import build_scene
 from tools.cli.dataset import build_dataset
 
 
-def run_rollouts(tmp_path: Path, camera_rate_hz: float) -> Path:
+def run_rollouts(tmp_path: Path, camera_rate_hz: float, sittings: dict | None = None) -> Path:
     ref = demo_reference(build_scene("peg-in-hole")).downsample(10)
     references = save_references(tmp_path / "references.npz", {("i2rlc", 10): ref})
+    if sittings is not None:  # what the refinement's results.json says of its sittings
+        (tmp_path / "results.json").write_text(json.dumps({"sittings": sittings}))
     mcap = tmp_path / "rollouts.mcap"
     sets = {
         "rig.out_dir": f'"{tmp_path}"',
@@ -70,3 +72,28 @@ def test_rollouts_without_a_frame_per_tick_are_refused_with_the_tick(tmp_path):
         build_dataset([mcap])
     with pytest.raises(ValueError, match="no finished rollout episodes of irlc"):
         build_dataset([mcap], method="irlc")
+
+
+def test_rollouts_in_a_sitting_of_their_own_hold_first_and_play_the_reference_adapted(tmp_path):
+    """The refinement's sitting rested the tool 4 mm off along its x (its sensor's error); the rollouts'
+    sitting (the ideal plant: none) holds first, and plays each reference moved back by that. The
+    hold is a playback episode: the dataset has the rollouts only."""
+    from core.io.mcap import read_recording
+
+    ref = demo_reference(build_scene("peg-in-hole")).downsample(10)
+    p0 = ref.pose(0)
+    sittings = {
+        "calibration_s": 1.5,
+        "pose": [*p0.translation, *pin.log3(p0.rotation)],
+        "refined_in": {"i2rlc": {"offset": [0.004, 0.0, 0.0, 0.0, 0.0, 0.0], "spread_m": 0.0001}},
+    }
+    mcap = run_rollouts(tmp_path, camera_rate_hz=50.0, sittings=sittings)
+    kinds = [(e["kind"], e["method"]) for e in read_recording(mcap).episodes]
+    assert kinds[0] == ("playback", "rollout:calibration") and kinds.count(("rollout", "i2rlc")) == 2
+    ds = build_dataset([mcap])
+    assert len(ds.episodes) == 2
+    late = slice(len(ref) // 2, None)
+    clean = pose_features(ref.positions, ref.rotations, ds.stats.rotation_origin)
+    moved = np.mean([ds.episodes[0].action[late, :3] - clean[late, :3]], axis=(0, 1))
+    expected = np.mean([ref.rotations[t] @ np.array([-0.004, 0.0, 0.0]) for t in range(len(ref))][late], axis=0)
+    assert np.linalg.norm(moved - expected) < 0.0015, (moved, expected)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from test_refine import LagPlant, Run, aligned_error_mm, arc_demo
 
 from core.refine import (
     Demonstration,
+    Iteration,
     LeadConfig,
     Playback,
     RefinementConfig,
@@ -340,3 +343,30 @@ def test_a_final_adapted_to_a_new_sitting_tracks_as_in_its_own():
     assert np.allclose(moved.positions - line().positions, plant.offsets[77], atol=1e-9)
     with pytest.raises(ValueError, match="6 finite numbers"):
         SittingOffset.from_json({"offset": [0.0, 1.0, float("nan"), 0, 0, 0]})
+
+
+def test_the_adaptive_schedule_replays_where_the_error_or_the_force_says_within_its_budget():
+    from core.refine.methods import replay_stage
+
+    demo = arc_demo(1201)
+    plan = LeadConfig(speeds=(2, 4, 7, 10), adaptive=True)
+    assert plan.playbacks == 8  # two per stage on the average
+
+    def speeds_played(config: LeadConfig) -> list[float]:
+        return [it.speed for it in lirlc(LagPlant(), demo, config)]
+
+    # every playback tracks within accept_mm: each stage once, the top twice (it learns from its own error)
+    assert speeds_played(dataclasses.replace(plan, accept_mm=1e3)) == [2, 4, 7, 10, 10]
+    # none does: two at each stage, no more than the budget
+    assert speeds_played(dataclasses.replace(plan, accept_mm=1e-6)) == [2, 2, 4, 4, 7, 7, 10, 10]
+    its = list(lirlc(LagPlant(), demo, dataclasses.replace(plan, accept_mm=1e-6)))
+    assert [it.last_at_speed for it in its] == [False, True] * 4
+    # the rule itself: a playback that pressed past force_backoff is replayed though it tracked well;
+    # none is made that would leave a later stage without its playback
+    calm, pressed = np.zeros((10, 3)), np.tile([0.0, 0.0, 30.0], (10, 1))
+    it = Iteration("lirlc", 4, 1, 2, demo.reference, demo.measured, 0.1, 0.0, 1.0, False, calm)
+    assert not replay_stage(plan, it, 1, later_stages=2, budget_left=6)
+    assert replay_stage(plan, dataclasses.replace(it, forces=pressed), 1, later_stages=2, budget_left=6)
+    assert not replay_stage(plan, dataclasses.replace(it, forces=pressed), 1, later_stages=2, budget_left=3)
+    assert replay_stage(plan, it, 1, later_stages=0, budget_left=2)  # the top: once more
+    assert not replay_stage(plan, it, 2, later_stages=0, budget_left=2)  # ... then while above accept_mm

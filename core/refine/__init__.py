@@ -3,7 +3,8 @@
 By responsibility: `settings` (every setting and its default, defined once: `RefinementConfig`,
 `LeadConfig`, `TaskBound`), `update` (the update maths), `bounds` (how far a reference may move),
 `sessions` (which playback an execution is: `Playback`, its sitting and sitting time), `methods`
-(playback, IRLC, I2RLC, LIRLC and their schedules), `comparison` (`compare_methods`, held-out
+(playback, IRLC, I2RLC, LIRLC and their schedules), `sittings` (a reference in another sitting: the
+calibration hold and the adaptation), `comparison` (`compare_methods`, held-out
 replays, results tables). Every public name is here, so `from core.refine import X` reads the same
 whatever module X lives in. Names load on first use: `core.refine.settings` is light (the config and
 `hasten --help` read its defaults) while the maths needs pinocchio. Pure: no files (a refinement's
@@ -17,6 +18,7 @@ from typing import Any
 
 _HOMES = {
     "settings": (
+        "CALIBRATION_S",
         "LABELS",
         "METHODS",
         "SPEEDS",
@@ -43,7 +45,18 @@ _HOMES = {
         "matched_irlc_iterations",
         "playback",
     ),
-    "sessions": ("DEMO_SESSION", "HELDOUT", "NEW_SITTING", "Playback", "SessionClock", "replay_of", "sensor_session"),
+    "sessions": (
+        "CALIBRATION",
+        "DEMO_SESSION",
+        "HELDOUT",
+        "NEW_SITTING",
+        "UNADAPTED",
+        "Playback",
+        "SessionClock",
+        "replay_of",
+        "sensor_session",
+    ),
+    "sittings": ("SittingOffset", "adapt", "calibration_hold", "rest_offset"),
     "update": (
         "correction_of",
         "irlc_update",

@@ -266,8 +266,11 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     refine.add_argument(
         "--bound",
         type=bound_arg,
-        default=(SchedulerParams.max_deviation_m, SchedulerParams.max_deviation_rad),
-        help="max deviation from the demo's reference, M,RAD, or 'none' (the paper's); default: the scheduler's",
+        default="task"
+        if SchedulerParams.bound_shape == "task"
+        else (SchedulerParams.max_deviation_m, SchedulerParams.max_deviation_rad),
+        help="'task' (the task's own shape), max deviation from the demo's reference M,RAD (a sphere), or 'none'"
+        f" (the paper's); default: the scheduler's ({SchedulerParams.bound_shape})",
     )
     refine.add_argument("--methods", type=methods_arg, default=SchedulerParams.methods, help="(default: all four)")
     refine.add_argument(

@@ -69,6 +69,18 @@ def cmd_study_hold(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study_sittings(args: argparse.Namespace) -> int:
+    from tools.studies.sittings import bench_sittings, results_file, sittings_table
+
+    with stdout_to_stderr(args.json):
+        result = bench_sittings(**given(args, "demos"))
+    print_json(result) if args.json else print(sittings_table(result))
+    if args.results:
+        command = "hasten study sittings" + (f" --demos {args.demos}" if args.demos else "")
+        args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
+    return 0
+
+
 def cmd_study_methods(args: argparse.Namespace) -> int:
     from tools.studies.methods import ablations_table, bench_ablations, bench_methods, methods_table, results_file
 
@@ -116,7 +128,9 @@ def add_methods_parser(sub: argparse._SubParsersAction, json_help: str, command_
         help="the refinement methods over demonstrations 0..N-1, in arms (bounds, the paper's protocol, adaptive), in-process",
     )
     p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
-    p.add_argument("--demos", type=positive_int, help="demonstrations per task, operator and plant seeds 0..N-1 (default 10)")
+    p.add_argument(
+        "--demos", type=positive_int, help="demonstrations per task, operator and plant seeds 0..N-1 (default 10; --ablations 3)"
+    )
     p.add_argument("--heldout", type=positive_int, help=f"fresh-noise replays per final (default {RefinementConfig.heldout})")
     p.add_argument("--speeds", type=speeds_arg, help=f"refined speeds (default {speeds_text(list(SPEEDS))}), e.g. 2-10,12,15")
     p.add_argument(
@@ -159,6 +173,13 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_hold_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/hold.json)")
     bench_hold_p.set_defaults(func=cmd_study_hold)
     add_methods_parser(study_sub, json_help)
+    sittings_p = study_sub.add_parser(
+        "sittings", help="LIRLC's final in its own sitting and new ones (adapted, as it is): where it misses, sample by sample"
+    )
+    sittings_p.add_argument("--demos", type=positive_int, help="demonstrations per erasing task (default 3)")
+    sittings_p.add_argument("--json", action="store_true", help=json_help)
+    sittings_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/sittings.json)")
+    sittings_p.set_defaults(func=cmd_study_sittings)
     bench_actlr_p = study_sub.add_parser(
         "act-lerobot", help="LeRobot's own ACT vs hasten's ACT on one LeRobot dataset hasten wrote (held-out error)"
     )
