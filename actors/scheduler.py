@@ -52,7 +52,11 @@ def refinement_config(params: SchedulerParams, task: str) -> RefinementConfig:
     else:
         bound = (params.max_deviation_m, params.max_deviation_rad)
     lead = LeadConfig(
-        speeds=tuple(params.lirlc_speeds), iterations=params.lirlc_iterations, gain=params.lirlc_gain, lead=params.lirlc_lead
+        speeds=tuple(params.lirlc_speeds),
+        iterations=params.lirlc_iterations,
+        gain=params.lirlc_gain,
+        lead=params.lirlc_lead,
+        adaptive=params.lirlc_adaptive,
     )
     return RefinementConfig(
         speeds=list(params.speeds),

@@ -204,6 +204,7 @@ class SchedulerParams:
     lirlc_iterations: int = LeadConfig.iterations  # playbacks per stage
     lirlc_gain: float = LeadConfig.gain
     lirlc_lead: bool = LeadConfig.lead  # the update on the error one lag ahead (off: the same sample's)
+    lirlc_adaptive: bool = LeadConfig.adaptive  # the playbacks per stage chosen from each one's error (LeadConfig)
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
@@ -475,7 +476,13 @@ def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
             heldout=p.heldout,
             calibration_s=p.calibration_s,
         )
-        LeadConfig(speeds=tuple(p.lirlc_speeds), iterations=p.lirlc_iterations, gain=p.lirlc_gain, lead=p.lirlc_lead)
+        LeadConfig(
+            speeds=tuple(p.lirlc_speeds),
+            iterations=p.lirlc_iterations,
+            gain=p.lirlc_gain,
+            lead=p.lirlc_lead,
+            adaptive=p.lirlc_adaptive,
+        )
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 

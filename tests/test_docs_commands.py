@@ -693,7 +693,14 @@ WAY_IN = {
     "view a session in Foxglove": ("docs/recipes.md#view-a-recorded-session-in-foxglove", ("hasten export foxglove",)),
     "watch a running rig": ("docs/recipes.md#watch-a-running-rig", ("hasten view ", 'rig.clock="realtime"')),
     "replay into a recorder": ("docs/recipes.md#replay-a-recording-into-a-running-recorder", ("hasten replay ",)),
-    "read the current method comparison": ("docs/refinement.md#the-method-comparison", ("<!-- results:methods -->",)),
+    "read the current method comparison": (
+        "docs/refinement.md#the-method-comparison",
+        ("<!-- results:methods-flat-erase/summary -->", "<!-- results:methods-flat-erase/per-seed -->"),
+    ),
+    "replay a refined reference in another sitting": (
+        "docs/refinement.md#a-refined-reference-in-another-sitting",
+        ("calibration hold", "<!-- results:sittings -->"),
+    ),
 }
 
 

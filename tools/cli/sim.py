@@ -64,7 +64,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     import sys as _sys
 
     from actors.refine_files import write_refinement
-    from core.refine import Demonstration, RefinementConfig, SessionClock, compare_methods, task_bound
+    from core.refine import Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, task_bound
     from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
     from core.sim.teleop import demonstrate
@@ -72,7 +72,13 @@ def cmd_refine(args: argparse.Namespace) -> int:
     def config_for(task: str) -> RefinementConfig:
         bound = task_bound(task) if args.bound == "task" else args.bound
         return RefinementConfig(
-            speeds=args.speeds, iterations=args.iters, gain=args.gain, bound=bound, methods=args.methods, heldout=args.heldout
+            speeds=args.speeds,
+            iterations=args.iters,
+            gain=args.gain,
+            bound=bound,
+            methods=args.methods,
+            heldout=args.heldout,
+            lead=LeadConfig(adaptive=args.lirlc_adaptive),
         )
 
     config_for(TASKS[0])  # a bad combination fails here, before any demonstration
@@ -275,6 +281,12 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     refine.add_argument("--methods", type=methods_arg, default=SchedulerParams.methods, help="(default: all four)")
     refine.add_argument(
         "--heldout", type=int, default=SchedulerParams.heldout, help="fresh-noise replays of each final (default %(default)s)"
+    )
+    refine.add_argument(
+        "--lirlc-adaptive",
+        action="store_true",
+        default=SchedulerParams.lirlc_adaptive,
+        help="LIRLC's adaptive schedule: the playbacks per stage from each one's error (docs/refinement.md)",
     )
     refine.add_argument("--demo", type=int, default=0, help="which of the simulated operator's demonstrations (default 0)")
     refine.add_argument("--out", default="runs/refine", help="writes OUT/<task>/results.json and table.md")
