@@ -39,7 +39,7 @@ def _run(demo: int, lirlc: float, i2rlc: float, erased_lirlc: float) -> dict:
         "arm": "task",
         "demo": demo,
         "wall_s": 1.0,
-        "results": {"methods_run": ["playback", "i2rlc", "lirlc"], "methods": methods},
+        "results": {"methods_run": ["playback", "i2rlc", "lirlc"], "speeds": list(range(2, 11)), "methods": methods},
     }
 
 

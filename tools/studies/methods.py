@@ -31,6 +31,7 @@ from core.refine import (
     LeadConfig,
     RefinementConfig,
     SessionClock,
+    as_speed,
     compare_methods,
     task_bound,
 )
@@ -239,7 +240,7 @@ def seed_figures(m: dict, at: float | None) -> dict:
     """One demonstration's figures of one method at speed `at` (None: its top)."""
     outcome = next((k for k in OUTCOMES if f"heldout_{k}" in m), None)
     top = _top(m.get("heldout_dtw_mm", {}), at) or _top(m.get("dtw_mm", {}), at)
-    speed = None if top is None else top[0]
+    speed = None if top is None else top[0] if at is None else str(as_speed(at))
     first = first_within(m, speed, 1.5) if speed else None
     return {
         "speed": speed,
@@ -308,8 +309,9 @@ def per_seed(runs: list[dict], at: float | None = None) -> dict:
     out: dict = {}
     for r in runs:
         res = r["results"]
+        top = at if at is not None else max(float(n) for n in res["speeds"])  # the run's top: a stopped method has none there
         for method in res["methods_run"]:
-            out.setdefault(f"{r['task']}/{r['arm']}/{method}", {})[str(r["demo"])] = seed_figures(res["methods"][method], at)
+            out.setdefault(f"{r['task']}/{r['arm']}/{method}", {})[str(r["demo"])] = seed_figures(res["methods"][method], top)
     return out
 
 
@@ -325,6 +327,7 @@ def summarise(runs: list[dict], at: float | None = None, resamples: int = 10_000
             row[f] = _stat([x[f] for x in rows], resamples)
         row["reached_1_5_mm"] = sum(x["playbacks_to_1_5_mm"] is not None for x in rows)
         row["speed"] = next((x["speed"] for x in rows if x["speed"]), None)
+        row["reached_speed"] = sum(x["heldout_dtw_mm"] is not None for x in rows)
         row["stops"] = sum(x["stops"] for x in rows)
         row["heldout_stops"] = sum(x["heldout_stops"] for x in rows)
         row["stopped_demos"] = sorted(int(d) for d, x in by_demo.items() if x["stops"])
@@ -369,11 +372,13 @@ def below_playback(result: dict, task: str) -> dict[str, list[int]]:
     return out
 
 
-def _fmt(x: dict, fmt: str = "{:.2f}") -> str:
+def _fmt(x: dict, fmt: str = "{:.2f}", of: int | None = None) -> str:
+    """mean [95 % interval], and over how many demonstrations where not all of `of` reached it."""
     if x["mean"] is None:
         return "–"
     lo, hi = x["ci95"]
-    return f"{fmt.format(x['mean'])} [{fmt.format(lo)}, {fmt.format(hi)}]"
+    fewer = f" ({x['n']} of {of})" if of is not None and x["n"] < of else ""
+    return f"{fmt.format(x['mean'])} [{fmt.format(lo)}, {fmt.format(hi)}]{fewer}"
 
 
 SUMMARY_COLUMNS = [
@@ -414,11 +419,11 @@ def summary_rows(result: dict) -> list[list[str]]:
                 LABELS.get(method, method),
                 f"{row['speed']}x" if row["speed"] else "–",
                 playbacks,
-                _fmt(row["heldout_dtw_mm"]),
-                _fmt(row["new_sitting_dtw_mm"]),
-                _fmt(row["new_sitting_unadapted_dtw_mm"]),
-                _fmt(row["outcome"], fmt),
-                _fmt(row["new_sitting_outcome"], fmt),
+                _fmt(row["heldout_dtw_mm"], of=row["demos"]),
+                _fmt(row["new_sitting_dtw_mm"], of=row["demos"]),
+                _fmt(row["new_sitting_unadapted_dtw_mm"], of=row["demos"]),
+                _fmt(row["outcome"], fmt, row["demos"]),
+                _fmt(row["new_sitting_outcome"], fmt, row["demos"]),
                 stops,
             ]
         )
