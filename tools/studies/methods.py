@@ -250,7 +250,7 @@ def seed_figures(m: dict, at: float | None) -> dict:
         "outcome": None if outcome is None else _mean_of(m.get(f"heldout_{outcome}", {}), at),
         "new_sitting_outcome": None if outcome is None else _mean_of(m.get(f"heldout_new_sitting_{outcome}", {}), at),
         "rms_force_n": _mean_of(m.get("rms_force_n", {}), at),
-        "playbacks_to_top_speed": m.get("playbacks_to_top_speed"),
+        "playbacks_to_top_speed": playbacks_to(m, speed),
         "playbacks_to_1_5_mm": first,
         "stops": len(m.get("protective_stops", [])),
         "heldout_stops": sum(m.get("heldout_protective_stops", {}).values())
@@ -258,6 +258,21 @@ def seed_figures(m: dict, at: float | None) -> dict:
         + sum(m.get("heldout_new_sitting_unadapted_protective_stops", {}).values()),
         "max_peak_force_n": m.get("max_peak_force_n"),
     }
+
+
+def playbacks_to(m: dict, speed: str | None) -> int | None:
+    """The method's playbacks up to its final at `speed` (None: at its top): an incremental method's up
+    to its last at that speed (`curve_speeds`), IRLC's run there from scratch, the playback's one."""
+    if speed is None:
+        return m.get("playbacks_to_top_speed")
+    at = m.get("curve_speeds")
+    if at is not None:
+        last = [k for k, s in enumerate(at) if float(s) == float(speed)]
+        return last[-1] + 1 if last else None
+    curve = m.get("curve_dtw_mm", {}).get(speed)
+    if curve is not None:
+        return len(curve)
+    return m.get("playbacks_to_top_speed")
 
 
 def first_within(m: dict, speed: str, mm: float) -> int | None:
