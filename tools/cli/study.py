@@ -121,7 +121,7 @@ def _typed(value: object) -> str:
 
 def add_methods_parser(sub: argparse._SubParsersAction, json_help: str, command_name: str = "study") -> None:
     """`hasten study methods`, also `hasten bench methods`: one parser, one command."""
-    from tools.studies.methods import ARMS, DEFAULT_ARMS, PEG_ARMS
+    from tools.studies.method_arms import ARMS, DEFAULT_ARMS, PEG_ARMS
 
     p = sub.add_parser(
         "methods",

@@ -16,7 +16,6 @@ import dataclasses
 import json
 import statistics
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,30 +39,9 @@ from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
 from core.sim.teleop import demonstrate
 from tools.studies.engine import Point, failed, run_study
+from tools.studies.method_arms import ARMS, DEFAULT_ARMS, PEG_ARMS
 
 BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound, "none": lambda task: None}
-
-
-@dataclass(frozen=True)
-class Arm:
-    """A row group of the bench: the bound, the methods it runs, changes to LIRLC's LeadConfig."""
-
-    bound: str
-    methods: tuple[str, ...]
-    lead: tuple[tuple[str, object], ...] = ()
-    label: str = ""
-
-
-ARMS = {
-    "task": Arm("task", METHODS, label="task bound"),
-    "sphere": Arm("sphere", ("i2rlc", "lirlc"), label="sphere 30 mm"),
-    # the paper's own protocol: gain 0.4, 3 playbacks per stage (RefinementConfig's defaults), no bound
-    "paper": Arm("none", ("i2rlc",), label="the paper's protocol (gain 0.4, I = 3, unbounded)"),
-    "adaptive": Arm("task", ("lirlc",), (("adaptive", True),), label="task bound, adaptive schedule"),
-    "adaptive-sphere": Arm("sphere", ("lirlc",), (("adaptive", True),), label="sphere 30 mm, adaptive schedule"),
-}
-DEFAULT_ARMS = ("task", "sphere", "paper", "adaptive")
-PEG_ARMS = ("task", "sphere", "adaptive", "adaptive-sphere")  # the peg: either bound, fixed and adaptive
 
 
 # Each part of lirlc switched off alone (LeadConfig's fields), for `--ablations`.

@@ -194,16 +194,10 @@ def run(a: argparse.Namespace) -> int:
         if a.results:
             from tools.bench.provenance import provenance
 
-            saved = {
-                **provenance(
-                    [
-                        "hasten bench methods --task T --out runs/<name>",
-                        f"hasten study paper runs/<name> --results {a.results.name}",
-                    ]
-                ),
-                "tables": {"claims": {"columns": BENCH_COLUMNS, "rows": bench_table(r["bench"])}},
-                "claims": r["bench"],
-            }
+            tasks = list(r["bench"]["tasks"])
+            commands = [f"hasten bench methods --task {t} --out runs/<name>" for t in tasks] + ["hasten study paper runs/<name>"]
+            table = {"columns": BENCH_COLUMNS, "rows": bench_table(r["bench"])}
+            saved = {**provenance(commands), "tables": {"claims": table}, "claims": r["bench"]}
             a.results.write_text(json.dumps(saved, indent=1) + "\n")
         return 0
     for t in r["tasks"].values():
