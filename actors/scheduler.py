@@ -28,6 +28,7 @@ from core.io.mcap import read_recording
 from core.messages import ConfirmRequest, FollowerState, LeaderJoints, decode_confirm
 from core.recording import decoded
 from core.refine import (
+    CALIBRATION,
     Demonstration,
     LeadConfig,
     Playback,
@@ -103,7 +104,8 @@ class OperatorGate:
     `@rpc/confirm` (`hasten confirm`; the lab profile's ACL lets only operators call it); `"outcome"`:
     after each playback too, for the operator's outcome (`--erased F` or `--inserted yes|no`), which
     goes into results.json beside the measured one (`operator_erased_fraction`, `operator_inserted`).
-    `"none"`: no wait (a simulated rig resets its scene itself)."""
+    `"none"`: no wait (a simulated rig resets its scene itself). A sitting's calibration hold
+    (core/refine/sittings.py) waits for "ready" only."""
 
     def __init__(self, actor: ReferenceProducer, mode: str) -> None:
         self.actor, self.mode = actor, mode
@@ -118,6 +120,8 @@ class OperatorGate:
         wait for in this mode: at once); the operator's outcome (empty for "ready")."""
         if self.mode == "none" or (phase == "outcome" and self.mode != "outcome"):
             return {}
+        if phase == "outcome" and playback.method.endswith(CALIBRATION):
+            return {}  # a sitting's calibration hold has no outcome (the arm moves, so "ready" it has)
         label = f"{playback.method} {playback.speed:g}x #{playback.iteration}"
         with self._cond:
             self._waiting, self._answer = (phase, label), None

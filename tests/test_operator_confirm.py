@@ -83,12 +83,15 @@ def test_the_scheduler_waits_for_the_operator_and_keeps_the_outcome_they_give(tm
         assert bare.returncode == 1 and "give its outcome" in bare.stdout
         judged = hasten("confirm", "--config", str(cfg), "--as", "alice", "--inserted", "yes")
         assert judged.returncode == 0, judged.stdout + judged.stderr
+        hold = wait_for(log, "waiting_for_operator", 3, proc)  # the sitting's calibration hold: ready, no outcome
+        assert hold["phase"] == "ready" and hold["playback"] == "playback:calibration 2x #1"
+        assert hasten("confirm", "--config", str(cfg), "--as", "alice").returncode == 0
         assert proc.wait(timeout=120) == 0, log.read_text()[-3000:]
     finally:
         if proc.poll() is None:
             proc.kill()
     confirmed = [json.loads(x) for x in log.read_text().splitlines() if '"event": "operator_confirmed"' in x]
-    assert [(e["phase"], e["operator"]) for e in confirmed] == [("ready", "alice"), ("outcome", "alice")]
+    assert [(e["phase"], e["operator"]) for e in confirmed] == [("ready", "alice"), ("outcome", "alice"), ("ready", "alice")]
     results = json.loads((tmp_path / "demo" / "peg-in-hole" / "results.json").read_text())
     playback = results["methods"]["playback"]
     assert playback["operator_inserted"] == {"2": True}  # beside the measured insertion depth
@@ -171,11 +174,13 @@ def test_the_operator_confirms_from_the_page_with_a_key_press(tmp_path):
                 await press("r", 1)  # the scene is ready
                 wait_for(log, "waiting_for_operator", 2, rig)
                 await press("n", 2)  # after the playback: the peg was not inserted
+                wait_for(log, "waiting_for_operator", 3, rig)
+                await press("r", 3)  # the sitting's calibration hold may move the arm
                 return await dt.evaluate("hastenView.confirms")
 
         answers = asyncio.run(operate())
-        assert [a["ok"] for a in answers] == [True, True], answers
-        assert [a["reply"]["confirmed"] for a in answers] == ["ready", "outcome"]
+        assert [a["ok"] for a in answers] == [True, True, True], answers
+        assert [a["reply"]["confirmed"] for a in answers] == ["ready", "outcome", "ready"]
         assert rig.wait(timeout=120) == 0, log.read_text()[-3000:]
     finally:
         for p in (chrome, rig):
@@ -184,8 +189,8 @@ def test_the_operator_confirms_from_the_page_with_a_key_press(tmp_path):
         view.terminate()
         view.wait(timeout=30)
     confirmed = [json.loads(x) for x in log.read_text().splitlines() if '"event": "operator_confirmed"' in x]
-    assert [(e["phase"], e["operator"]) for e in confirmed] == [("ready", "alice"), ("outcome", "alice")]
+    assert [(e["phase"], e["operator"]) for e in confirmed] == [("ready", "alice"), ("outcome", "alice"), ("ready", "alice")]
     results = json.loads((tmp_path / "demo" / "peg-in-hole" / "results.json").read_text())
     assert results["methods"]["playback"]["operator_inserted"] == {"2": False}
     stopped = [json.loads(x) for x in view_log.read_text().splitlines() if '"event": "stopped"' in x]
-    assert stopped and stopped[-1]["page_confirmed"] == 2
+    assert stopped and stopped[-1]["page_confirmed"] == 3
