@@ -156,12 +156,15 @@ def load_sitting(results: str | Path, method: str) -> tuple[PoseTrajectory, Sitt
     if not sittings or method not in sittings.get("refined_in", {}):
         return None
     try:
-        pose = np.asarray(sittings["pose"], float)
-        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
-            raise ValueError(f"a pose is 6 finite numbers (x, y, z, rotation vector), got {sittings['pose']!r}")
+        pose = np.asarray(sittings.get("pose"), float)
+    except (TypeError, ValueError):
+        pose = np.zeros(0)
+    if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+        raise ValueError(f"{path}: sittings.pose: 6 finite numbers (x, y, z, rotation vector), got {sittings.get('pose')!r}")
+    try:
         offset = SittingOffset.from_json(sittings["refined_in"][method])
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: sittings.refined_in.{method}: {exc}") from None
+        raise ValueError(f"{path}: sittings.refined_in.{method}.{exc}") from None
     import pinocchio as pin
 
     return PoseTrajectory(pose[None, :3], pin.exp3(pose[3:])[None]), offset

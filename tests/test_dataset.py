@@ -97,3 +97,24 @@ def test_rollouts_in_a_sitting_of_their_own_hold_first_and_play_the_reference_ad
     moved = np.mean([ds.episodes[0].action[late, :3] - clean[late, :3]], axis=(0, 1))
     expected = np.mean([ref.rotations[t] @ np.array([-0.004, 0.0, 0.0]) for t in range(len(ref))][late], axis=0)
     assert np.linalg.norm(moved - expected) < 0.0015, (moved, expected)
+
+
+def test_a_refinements_sitting_is_read_or_refused_by_its_field(tmp_path):
+    from actors.refine_files import load_sitting
+
+    results = tmp_path / "results.json"
+    assert load_sitting(results, "i2rlc") is None  # no refinement here
+    results.write_text(json.dumps({"methods": {}}))
+    assert load_sitting(results, "i2rlc") is None  # a refinement that calibrated no sitting
+    good = {"pose": [0.1, 0.2, 0.3, 0.0, 0.0, 0.0], "refined_in": {"i2rlc": {"offset": [0.001, 0, 0, 0, 0, 0], "spread_m": 0.0}}}
+    results.write_text(json.dumps({"sittings": good}))
+    pose, offset = load_sitting(results, "i2rlc")
+    assert np.allclose(pose.positions[0], [0.1, 0.2, 0.3]) and offset.offset[0] == 0.001
+    assert load_sitting(results, "lirlc") is None
+    for bad, field in (
+        ({**good, "pose": [0.1, 0.2]}, r"sittings\.pose: 6 finite numbers"),
+        ({**good, "refined_in": {"i2rlc": {"offset": "x"}}}, r"sittings\.refined_in\.i2rlc\.offset: .*6 finite numbers"),
+    ):
+        results.write_text(json.dumps({"sittings": bad}))
+        with pytest.raises(ValueError, match=f"results.json: {field}"):
+            load_sitting(results, "i2rlc")

@@ -42,9 +42,12 @@ class SittingOffset:
 
     @staticmethod
     def from_json(raw: dict) -> SittingOffset:
-        offset = np.asarray(raw["offset"], float)
+        try:
+            offset = np.asarray(raw["offset"], float)
+        except (TypeError, ValueError):
+            offset = np.zeros(0)
         if offset.shape != (6,) or not np.all(np.isfinite(offset)):
-            raise ValueError(f"a sitting offset is 6 finite numbers (m, rad), got {raw['offset']!r}")
+            raise ValueError(f"offset: a sitting offset is 6 finite numbers (m, rad), got {raw['offset']!r}")
         return SittingOffset(offset, float(raw.get("spread_m", 0.0)))
 
 
