@@ -30,7 +30,6 @@ from core.recording import decoded
 from core.refine import (
     CALIBRATION,
     Demonstration,
-    LeadConfig,
     Playback,
     RefinementConfig,
     SessionClock,
@@ -52,13 +51,7 @@ def refinement_config(params: SchedulerParams, task: str) -> RefinementConfig:
         bound = task_bound(task, normal_m=params.max_normal_deviation_m, max_rad=params.max_deviation_rad, **tangent)
     else:
         bound = (params.max_deviation_m, params.max_deviation_rad)
-    lead = LeadConfig(
-        speeds=tuple(params.lirlc_speeds),
-        iterations=params.lirlc_iterations,
-        gain=params.lirlc_gain,
-        lead=params.lirlc_lead,
-        adaptive=params.lirlc_adaptive,
-    )
+    lead = params.lead_config()
     return RefinementConfig(
         speeds=list(params.speeds),
         iterations=params.iterations,

@@ -216,6 +216,16 @@ class SchedulerParams:
     # each, for the outcome the operator judged (erased fraction, inserted), kept beside the measured.
     confirm: str = "none"
 
+    def lead_config(self) -> LeadConfig:
+        """LIRLC's settings as core.refine takes them (ValueError naming a bad one)."""
+        return LeadConfig(
+            speeds=tuple(self.lirlc_speeds),
+            iterations=self.lirlc_iterations,
+            gain=self.lirlc_gain,
+            lead=self.lirlc_lead,
+            adaptive=self.lirlc_adaptive,
+        )
+
 
 @dataclass(frozen=True)
 class RolloutParams:
@@ -476,13 +486,7 @@ def _check_scheduler(p: SchedulerParams, rig: RigConfig, where: str) -> None:
             heldout=p.heldout,
             calibration_s=p.calibration_s,
         )
-        LeadConfig(
-            speeds=tuple(p.lirlc_speeds),
-            iterations=p.lirlc_iterations,
-            gain=p.lirlc_gain,
-            lead=p.lirlc_lead,
-            adaptive=p.lirlc_adaptive,
-        )
+        p.lead_config()
     except ValueError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
