@@ -4,7 +4,7 @@ held-out replays, and the results (results.json's shape, `results_table_md`)."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -35,9 +35,6 @@ class RefinementResult:
 
     results: dict
     finals: dict[tuple[str, int], Iteration]
-    # each method's sitting's calibration (core/refine/sittings.py), taken after its last playback: what
-    # its finals are adapted from in another sitting (results.json "sittings" keeps it too)
-    refined_in: dict[str, SittingOffset] = field(default_factory=dict)
 
     @property
     def table_md(self) -> str:
@@ -166,11 +163,9 @@ def compare_methods(
         "methods_run": list(config.methods),
         "methods": methods,
     }
-    refined_in = {}
     if sittings:
-        results["sittings"] = {k: v for k, v in sittings.items() if k != "offsets"}
-        refined_in = sittings["offsets"]
-    return RefinementResult(results, finals, refined_in)
+        results["sittings"] = sittings
+    return RefinementResult(results, finals)
 
 
 def _is_replay(method: str) -> bool:
@@ -220,7 +215,8 @@ def heldout(
     (the sensor zeroed again): there a calibration hold first, then the final adapted to that
     sitting (`heldout_new_sitting_dtw_mm`, `..._<outcome>`) and as it is (`heldout_new_sitting_unadapted_*`,
     the ablation); without `calibration_s`, only as it is (`heldout_new_sitting_dtw_mm`).
-    Gives {"calibration_s", "pose", "refined_in", "new_sittings", "offsets"} ({} without `calibration_s`)."""
+    Gives results.json's "sittings": {"calibration_s", "pose", "refined_in", "new_sittings"} ({} without
+    `calibration_s`)."""
     by_method: dict[str, list[int]] = {}
     for (method, n), it in finals.items():
         if not it.protective_stop:
@@ -290,7 +286,6 @@ def heldout(
         "pose": [round(float(v), 6) for v in (*p.translation, *pin.log3(p.rotation))],
         "refined_in": {method: o.as_json() for method, o in offsets.items()},
         "new_sittings": new_offsets,
-        "offsets": offsets,
     }
 
 
