@@ -78,7 +78,9 @@ def test_cli_defaults_are_the_configs():
         args = parser.parse_args([command])
         assert args.speeds == list(SchedulerParams.speeds) and args.iters == SchedulerParams.iterations
         assert args.gain == SchedulerParams.gain and args.task == RigConfig.task
-    assert parser.parse_args(["refine"]).bound == (SchedulerParams.max_deviation_m, SchedulerParams.max_deviation_rad)
+    # one default bound: the scheduler's shape, for hasten refine (--bound) and hasten demo (--bound-shape) alike
+    assert SchedulerParams.bound_shape == "task" and parser.parse_args(["refine"]).bound == "task"
+    assert parser.parse_args(["demo"]).bound_shape == SchedulerParams.bound_shape
     sim = resolve_lazy(parser.parse_args(["sim"]))
     assert sim.force_limit == SafetyLimits().force_limit_n and sim.offset == RigConfig.offset
     ev = parser.parse_args(["eval", "p.pt", "--offset", "0,-0.03", "--offset", "0.01,0"])

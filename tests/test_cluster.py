@@ -30,7 +30,7 @@ from tools.studies.ray_nodes import LocalCluster, wait_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_CPUS = 2  # logical: a rig point takes RIG_CPUS (2); on 2 cores the nodes share them
-STUDY = ["study", "methods", "--task", "flat-erase", "--bound", "task", "--demos", "6", "--speeds", "2"]
+STUDY = ["study", "methods", "--task", "flat-erase", "--arms", "task", "--demos", "6", "--speeds", "2"]
 STUDY += ["--methods", "playback,lirlc", "--heldout", "1"]
 
 
