@@ -192,7 +192,7 @@ def test_a_joint_far_from_the_start_and_a_tcp_outside_the_box_are_named(tmp_path
 def test_ft_zeroing_removes_a_constant_load_but_not_one_after_it(tmp_path, rig, clean):
     cfg = write_config(tmp_path / "ft.toml", clean.host, "/dev/hasten-no-tty", rig["port"])
     clean.push_tool(np.array([0.0, 0.0, 10.0]))  # a constant load, there before zeroing
-    time.sleep(0.5)
+    time.sleep(1.5)  # settled before the zeroing (0.5 s left 0.58 N once on a loaded machine)
     ft = follower_checks(cfg)["ft_sensor"]
     assert ft.status == "ok", ft.detail
     assert ft.values["force_n"] < 0.5
