@@ -235,13 +235,12 @@ def heldout(
             report(it)
         return runs
 
-    def record(m: dict, prefix: str, n: float, runs: list[Iteration], outcomes: bool) -> None:
+    def record(m: dict, prefix: str, n: float, runs: list[Iteration]) -> None:
         m.setdefault(f"{prefix}_dtw_mm", {})[str(n)] = _mean_sd([it.dtw_mm for it in runs])
         m.setdefault(f"{prefix}_protective_stops", {})[str(n)] = sum(it.protective_stop for it in runs)
-        if outcomes:
-            for key in runs[0].outcome or {}:
-                values = [float(it.outcome[key]) for it in runs if it.outcome and key in it.outcome]
-                m.setdefault(f"{prefix}_{key}", {})[str(n)] = _mean_sd(values)
+        for key in runs[0].outcome or {}:
+            values = [float(it.outcome[key]) for it in runs if it.outcome and key in it.outcome]
+            m.setdefault(f"{prefix}_{key}", {})[str(n)] = _mean_sd(values)
 
     offsets: dict[str, SittingOffset] = {}
     new_offsets: dict[str, list] = {}
@@ -251,7 +250,7 @@ def heldout(
         if k:
             for n in sorted(ns):
                 final = finals[(method, n)]
-                record(m, "heldout", n, replays(method, n, HELDOUT, [(r, final.reference) for r in range(1, k + 1)]), True)
+                record(m, "heldout", n, replays(method, n, HELDOUT, [(r, final.reference) for r in range(1, k + 1)]))
         if hold is not None:
             own = calibrate(method, top, 1)
             if own is not None:
@@ -265,7 +264,6 @@ def heldout(
                 "heldout_new_sitting",
                 top,
                 replays(method, top, NEW_SITTING, [(r, final.reference) for r in range(1, k + 1)]),
-                True,
             )
             continue
         adapted, unadapted = [], []
@@ -276,8 +274,8 @@ def heldout(
                 adapted += replays(method, top, NEW_SITTING, [(r, adapt(final.reference, there, offsets[method]))])
             unadapted += replays(method, top, NEW_SITTING + UNADAPTED, [(r, final.reference)])
         if adapted:
-            record(m, "heldout_new_sitting", top, adapted, True)
-        record(m, "heldout_new_sitting_unadapted", top, unadapted, True)
+            record(m, "heldout_new_sitting", top, adapted)
+        record(m, "heldout_new_sitting_unadapted", top, unadapted)
     if hold is None:
         return {}
     p = demo.reference.pose(0)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from core.refine.settings import METHODS
 from core.tasks import TASKS
-from tools.cli.common import given, positive_int, print_json, stdout_to_stderr
+from tools.cli.common import command_as_typed, given, positive_int, print_json, stdout_to_stderr
 from tools.cli.il import cmd_bench_act
 
 
@@ -58,11 +58,7 @@ def write_results(args: argparse.Namespace, bench: str, options: tuple[str, ...]
     """With `--results FILE`: the docs results file `make(command)` gives, `command` being
     `hasten bench BENCH` with the `options` (dests) the user gave, as they typed them."""
     if args.results:
-        flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}  # noqa: SLF001
-        command = f"hasten bench {bench}" + "".join(
-            f" {flags[k]} {v:g}" if isinstance(v, float) else f" {flags[k]} {v}" for k, v in given(args, *options).items()
-        )
-        args.results.write_text(json.dumps(make(command), indent=1) + "\n")
+        args.results.write_text(json.dumps(make(command_as_typed(args, f"hasten bench {bench}", options)), indent=1) + "\n")
 
 
 def cmd_bench_studies(args: argparse.Namespace) -> int:

@@ -134,6 +134,22 @@ def given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
     return {n: getattr(args, n) for n in names if getattr(args, n, None) is not None}
 
 
+def command_as_typed(args: argparse.Namespace, prefix: str, options: tuple[str, ...] | list[str]) -> str:
+    """`prefix` and the `options` (dests) the user gave, as they typed them (a results file's command):
+    lists comma-joined, numbers as ranges where they are speeds; flags that are off left out."""
+    flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}  # noqa: SLF001
+
+    def typed(value: object) -> str:
+        if isinstance(value, (list, tuple)):
+            if value and all(isinstance(v, (int, float)) for v in value):
+                return speeds_text(list(value))
+            return ",".join(map(str, value))
+        return f"{value:g}" if isinstance(value, float) else str(value)
+
+    words = [f"{flags[k]}" if v is True else f"{flags[k]} {typed(v)}" for k, v in given(args, *options).items() if v is not False]
+    return " ".join([prefix, *words])
+
+
 @contextlib.contextmanager
 def stdout_to_stderr(active: bool = True) -> Iterator[None]:
     """While active, everything written to stdout (this process's and its children's: the actors'

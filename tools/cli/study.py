@@ -12,6 +12,7 @@ from pathlib import Path
 from core.refine.settings import SPEEDS, RefinementConfig
 from core.tasks import TASKS
 from tools.cli.common import (
+    command_as_typed,
     given,
     methods_arg,
     positive_int,
@@ -98,25 +99,11 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
                 return 2
     print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
     if args.results and not args.ablations:
-        flags = {a.dest: a.option_strings[-1] for a in args.parser._actions if a.option_strings}  # noqa: SLF001
-        typed = {k: v for k, v in vars(args).items() if k in flags and k not in ("results", "json", "out", "parallel", "ray")}
-        words = [f"{flags[k]} {_typed(v)}" for k, v in typed.items() if v not in (None, False)]
-        command = " ".join(
-            [f"hasten {args.command_name} methods", *words, "--out runs/<name>"]
-            if args.out
-            else [f"hasten {args.command_name} methods", *words]
-        )
+        options = ("task", "demos", "heldout", "speeds", "arms", "methods", "at")
+        command = command_as_typed(args, f"hasten {args.command_name} methods", options)
+        command += " --out runs/<name>" if args.out else ""
         args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
     return 1 if result.get("failed") else 0
-
-
-def _typed(value: object) -> str:
-    """A parsed option as it is typed: lists comma-joined, speeds as ranges."""
-    if isinstance(value, (list, tuple)):
-        if value and all(isinstance(v, (int, float)) for v in value):
-            return speeds_text(list(value))
-        return ",".join(map(str, value))
-    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def add_methods_parser(sub: argparse._SubParsersAction, json_help: str, command_name: str = "study") -> None:
