@@ -100,6 +100,16 @@ class Outsider:
             time.sleep(0.001)
         raise AssertionError(f"no follower state of step {step}")
 
+    def wait_alive(self, actor: str, timeout: float = 60.0) -> None:
+        """Until the actor's liveliness token is seen: it declares it after its subscriptions and
+        queryables, so what is sent next reaches them (a fixed sleep was too short under load)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive(actor), timeout=1.0)):
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"{actor} never came alive")
+
     def rpc(self, actor: str, verb: str, payload: bytes | None = None) -> tuple[bool, dict]:
         replies = list(self.session.get(self.keys.rpc(actor, verb), payload=payload, timeout=15.0))
         assert replies, f"no reply from {actor} {verb}"
@@ -308,7 +318,7 @@ def test_lockstep_results_do_not_depend_on_the_follower_s_history(tmp_path, acto
         return np.array(rows)
 
     try:
-        time.sleep(3.0)  # the follower's subscriptions are up (it announces itself only then)
+        c.wait_alive("follower")
         # 24 garbage messages and commands for ticks it does not expect: nothing moves, nothing is published.
         fuzz = Fuzzer(9)
         before = len(c.states)
@@ -396,9 +406,14 @@ def test_nothing_a_process_sends_can_crash_or_corrupt_the_recorder(tmp_path, act
     c = Outsider(port, ns)
     keys = c.keys
     try:
-        time.sleep(3.0)
         block = {"congestion_control": zenoh.CongestionControl.BLOCK}
         episodes = c.session.declare_publisher(keys.episodes, **block)
+        # The recorder takes all of the namespace with one subscriber: once its route is known, every
+        # put below reaches it (a fixed sleep lost the first few under load).
+        deadline = time.monotonic() + 60.0
+        while not episodes.matching_status.matching:
+            assert recorder.poll() is None and time.monotonic() < deadline, "the recorder never subscribed"
+            time.sleep(0.05)
         ep = msgpack.unpackb(encode(Episode(event="start", episode=1, kind="demo", task="peg-in-hole")))
         evil = [
             msgpack.packb({**ep, "t_ns": 1e30}),
