@@ -258,6 +258,28 @@ class FollowerController:
         self.wrench_base = np.zeros(6)
         self._hold = None  # a hold of the scene before: not this one's
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
+        self._settle_at(pose, now_s)
+
+    def _settle_at(self, pose: pin.SE3, now_s: float) -> None:
+        """A simulated reset ends where a real one does: a real arm's is a move under FDCC that ends
+        by `MoveTo`'s rule (the compliance equilibrium at the pose, held MOVE_SETTLE_S), with the
+        sensor's error of the sitting acting all the way, so its tool starts a playback near rest at
+        the sitting's offset. Set at the pose, the simulated tool would start out of equilibrium by
+        that offset (1 N: 3.3 mm) and relax over the playback's first few hundred milliseconds, a
+        transient the rig does not have. So: held at the pose until settled by the same rule. Its
+        steps are the reset's, not the playback's (the step count and the gate start at `now_s`), on
+        a clock of their own from 0, so that the same reset settles in the same steps at any tick."""
+        first_step_index = self.step_index
+        move = MoveTo(self, pose, 0.0, 0.0)
+        k = 0
+        while True:
+            self.step(k * self.dt, watchdog=False)
+            k += 1
+            if move.advance(k * self.dt):
+                break
+        self.step_index = first_step_index
+        self._hold = None
+        self.gate.reset(np.array(pose.translation, float), np.array(pose.rotation, float), now_s)
 
     def scene_pose_joints(self, pose: pin.SE3) -> np.ndarray:
         """The joints of a scene reset's TCP `pose`, or ValueError naming why not: outside the
