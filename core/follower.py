@@ -232,14 +232,21 @@ class FollowerController:
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
 
     def reset_scene(
-        self, pose: pin.SE3, noise_run: int, now_s: float, session: int | None = None, session_time_s: float | None = None
+        self,
+        pose: pin.SE3,
+        noise_run: int,
+        now_s: float,
+        session: int | None = None,
+        session_time_s: float | None = None,
+        settle: bool = True,
     ) -> None:
         """Sim: a fresh scene with the arm settled at the TCP `pose` (inside the workspace box,
         reachable), this F/T noise realisation, in sensor session `session` (None: the current
         one) at `session_time_s` since its zeroing (None: the arm's own clock); the controller
         restarted there. Refused during a protective stop. IK starts from a
         fixed seed, not the current joints: the same request gives the same arm whatever the
-        follower did before (or whether it was restarted)."""
+        follower did before (or whether it was restarted). `settle=False` leaves the arm set at
+        the pose, out of equilibrium by the sitting's offset (`hasten study sittings` measures it)."""
         if self.gate.stopped:
             raise ValueError("reset_scene: a protective stop is active; clear it first with @rpc/reset")
         q = self.scene_pose_joints(pose)
@@ -258,7 +265,8 @@ class FollowerController:
         self.wrench_base = np.zeros(6)
         self._hold = None  # a hold of the scene before: not this one's
         self.gate.reset(self.pose.translation, self.pose.rotation, now_s)
-        self._settle_at(pose, now_s)
+        if settle:
+            self._settle_at(pose, now_s)
 
     def _settle_at(self, pose: pin.SE3, now_s: float) -> None:
         """A simulated reset ends where a real one does: a real arm's is a move under FDCC that ends

@@ -342,3 +342,32 @@ def test_a_move_to_the_start_pose_settles_where_the_sensors_bias_rests_the_tool(
     miss = np.linalg.norm(c.pose.translation - expected)
     # within a third of the offset: the torque's error and the 0.2 s settle account for the rest
     assert miss < np.linalg.norm(expected - target.translation) / 3, (off, miss)
+
+
+def test_a_simulated_scene_reset_leaves_the_tool_at_rest_where_the_sittings_bias_puts_it():
+    """Once, a simulated reset set the arm at the pose, out of equilibrium by the sitting's rest
+    offset (3 N: about 10 mm): every playback began with FDCC relaxing it, a transient a real arm's
+    reset (MoveTo, under FDCC all the way) does not have. Now it settles there first: holding the
+    pose, the tool starts where it comes to rest; set there (`settle=False`), it starts the offset away."""
+    from core.follower import execute
+    from core.refine.sittings import calibration_hold
+    from core.sim.plant import arm_for
+    from core.sim.playback import SimFollower
+    from core.sim.profile import get_profile
+
+    profile = get_profile("rig").with_overrides({"seed": 4, "ft.bias_force_std_n": 3.0, "ft.drift_force_std_n_per_min": 0.0})
+    follower = SimFollower(arm_for("flat-erase", (0.0, 0.0), profile))
+    c = follower.controller
+    pose = pin.SE3(c.pose.rotation, c.pose.translation.copy())
+    hold = calibration_hold(pose, 50.0)
+    start_mm = {}
+    for settle in (True, False):
+        before = c.step_index
+        c.reset_scene(pose, 0, 0.0, session=7, settle=settle)
+        assert c.step_index == before and c.status == "holding"  # the reset's own steps are not the playback's
+        p = execute(c, hold, start=False).measured.positions
+        rest = p[40:].mean(axis=0)
+        offset = np.linalg.norm(rest - pose.translation)
+        assert offset > 0.005, f"the sitting's bias rests the tool {offset * 1000:.1f} mm off"
+        start_mm[settle] = np.linalg.norm(p[0] - rest) / offset
+    assert start_mm[True] < 0.2 and start_mm[False] > 0.6, start_mm

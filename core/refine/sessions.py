@@ -14,10 +14,12 @@ if TYPE_CHECKING:
 
 # Sensor sessions (core/sim/env.py): one sitting between F/T zeroings each. The demonstration is
 # recorded in one, the playback sweep runs in one, each IRLC run (one speed, from scratch) in one,
-# the I2RLC run (all its stages, back to back) in one, rollouts in one. The simulated sensor draws
-# its bias and drift per session, so what the demonstration's sensor got wrong differs from what a
-# refinement's does, and a refinement can learn its own session's error but not the demonstration's.
+# the I2RLC run (all its stages, back to back) in one, rollouts in one, a policy's evaluation in
+# one more. The simulated sensor draws its bias and drift per session, so what the demonstration's
+# sensor got wrong differs from what a refinement's does, and a refinement can learn its own
+# session's error but not the demonstration's.
 DEMO_SESSION = 0
+POLICY_SESSION = 5  # a policy's evaluation: a sitting of its own, not its dataset's rollouts' (3)
 
 
 class SessionClock:
@@ -94,7 +96,7 @@ def sensor_session(method: str, speed: int, iteration: int = 0) -> int:
     if NEW_SITTING in method:
         return 9000 + 10 * int(iteration)
     method = method.removesuffix(HELDOUT)
-    fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2, "lirlc": 4}
+    fixed = {"teleop": DEMO_SESSION, "demo": DEMO_SESSION, "playback": 1, "i2rlc": 2, "lirlc": 4, "policy": POLICY_SESSION}
     if method in fixed:
         return fixed[method]
     if method == "irlc":  # one sitting per speed

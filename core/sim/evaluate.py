@@ -1,6 +1,6 @@
 """Policy evaluation in the simulator, like the paper's §IV-D.
 
-Each rollout: the scene reset, the arm placed at the evaluation's start pose, then per 50 Hz tick
+Each rollout: the scene reset, the arm settled at the evaluation's start pose, then per 50 Hz tick
 the policy sees the end-of-tick observation (front camera, TCP pose, filtered wrench) and its runner
 (temporal ensembling by default) gives the next reference, which goes through the same follower
 control tick as on the rig (`core/follower.py`: reference gate with its speed limits, FDCC,
@@ -68,7 +68,8 @@ def run_policy_rollout(
     profile: RigProfile | str,
 ) -> RolloutResult:
     """One closed-loop rollout of the policy on the plant of `profile` (its servos, solver, sensor
-    session and ink law); each rollout is zeroed in the evaluation's own sensor session."""
+    session and ink law); each rollout is zeroed in the evaluation's own sensor session, a sitting
+    other than the rollouts' its dataset was recorded in."""
     profile = get_profile(profile)
     arm = arm_for(task, scene_offset, profile)
     scene = arm.scene
@@ -78,8 +79,12 @@ def run_policy_rollout(
     jitter = rng.uniform(-START_JITTER_M, START_JITTER_M, 2)
     start = pin.SE3(start.rotation, start.translation + np.array([start_offset[0] + jitter[0], start_offset[1] + jitter[1], 0.0]))
     q0 = Kinematics(scene.tcp_offset).ik(start, HOME_Q)
-    arm.reset(q0, noise_run=rollout_seed, session=sensor_session("policy", 0))
+    session = sensor_session("policy", 0)
+    arm.reset(q0, noise_run=rollout_seed, session=session)
     controller = controller_for(arm, limits or SafetyLimits())
+    # Then reset as every playback is: the arm settled at the start pose under FDCC, as a real
+    # arm's move there ends (core/follower.py), not set there out of equilibrium.
+    controller.reset_scene(start, rollout_seed, 0.0, session=session)
     h, w = runner.policy.config.image_size
     erasing = scene.ink is not None
     before = arm.render("board_top", show_robot=False) if erasing else None

@@ -35,11 +35,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     profile = profile_from_args(args)
     if args.task == "all" or args.speeds is not None or args.seeds > 1:
-        from tools.studies.playback_table import playback_table, table_md
+        from core.sim.profile import DEFAULT_PROFILE
+        from tools.studies.playback_table import playback_table, results_file, table_md
 
         tasks = list(TASKS) if args.task == "all" else [args.task]
         result = playback_table(tasks, args.speeds or [args.speed], profile, args.seeds, quiet=args.json)
         print_json(result) if args.json else print(table_md(result))
+        if args.results:
+            words = ["hasten sim", f"--task {args.task}", f"--speeds {speeds_text(args.speeds)}" if args.speeds else ""]
+            words += [f"--seeds {args.seeds}" if args.seeds > 1 else ""]
+            words += [f"--profile {args.profile}" if args.profile != DEFAULT_PROFILE else ""]
+            words += [f"--plant {kv}" for kv in args.plant]
+            args.results.write_text(json.dumps(results_file(result, " ".join(w for w in words if w)), indent=1) + "\n")
         return 0
     run = run_speed(args.task, args.speed, args.offset, profile=profile, force_limit_n=args.force_limit, render=bool(args.render))
     run.report["profile_parameters"] = flatten(profile)
@@ -242,6 +249,9 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         help="protective stop threshold, N (default: %(default)s)",
     )
     sim.add_argument("--json", action="store_true", help=json_help)
+    sim.add_argument(
+        "--results", type=Path, help="with --speeds or --seeds: also write the docs results file (docs/results/calibration.json)"
+    )
     sim.add_argument("--render", metavar="FILE.png", help="save the final front-camera image")
     sim.set_defaults(func=cmd_sim)
 

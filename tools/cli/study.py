@@ -45,18 +45,22 @@ def cmd_study_robustness(args: argparse.Namespace) -> int:
 
 
 def cmd_study_step(args: argparse.Namespace) -> int:
-    from tools.studies.step import bench_step, print_table
+    from tools.studies.step import bench_step, print_table, results_file
 
     result = bench_step()
     print_json(result) if args.json else print_table(result)
+    if args.results:
+        args.results.write_text(json.dumps(results_file(result, "hasten study step"), indent=1, ensure_ascii=False) + "\n")
     return 0
 
 
 def cmd_study_peg_plant(args: argparse.Namespace) -> int:
-    from tools.studies.peg_plant import bench_peg_plant, peg_plant_table
+    from tools.studies.peg_plant import bench_peg_plant, peg_plant_table, results_file
 
     result = bench_peg_plant()
     print_json(result) if args.json else print(peg_plant_table(result))
+    if args.results:
+        args.results.write_text(json.dumps(results_file(result, "hasten study peg-plant"), indent=1, ensure_ascii=False) + "\n")
     return 0
 
 
@@ -83,7 +87,14 @@ def cmd_study_sittings(args: argparse.Namespace) -> int:
 
 
 def cmd_study_methods(args: argparse.Namespace) -> int:
-    from tools.studies.methods import ablations_table, bench_ablations, bench_methods, methods_table, results_file
+    from tools.studies.methods import (
+        ablations_results_file,
+        ablations_table,
+        bench_ablations,
+        bench_methods,
+        methods_table,
+        results_file,
+    )
 
     tasks = {"tasks": (args.task,)} if args.task else {}
     with stdout_to_stderr(args.json):
@@ -98,7 +109,10 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
                 print(f"hasten study methods: {exc}", file=sys.stderr)
                 return 2
     print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
-    if args.results and not args.ablations:
+    if args.results and args.ablations:
+        command = command_as_typed(args, f"hasten {args.command_name} methods", ("task", "demos", "heldout", "ablations"))
+        args.results.write_text(json.dumps(ablations_results_file(result, command), indent=1, ensure_ascii=False) + "\n")
+    elif args.results:
         options = ("task", "demos", "heldout", "speeds", "arms", "methods", "at")
         command = command_as_typed(args, f"hasten {args.command_name} methods", options)
         command += " --out runs/<name>" if args.out else ""
@@ -129,7 +143,11 @@ def add_methods_parser(sub: argparse._SubParsersAction, json_help: str, command_
     p.add_argument("--at", type=speed_arg, help="the speed the table reports (default: each method's top)")
     p.add_argument("--ablations", action="store_true", help="lirlc with each part off alone (erasing tasks)")
     p.add_argument("--out", type=Path, help="keep each run's results here, and resume from them")
-    p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/methods-<task>.json)")
+    p.add_argument(
+        "--results",
+        type=Path,
+        help="also write the docs results file (docs/results/methods-<task>.json; --ablations: ablations.json)",
+    )
     add_engine_arguments(p)
     p.add_argument("--json", action="store_true", help=json_help)
     p.set_defaults(func=cmd_study_methods, parser=p, command_name=command_name)
@@ -149,11 +167,13 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     study_sub = study.add_subparsers(dest="study", required=True)
     bench_step_p = study_sub.add_parser("step", help="free-space step response of the whole rig, per profile")
     bench_step_p.add_argument("--json", action="store_true", help=json_help)
+    bench_step_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/step.json)")
     bench_step_p.set_defaults(func=cmd_study_step)
     bench_peg_p = study_sub.add_parser(
         "peg-plant", help="the peg's demonstration replayed in new sittings and shifted: the mount's give vs rigid"
     )
     bench_peg_p.add_argument("--json", action="store_true", help=json_help)
+    bench_peg_p.add_argument("--results", type=Path, help="also write the docs results file (docs/results/peg-plant.json)")
     bench_peg_p.set_defaults(func=cmd_study_peg_plant)
     bench_hold_p = study_sub.add_parser("hold", help="tool travel after the stream stops: hold in place vs the last target")
     bench_hold_p.add_argument("--json", action="store_true", help=json_help)
@@ -161,7 +181,8 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     bench_hold_p.set_defaults(func=cmd_study_hold)
     add_methods_parser(study_sub, json_help)
     sittings_p = study_sub.add_parser(
-        "sittings", help="LIRLC's final in its own sitting and new ones (adapted, as it is): where it misses, sample by sample"
+        "sittings",
+        help="how a scene reset leaves the arm in a sitting; LIRLC's final in its own sitting and new ones (adapted, as it is)",
     )
     sittings_p.add_argument("--demos", type=positive_int, help="demonstrations per erasing task (default 3)")
     sittings_p.add_argument("--json", action="store_true", help=json_help)

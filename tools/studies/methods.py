@@ -128,6 +128,31 @@ def ablations_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def ablations_results_file(result: dict, command: str) -> dict:
+    """The docs results file (docs/results/ablations.json): a variant per row, a task per column."""
+    from tools.bench.provenance import provenance
+
+    tasks = list(dict.fromkeys(r["task"] for r in result["ablations"]))
+    rows = []
+    for variant in dict.fromkeys(r["variant"] for r in result["ablations"]):
+        cells = {r["task"]: r for r in result["ablations"] if r["variant"] == variant}
+        first = next(iter(cells.values()))
+        label = f"LIRLC ({first['playbacks_to_top_speed']} playbacks)" if variant == "lirlc" else variant
+        rows.append(
+            [
+                label,
+                *(
+                    "{:.3f} ({:.2f}–{:.2f})".format(cells[t]["heldout_dtw_mm"], *cells[t]["heldout_dtw_mm_range"])
+                    if t in cells
+                    else "–"
+                    for t in tasks
+                ),
+            ]
+        )
+    table = {"columns": ["variant", *tasks], "rows": rows}
+    return {**provenance(command), "tables": {"ablations": table}, "rows": result["ablations"]}
+
+
 def method_point(args: dict, workdir: Path) -> dict:
     """One (task, arm, demonstration) of the bench as a study point (tools/studies/engine.py)."""
     lead = dataclasses.replace(LeadConfig(), **dict(args.get("lead", {})))

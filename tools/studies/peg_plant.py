@@ -77,3 +77,30 @@ def peg_plant_table(result: dict) -> str:
         shifted = " / ".join(str(v) for v in s["shifted_stops"].values())
         lines.append(f"| {name} | {s['new_sittings_stops']} / {s['new_sittings_replays']} | {lo:.1f}–{hi:.1f} | {shifted} |")
     return "\n".join(lines)
+
+
+COLUMNS = [
+    "peg mount",
+    "demonstration replayed in 6 new sittings at 1x, 3x, 10x: stops / replays",
+    "peak force N",
+    "demonstration's sitting, shifted 0 / 1 / 2 / 3 / 5 mm: stops (1x, 3x)",
+]
+MOUNT_LABELS = {"mount": "20 kN/m at the tip (the mount's lateral give)", "rigid": "rigid"}
+
+
+def results_file(result: dict, command: str) -> dict:
+    from tools.bench.provenance import provenance
+
+    rows = []
+    for name, s in result["summary"].items():
+        lo, hi = s["new_sittings_peak_force_n"]
+        shifted = " / ".join(str(v) for v in s["shifted_stops"].values())
+        rows.append(
+            [
+                MOUNT_LABELS.get(name, name),
+                f"{s['new_sittings_stops']} / {s['new_sittings_replays']}",
+                f"{lo:.1f}–{hi:.1f}",
+                shifted,
+            ]
+        )
+    return {**provenance(command), "tables": {"peg-plant": {"columns": COLUMNS, "rows": rows}}}

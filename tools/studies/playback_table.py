@@ -87,3 +87,29 @@ def table_md(result: dict) -> str:
         lines.append("| RMS force N | " + " | ".join(f"{r['rms_force_n_median']:.1f}" for r in rows) + " |")
         lines += ["", demo, ""]
     return "\n".join(lines)
+
+
+def results_file(result: dict, command: str) -> dict:
+    """The docs results file (docs/results/calibration.json): one table per task, the per-seed rows."""
+    from tools.bench.provenance import provenance
+
+    tables = {}
+    for task, t in result["tasks"].items():
+        rows = t["rows"]
+        body = [
+            ["DTW mm (ours)", *(f"{r['dtw_mm_median']:.2f}" for r in rows)],
+            ["DTW mm (paper)", *(f"{r['paper_dtw_mm']:.2f}" if "paper_dtw_mm" in r else "–" for r in rows)],
+            [
+                "ratio (target)",
+                *(f"{r['ratio']:.2f}{'' if r['within_target'] else ' ✗'}" if "ratio" in r else "–" for r in rows),
+            ],
+        ]
+        if "erased_fraction_median" in rows[0]:
+            body.append(["erased", *(f"{100 * r['erased_fraction_median']:.0f} %" for r in rows)])
+        else:
+            body.append(["inserted", *(f"{r['inserted']}/{result['seeds']}" for r in rows)])
+        body.append(["RMS force N", *(f"{r['rms_force_n_median']:.1f}" for r in rows)])
+        body.append(["protective stops", *(str(r["protective_stops"]) for r in rows)])
+        tables[task] = {"columns": [task, *(f"{r['speed']}x" for r in rows)], "rows": body}
+    per_seed = {task: {"demo": t["demo"], "rows": t["rows"]} for task, t in result["tasks"].items()}
+    return {**provenance(command), "profile": result["profile"], "seeds": result["seeds"], "tables": tables, "per_seed": per_seed}

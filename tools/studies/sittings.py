@@ -6,12 +6,13 @@ sittings adapted by a calibration hold (core/refine/sittings.py), and there as i
 the tool's error to the demonstration's path sample by sample (not DTW), in the first `START_S` of
 the playback and after it, and the error at the first sample.
 
-The split is what the adaptation does not reach: a simulated scene reset puts the arm at the
-reference's first pose (the teleport of core/sim/env.py), out of equilibrium by the sitting's rest
-offset, and FDCC relaxes it over the first few hundred milliseconds. The refinement's playbacks all
-start so in its own sitting (it learns that transient away); an adapted reference starts at its
-adapted first pose, so the transient is the new sitting's own. On a real arm the scene reset is a move
-under FDCC that ends at rest (core/follower.MoveTo), where there is no such transient to differ.
+First, method-free: how a scene reset leaves the arm in a sitting. The demonstration's start pose
+held (the calibration hold, no method) after each of three resets in the same sitting and noise: the
+arm set at the pose (what the simulator once did: out of equilibrium by the sitting's rest offset, which
+FDCC relaxes over the first few hundred milliseconds), settled there under FDCC by `MoveTo`'s rule (the
+simulator's reset, core/follower.py), and moved there from elsewhere as a real arm's reset does
+(core/follower.MoveTo: lift, carry, lower, settle, the sitting's sensor error acting all the way). How
+far the tool is from where it comes to rest, at the first sample and over the first `START_S`.
 """
 
 from __future__ import annotations
@@ -19,8 +20,12 @@ from __future__ import annotations
 import statistics
 
 import numpy as np
+import pinocchio as pin
 
+from core.config import FollowerParams
+from core.follower import MoveTo, execute, wire_rotation
 from core.refine import Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, task_bound
+from core.refine.sittings import CALIBRATION_SETTLED_S, calibration_hold
 from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
@@ -32,6 +37,56 @@ KINDS = {
     "lirlc:new-sitting": "new sitting, adapted",
     "lirlc:new-sitting:unadapted": "new sitting, as it is",
 }
+
+
+RESETS = {
+    "set": "set at the pose",
+    "settled": "settled at the pose (the simulator's reset)",
+    "moved": "moved there, as on the rig (MoveTo)",
+}
+AWAY_M = np.array([0.02, 0.02, 0.01])  # where the "moved" reset starts: as a playback might have ended
+SITTING_TIME_S = 5.0  # each reset at the same time since the sitting's zeroing: only the reset differs
+
+
+def reset_rest_errors(task: str, demo_index: int, sittings: int = 3) -> list[dict]:
+    """The calibration hold after each kind of reset, in new sittings 1..`sittings`: how far the
+    tool is from its rest (the hold's mean after the settling) at the first sample and early on."""
+    profile = get_profile("rig").with_overrides({"seed": demo_index})
+    follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
+    ref, _ = demonstrate(follower, profile, demo_index=demo_index)
+    hold = calibration_hold(ref.pose(0), ref.rate_hz)
+    start = pin.SE3(wire_rotation(hold.rotations[0]), hold.positions[0])
+    c = follower.controller
+    k_start = int(round(START_S * hold.rate_hz))
+    k_rest = int(round(CALIBRATION_SETTLED_S * hold.rate_hz))
+    rows = []
+    for sitting in range(1, sittings + 1):
+        for kind, label in RESETS.items():
+            where = pin.SE3(start.rotation, start.translation + AWAY_M) if kind == "moved" else start
+            c.reset_scene(where, hold.noise_run(0), 0.0, session=sitting, session_time_s=SITTING_TIME_S, settle=kind != "set")
+            if kind == "moved":
+                move, k = MoveTo(c, start, FollowerParams().reset_lift_m, 0.0), 0
+                while True:
+                    c.step(k * c.dt)
+                    k += 1
+                    if move.advance(k * c.dt):
+                        break
+            c.step_index = 0
+            p = execute(c, hold, start=False).measured.positions
+            rest = p[k_rest:].mean(axis=0)
+            from_rest = np.linalg.norm(p - rest, axis=1) * 1000
+            rows.append(
+                {
+                    "task": task,
+                    "demo": demo_index,
+                    "sitting": sitting,
+                    "reset": label,
+                    "rest_offset_mm": float(np.linalg.norm(rest - hold.positions[0]) * 1000),
+                    "first_sample_mm": float(from_rest[0]),
+                    "start_mm": float(from_rest[:k_start].mean()),
+                }
+            )
+    return rows
 
 
 def sitting_errors(task: str, demo_index: int, speed: int = 10) -> list[dict]:
@@ -65,6 +120,22 @@ def sitting_errors(task: str, demo_index: int, speed: int = 10) -> list[dict]:
 
 
 def bench_sittings(tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demos: int = 3) -> dict:
+    resets = [r for task in (*tasks, "peg-in-hole") for d in range(demos) for r in reset_rest_errors(task, d)]
+    reset_summary = []
+    for task in (*tasks, "peg-in-hole"):
+        for label in RESETS.values():
+            sel = [r for r in resets if r["task"] == task and r["reset"] == label]
+            reset_summary.append(
+                {
+                    "task": task,
+                    "reset": label,
+                    "holds": len(sel),
+                    **{
+                        f: [min(r[f] for r in sel), statistics.fmean(r[f] for r in sel), max(r[f] for r in sel)]
+                        for f in RESET_FIELDS
+                    },
+                }
+            )
     rows = [r for task in tasks for d in range(demos) for r in sitting_errors(task, d)]
     summary = []
     for task in tasks:
@@ -79,7 +150,32 @@ def bench_sittings(tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demo
                         **{f: statistics.fmean(r[f] for r in sel) for f in ("dtw_mm", "first_sample_mm", "start_mm", "after_mm")},
                     }
                 )
-    return {"demos": demos, "start_s": START_S, "rows": rows, "summary": summary}
+    return {
+        "demos": demos,
+        "start_s": START_S,
+        "rows": rows,
+        "summary": summary,
+        "resets": resets,
+        "reset_summary": reset_summary,
+    }
+
+
+RESET_FIELDS = ("rest_offset_mm", "first_sample_mm", "start_mm")
+RESET_COLUMNS = [
+    "task",
+    "scene reset",
+    "holds",
+    "rest offset mm (min / mean / max)",
+    "from rest at the first sample mm",
+    f"from rest, first {START_S} s mm",
+]
+
+
+def _reset_rows(result: dict) -> list[list]:
+    return [
+        [s["task"], s["reset"], s["holds"], *("{:.2f} / {:.2f} / {:.2f}".format(*s[f]) for f in RESET_FIELDS)]
+        for s in result["reset_summary"]
+    ]
 
 
 COLUMNS = [
@@ -108,13 +204,21 @@ def _rows(result: dict) -> list[list]:
     ]
 
 
-def sittings_table(result: dict) -> str:
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|---" * len(COLUMNS) + "|"]
-    lines += ["| " + " | ".join(map(str, r)) + " |" for r in _rows(result)]
+def _markdown(columns: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|---" * len(columns) + "|"]
+    lines += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def sittings_table(result: dict) -> str:
+    return _markdown(RESET_COLUMNS, _reset_rows(result)) + "\n\n" + _markdown(COLUMNS, _rows(result))
 
 
 def results_file(result: dict, command: str) -> dict:
     from tools.bench.provenance import provenance
 
-    return {**provenance(command), "tables": {"sittings": {"columns": COLUMNS, "rows": _rows(result)}}, "rows": result["rows"]}
+    tables = {
+        "resets": {"columns": RESET_COLUMNS, "rows": _reset_rows(result)},
+        "sittings": {"columns": COLUMNS, "rows": _rows(result)},
+    }
+    return {**provenance(command), "tables": tables, "rows": result["rows"], "resets": result["resets"]}

@@ -91,3 +91,35 @@ def print_table(result: dict) -> None:
     for name, r in result.items():
         cells = [r["rise_10_90_s"], r["t63_s"], r["overshoot_pct"], r["settling_2pct_s"], r["final_fraction"]]
         print(f"{name:<28} " + " ".join(f"{('-' if c is None else c)!s:>11}" for c in cells))
+
+
+# The results file's names of the variants (docs/simulated-rig.md).
+VARIANT_LABELS = {
+    "ideal": "`ideal` (1 iteration, ideal servos)",
+    "rig": "**`rig`** (10 iterations, 4 ms + 30 ms servo, flange mass, commanded first pose)",
+    "rig, solver.iterations=1": "rig, 1 iteration",
+    "rig, solver.iterations=3": "rig, 3 iterations",
+    "rig, no servo lag": "rig, no servo lag",
+    "rig, ft.filter=omron": "rig, OMRON's filter as it runs",
+}
+COLUMNS = ["variant", "rise 10–90 % s", "t63 s", "overshoot %", "settles (2 %) s", "at 3 s"]
+
+
+def results_file(result: dict, command: str) -> dict:
+    from tools.bench.provenance import provenance
+
+    def cell(value: float | None, digits: int) -> str:
+        return "–" if value is None else f"{value:.{digits}f}"
+
+    rows = [
+        [
+            VARIANT_LABELS.get(name, name),
+            cell(r["rise_10_90_s"], 3),
+            cell(r["t63_s"], 3),
+            cell(r["overshoot_pct"], 1),
+            cell(r["settling_2pct_s"], 3),
+            cell(r["final_fraction"], 3),
+        ]
+        for name, r in result.items()
+    ]
+    return {**provenance(command), "tables": {"step": {"columns": COLUMNS, "rows": rows}}}
