@@ -174,7 +174,9 @@ def report(run_dir: Path) -> dict:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="a hasten demo output folder (runs/<id>), or a method bench's (hasten bench methods --out)")
-    p.add_argument("--results", type=Path, help="a bench's claims: also write the docs results file")
+    p.add_argument(
+        "--results", type=Path, help="also write the docs results file (a bench: paper-bench.json; a run: paper-comparison.json)"
+    )
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
@@ -207,7 +209,28 @@ def run(a: argparse.Namespace) -> int:
             detail = ", ".join(f"{k} {v}" for k, v in c.items() if k != "holds")
             print(f"- {name}: {'holds' if c['holds'] else 'does not hold'} ({detail})")
         print()
+    if a.results:
+        a.results.write_text(json.dumps(run_results_file(Path(a.run), r), indent=1, ensure_ascii=False) + "\n")
     return 0
+
+
+def run_results_file(run_dir: Path, r: dict) -> dict:
+    """The docs results file of a `hasten demo` run beside the paper (docs/results/paper-comparison.json):
+    each task's table (the rows of `task_md`) and its claims; the command names the run's bound."""
+    from core.config import SchedulerParams
+    from tools.bench.provenance import provenance
+
+    tasks = list(r["tasks"])
+    shape = json.loads((run_dir / tasks[0] / "results.json").read_text()).get("bound", {}).get("shape")
+    demo = "hasten demo" + (f" --bound-shape {shape}" if shape and shape != SchedulerParams.bound_shape else "")
+    demo += " --task all" if len(tasks) == len(TASKS) else f" --task {tasks[0]}" if len(tasks) == 1 else ""
+    tables = {}
+    for task, t in r["tasks"].items():
+        lines = [line for line in t["table_md"].splitlines() if line.startswith("|") and not line.startswith("|---")]
+        cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+        tables[task] = {"columns": cells[0], "rows": cells[1:]}
+    claims = {task: t["claims"] for task, t in r["tasks"].items()}
+    return {**provenance([f"{demo} --out runs/<id>", "hasten study paper runs/<id>"]), "tables": tables, "claims": claims}
 
 
 def main(argv: list[str] | None = None) -> int:

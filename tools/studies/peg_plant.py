@@ -103,4 +103,4 @@ def results_file(result: dict, command: str) -> dict:
                 shifted,
             ]
         )
-    return {**provenance(command), "tables": {"peg-plant": {"columns": COLUMNS, "rows": rows}}}
+    return {**provenance(command), "tables": {"peg-plant": {"columns": COLUMNS, "rows": rows}}, "replays": result["rows"]}

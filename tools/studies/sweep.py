@@ -200,6 +200,26 @@ def collect(out: Path, grid, args: dict) -> dict:
     return sweep
 
 
+def results_file(sweep: dict, command: str) -> dict:
+    """The docs results file of a two-parameter sweep: the first parameter's values as rows, the
+    second's as columns, each cell I2RLC's advantage (DTW mm, erased) and the two DTWs."""
+    from tools.bench.provenance import provenance
+
+    (row_name, row_values), (col_name, col_values) = sweep["grid"]
+    by = {(p["params"][row_name], p["params"][col_name]): p for p in sweep["points"]}
+
+    def cell(p: dict | None) -> str:
+        if p is None or p["advantage_dtw_mm"] is None:
+            return "–"
+        erased = f", {100 * p['advantage_erased']:+.0f} %" if p["advantage_erased"] is not None else ""
+        return f"{p['advantage_dtw_mm']:+.2f} mm{erased} (IRLC {p['irlc']['dtw_mm']:.2f} / I2RLC {p['i2rlc']['dtw_mm']:.2f})"
+
+    columns = [f"{row_name} \\ {col_name}", *(f"{v:g}" for v in col_values)]
+    rows = [[f"{r:g}", *(cell(by.get((r, c))) for c in col_values)] for r in row_values]
+    name = "sweep-" + "-".join(n.rsplit(".", 1)[-1].split("_")[0] for n in (row_name, col_name))
+    return {**provenance(command), "tables": {name: {"columns": columns, "rows": rows}}, "points": sweep["points"]}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", choices=TASKS, default="flat-erase")
     p.add_argument(
@@ -218,6 +238,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_engine_arguments(p)
     p.add_argument("--out", required=True, help="the sweep's folder (resumable)")
     p.add_argument("--json", action="store_true", help="print sweep.json's object on stdout at the end")
+    p.add_argument("--results", type=Path, help="two parameters: also write the docs results file (a table of the grid)")
 
 
 def run(a: argparse.Namespace) -> int:
@@ -254,6 +275,12 @@ def run(a: argparse.Namespace) -> int:
         print(f"hasten study sweep: {exc}", file=sys.stderr)
         return 2
     sweep = collect(out, grid, args)
+    if a.results and len(grid) == 2:
+        words = ["hasten study sweep", f"--task {a.task}", *(f"--grid {g}" for g in a.grid)]
+        words += [f"--speed {a.speed}"] if a.speed != max(SPEEDS) else []
+        words += [f"--seeds {a.seeds}"] if a.seeds != 1 else []
+        words += [f"--parallel {a.parallel}", "--out runs/<id>"]
+        a.results.write_text(json.dumps(results_file(sweep, " ".join(words)), indent=1, ensure_ascii=False) + "\n")
     if a.json:
         print(json.dumps(sweep))
     else:
