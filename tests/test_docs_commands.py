@@ -699,7 +699,7 @@ WAY_IN = {
     ),
     "replay a refined reference in another sitting": (
         "docs/refinement.md#a-refined-reference-in-another-sitting",
-        ("calibration hold", "<!-- results:sittings -->"),
+        ("calibration hold", "<!-- results:sittings/resets -->", "<!-- results:sittings/sittings -->"),
     ),
 }
 
