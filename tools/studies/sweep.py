@@ -211,7 +211,8 @@ def results_file(sweep: dict, command: str) -> dict:
     def cell(p: dict | None) -> str:
         if p is None or p["advantage_dtw_mm"] is None:
             return "–"
-        erased = f", {100 * p['advantage_erased']:+.0f} %" if p["advantage_erased"] is not None else ""
+        points = round(100 * p["advantage_erased"]) if p["advantage_erased"] is not None else None
+        erased = f", {points:+d} %" if points is not None else ""
         return f"{p['advantage_dtw_mm']:+.2f} mm{erased} (IRLC {p['irlc']['dtw_mm']:.2f} / I2RLC {p['i2rlc']['dtw_mm']:.2f})"
 
     columns = [f"{row_name} \\ {col_name}", *(f"{v:g}" for v in col_values)]
