@@ -184,7 +184,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # Measured: `hasten demo --task all` (default settings) took 52, 54 and 32 s for flat-erase, curved-erase
 # and peg-in-hole on the 2-core development machine (docs/results/demo-time.json).
-DEMO_MINUTES_PER_TASK = "1.5"
+DEMO_MINUTES_PER_TASK = "1.5 to 2"
 WRITTEN = {
     "session.mcap": "the demonstration as recorded (hasten inspect, hasten export foxglove)",
     "refine.mcap": "every playback of the refinement, as the actors exchanged it",
