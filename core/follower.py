@@ -276,14 +276,19 @@ class FollowerController:
         that offset (1 N: 3.3 mm) and relax over the playback's first few hundred milliseconds, a
         transient the rig does not have. So: held at the pose until settled by the same rule. Its
         steps are the reset's, not the playback's (the step count and the gate start at `now_s`), on
-        a clock of their own from 0, so that the same reset settles in the same steps at any tick."""
+        a clock of their own from 0, so that the same reset settles in the same steps at any tick.
+        A sensor so noisy that its equilibrium never holds still for the rule (3 N a sample: ~2 mm
+        of jitter after the filter) is held the move's whole time allowance, then the playback starts."""
         first_step_index = self.step_index
         move = MoveTo(self, pose, 0.0, 0.0)
         k = 0
         while True:
             self.step(k * self.dt, watchdog=False)
             k += 1
-            if move.advance(k * self.dt):
+            try:
+                if move.advance(k * self.dt):
+                    break
+            except TimeoutError:
                 break
         self.step_index = first_step_index
         self._hold = None

@@ -371,3 +371,20 @@ def test_a_simulated_scene_reset_leaves_the_tool_at_rest_where_the_sittings_bias
         assert offset > 0.005, f"the sitting's bias rests the tool {offset * 1000:.1f} mm off"
         start_mm[settle] = np.linalg.norm(p[0] - rest) / offset
     assert start_mm[True] < 0.2 and start_mm[False] > 0.6, start_mm
+
+
+def test_a_reset_with_a_sensor_too_noisy_for_the_settle_rule_still_ends():
+    """Once, a sensor of 3 N a sample kept the equilibrium from holding still for the settle's rule,
+    the simulated reset raised a timeout, and a sweep's rig failed: it is held the move's whole time
+    allowance, then ends near the pose."""
+    from core.sim.plant import arm_for
+    from core.sim.playback import SimFollower
+    from core.sim.profile import get_profile
+
+    profile = get_profile("rig").with_overrides({"ft.noise_force_std_n": 3.0})
+    c = SimFollower(arm_for("peg-in-hole", (0.0, 0.0), profile)).controller
+    pose = pin.SE3(c.pose.rotation, c.pose.translation.copy())
+    before = c.step_index
+    c.reset_scene(pose, 0, 0.0, session=1)
+    assert c.step_index == before and c.status == "holding"
+    assert np.linalg.norm(c.pose.translation - pose.translation) < 0.015

@@ -149,7 +149,8 @@ def heat_map(sweep: dict, path: Path) -> None:
     for ax, (key, title) in zip(axes[0], keys, strict=True):
         if len(grid) == 1:
             name, values = grid[0]
-            ys = [p.get(key) for p in points]
+            by_value = {p["params"][name]: p.get(key) for p in points}  # a failed point leaves a gap
+            ys = [by_value.get(v) for v in values]
             ax.plot(values, [np.nan if y is None else y for y in ys], marker="o")
             ax.axhline(0.0, color="k", lw=0.8)
             ax.set_xlabel(name)
