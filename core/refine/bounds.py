@@ -90,6 +90,7 @@ def back_off(
     m_per_n: float,
     lag: int = 0,
     contact_n: float = 1.0,
+    anchor: PoseTrajectory | None = None,
 ) -> PoseTrajectory:
     """`updated` (the reference after `played`'s update) drawn back where its next playback would press
     harder than `limit_n`. Under FDCC the force along a contact is about 1/`m_per_n` (K_c) times the
@@ -97,7 +98,12 @@ def back_off(
     along F the update went, F the force measured `lag` samples ahead (what the reference at t caused;
     the largest of the next `lag` + 1, so the whole rise is covered); past the limit, the reference
     moves back along F (the environment's push on the tool, away from the surface) by the excess
-    over K_c. Samples without contact (|F| <= `contact_n`) are left as they are."""
+    over K_c. Samples without contact (|F| <= `contact_n`) are left as they are.
+
+    `anchor` (the demonstration's reference at this speed): the draw-back at a sample goes no further
+    than the anchor along F, undoing what refinement pressed into the contact and never more. A
+    force the reference's depth does not explain (a peg rattling between a hole's walls, ~1 mm apart)
+    would otherwise move it by the excess over K_c, 45 mm for 38 N, into the opposite wall."""
     forces = np.asarray(forces, float)
     n = len(updated)
     if len(played) != n:
@@ -114,7 +120,10 @@ def back_off(
         deeper = float(np.dot(played.positions[t] - pos[t], push))  # how much deeper the update went
         predicted = norms[k] + max(deeper, 0.0) / m_per_n
         if predicted > limit_n:
-            pos[t] += (predicted - limit_n) * m_per_n * push
+            step = (predicted - limit_n) * m_per_n
+            if anchor is not None:
+                step = min(step, max(float(np.dot(anchor.positions[t] - pos[t], push)), 0.0))
+            pos[t] += step * push
     return PoseTrajectory(pos, updated.rotations.copy(), updated.rate_hz)
 
 

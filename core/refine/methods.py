@@ -242,9 +242,9 @@ def lirlc(
                 return
             if update == 1 and config.lead:
                 lag = measure_lag(ref, it.measured, config.max_lag)
-            new = lead_update(ref, it.measured, desired, config.gain, lag)
+            new = lead_update(ref, it.measured, desired, config.gain, lag, config.learn_below_hz)
             if config.force_backoff is not None:
-                new = back_off(new, ref, it.forces, config.force_backoff, config.backoff_m_per_n, lag)
+                new = back_off(new, ref, it.forces, config.force_backoff, config.backoff_m_per_n, lag, anchor=first)
             new = bounded(new, first, forces, bound)
             if again:
                 ref = new

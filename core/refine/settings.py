@@ -78,6 +78,11 @@ class LeadConfig:
     the update goes, the reference is drawn back along that force (`back_off`): the update backs off
     instead of tripping the stop.
 
+    `learn_below_hz` (off: None): the update learns the error below this frequency only (`low_pass`,
+    zero-phase). Above it is what one playback does not repeat: a peg rattling between the hole's
+    walls at ~6 Hz, which the update would feed back in, larger at each playback, until the stop.
+    On in the adaptive schedule (ADAPTIVE_SCHEDULE).
+
     `adaptive` (off: each stage `iterations` playbacks): how many playbacks a stage gets is chosen
     from what each one measured (`replay_stage`), within a budget of `playbacks_per_stage` times the
     stages (8 to 10x over 2, 4, 7, 10). After a playback at stage n, replay at n (the update applied)
@@ -97,6 +102,7 @@ class LeadConfig:
     max_lag: int = 25
     force_backoff: float | None = 25.0  # N: half the follower's 50 N protective stop
     backoff_m_per_n: float = 1.0 / 300.0  # FDCC's compliance along a contact, 1/K_c (the paper's 300 N/m)
+    learn_below_hz: float | None = None  # Hz
     adaptive: bool = False
     accept_mm: float = 1.0  # adaptive: a stage whose playback tracked within this needs no replay
     playbacks_per_stage: int = 2  # adaptive: the budget, this many times the stages
@@ -113,6 +119,8 @@ class LeadConfig:
                 f"lirlc adaptive: accept_mm must be > 0 and playbacks_per_stage >= 1,"
                 f" got {self.accept_mm} and {self.playbacks_per_stage}"
             )
+        if self.learn_below_hz is not None and not self.learn_below_hz > 0:
+            raise ValueError(f"lirlc learn_below_hz must be > 0 Hz or None, got {self.learn_below_hz}")
         if self.force_backoff is not None and not self.force_backoff > 0:
             raise ValueError(f"lirlc force_backoff must be > 0 N or None, got {self.force_backoff}")
 
@@ -127,6 +135,17 @@ class LeadConfig:
         below = {as_speed(n) for n in self.speeds if n < top}
         beyond = {as_speed(n) for n in asked if max(self.speeds) < n < top}
         return replace(self, speeds=tuple(sorted(below | beyond)) + (as_speed(top),))
+
+
+# LIRLC's adaptive schedule, as `--lirlc-adaptive`, the scheduler's `lirlc_adaptive` and the bench's
+# arms take it: the playbacks per stage from each one's error, the update learning below 5 Hz (99 % of
+# a naive playback's error energy lies below 4 Hz at 10x on erasing; the peg's rattle is at ~6 Hz).
+ADAPTIVE_SCHEDULE: dict[str, object] = {"adaptive": True, "learn_below_hz": 5.0}
+
+
+def lirlc_schedule(adaptive: bool = False, **fields: object) -> LeadConfig:
+    """LeadConfig of `fields`, with the adaptive schedule's settings on top where `adaptive`."""
+    return LeadConfig(**fields, **(ADAPTIVE_SCHEDULE if adaptive else {}))  # type: ignore[arg-type]
 
 
 METHODS = ("playback", "irlc", "i2rlc", "lirlc")

@@ -45,7 +45,12 @@ def measure_lag(reference: PoseTrajectory, measured: PoseTrajectory, max_lag: in
 
 
 def lead_update(
-    reference: PoseTrajectory, measured: PoseTrajectory, desired: PoseTrajectory, gain: float, lag: int
+    reference: PoseTrajectory,
+    measured: PoseTrajectory,
+    desired: PoseTrajectory,
+    gain: float,
+    lag: int,
+    learn_below_hz: float | None = None,
 ) -> PoseTrajectory:
     """The IRLC update with the error taken `lag` samples ahead: U_t = Tref_t exp(l log(T_{t+L}^-1
     That_{t+L})) (the last sample's error past the end). The arm's error at t + L is what the
@@ -59,15 +64,32 @@ def lead_update(
     if lag < 0:
         raise ValueError(f"lag must be >= 0 samples, got {lag}")
     n = len(reference)
+    errors = np.array([pin.log6(measured.pose(k).actInv(desired.pose(k))).vector for k in range(n)])
+    if learn_below_hz is not None:
+        errors = low_pass(errors, learn_below_hz, reference.rate_hz)
     ahead = np.minimum(np.arange(n) + lag, n - 1)
     pos = np.empty_like(reference.positions)
     rot = np.empty_like(reference.rotations)
     for t in range(n):
-        k = int(ahead[t])
-        err = pin.log6(measured.pose(k).actInv(desired.pose(k)))
-        u = reference.pose(t) * pin.exp6(gain * err.vector)
+        u = reference.pose(t) * pin.exp6(gain * errors[int(ahead[t])])
         pos[t], rot[t] = u.translation, u.rotation
     return PoseTrajectory(pos, rot, reference.rate_hz)
+
+
+LOW_PASS_ORDER = 4
+
+
+def low_pass(signal: np.ndarray, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+    """(T, k) `signal` without its content above `cutoff_hz`: a zero-phase Butterworth (scipy's
+    sosfiltfilt, forward and back, so nothing is delayed)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    if not 0.0 < cutoff_hz < rate_hz / 2:
+        raise ValueError(f"low-pass cutoff must be in (0, {rate_hz / 2}) Hz at {rate_hz} Hz, got {cutoff_hz}")
+    sos = butter(LOW_PASS_ORDER, cutoff_hz, fs=rate_hz, output="sos")
+    if len(signal) < 2:
+        return signal
+    return sosfiltfilt(sos, signal, axis=0, padlen=min(3 * (2 * len(sos) + 1), len(signal) - 1))
 
 
 def correction_of(reference: PoseTrajectory, anchor: PoseTrajectory) -> np.ndarray:
