@@ -71,6 +71,40 @@ def test_lead_update_takes_the_error_ahead_and_is_irlc_at_lag_zero():
         lead_update(ref, measured, ref, 0.4, -1)
 
 
+def test_the_update_learns_below_its_cutoff_and_delays_nothing():
+    """A 1 Hz error (the arm lagging the path) is learned as it is; a 6 Hz one (a peg rattling between
+    the hole's walls) cut to under a fifth; the filter is zero-phase, so the 1 Hz correction is not
+    shifted in time."""
+    from core.refine.update import low_pass
+
+    t = np.arange(400) / 50.0
+    slow, rattle = 0.002 * np.sin(2 * np.pi * 1.0 * t), 0.0015 * np.sin(2 * np.pi * 6.0 * t)
+    inner = slice(50, 350)  # away from the ends' padding
+    kept = low_pass(np.stack([slow + rattle], 1), 5.0, 50.0)[:, 0]
+    assert np.max(np.abs(kept - slow)[inner]) < 0.2 * 0.0015  # the rattle cut, the 1 Hz kept in phase
+    ref = line(400)
+    measured = PoseTrajectory(ref.positions - np.stack([0 * t, slow + rattle, 0 * t], 1), ref.rotations)
+    learned = lead_update(ref, measured, ref, 1.0, 0, learn_below_hz=5.0).positions - ref.positions
+    assert np.max(np.abs(learned[inner, 1] - slow[inner])) < 0.3e-3
+    assert np.max(np.abs((lead_update(ref, measured, ref, 1.0, 0).positions - ref.positions)[inner, 1] - slow[inner])) > 1e-3
+    with pytest.raises(ValueError, match="cutoff"):
+        low_pass(np.zeros((10, 1)), 30.0, 50.0)  # above Nyquist
+    with pytest.raises(ValueError, match="learn_below_hz"):
+        LeadConfig(learn_below_hz=0.0)
+
+
+def test_the_adaptive_schedule_is_one_setting_wherever_it_is_asked_for():
+    from core.config import SchedulerParams
+    from core.refine.settings import ADAPTIVE_SCHEDULE, lirlc_schedule
+    from tools.studies.method_arms import ARMS
+
+    adaptive = lirlc_schedule(True)
+    assert adaptive.adaptive and adaptive.learn_below_hz == ADAPTIVE_SCHEDULE["learn_below_hz"]
+    assert lirlc_schedule(False) == LeadConfig()
+    assert SchedulerParams(lirlc_adaptive=True).lead_config() == adaptive
+    assert dataclasses.replace(LeadConfig(), **dict(ARMS["adaptive"].lead)) == adaptive
+
+
 def test_on_a_delayed_arm_the_lead_update_converges_where_the_same_sample_one_does_not():
     desired = line(300)
     plant = DelayPlant(5)
@@ -261,6 +295,11 @@ def test_back_off_caps_the_force_the_next_playback_would_press_with():
     assert np.allclose(moved[:40], 0.0) and np.allclose(moved[60:], 0.0)
     shallower = PoseTrajectory(played.positions + [0.0, 0.0, 0.01], played.rotations)
     assert np.allclose(back_off(shallower, played, forces, 25.0, 1 / 300.0).positions, shallower.positions)
+    # with the demonstration's reference (the anchor) given, never drawn back past it: a force its
+    # depth does not explain (a peg rattling in the hole) is not answered by moving into the other wall
+    anchored = back_off(deeper, played, forces, 25.0, 1 / 300.0, anchor=line(100, z=-0.12))
+    assert np.allclose((anchored.positions - deeper.positions)[40:60, 2], 0.03)  # 30 mm, up to the anchor, not 67
+    assert np.allclose(back_off(deeper, played, forces, 25.0, 1 / 300.0, anchor=deeper).positions, deeper.positions)
     led = back_off(deeper, played, forces, 25.0, 1 / 300.0, lag=5)  # the reference 5 samples before caused it
     assert np.allclose((led.positions - deeper.positions)[35:55, 2], 20.0 / 300.0)
     assert np.allclose((led.positions - deeper.positions)[55:], 0.0)

@@ -85,7 +85,10 @@ def run_one(
         heldout=heldout,
         lead=lead or LeadConfig(),
     )
-    return compare_methods(follower, demo, config, task, clock=SessionClock(profile.ft.reset_duration_s)).results
+    results = compare_methods(follower, demo, config, task, clock=SessionClock(profile.ft.reset_duration_s)).results
+    # the demonstration's own outcome, in its sitting: what a reference that tracks it should reach
+    results["demonstration"] = {k: float(v) for k, v in (getattr(ex, "outcome", None) or {}).items()}
+    return results
 
 
 def bench_ablations(
@@ -211,6 +214,7 @@ def bench_methods(
             runs.append({"task": p.args["task"], "arm": name, "demo": p.args["demo"], "wall_s": wall_s, "results": o.result})
     return {
         "runs": runs,
+        "demonstrations": demonstration_outcomes(runs),
         "summary": summarise(runs, at, resamples),
         "per_seed": per_seed(runs, at),
         "at": at,
@@ -218,6 +222,16 @@ def bench_methods(
         "heldout": heldout,
         "failed": failed(outcomes),
     }
+
+
+def demonstration_outcomes(runs: list[dict]) -> dict[str, dict[str, dict]]:
+    """{task: {demo: the demonstration's own outcome}} from the runs that recorded it (every arm of a
+    task and demonstration refines the same demonstration)."""
+    out: dict[str, dict[str, dict]] = {}
+    for r in runs:
+        if r["results"].get("demonstration"):
+            out.setdefault(r["task"], {})[str(r["demo"])] = r["results"]["demonstration"]
+    return out
 
 
 def _top(values: dict, at: float | None = None) -> tuple[str, object] | None:
@@ -476,7 +490,7 @@ def methods_table(result: dict) -> str:
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     tasks = sorted({k.split("/")[0] for k in result["summary"]})
     for task in tasks:
-        for num in ("task/lirlc", "adaptive/lirlc"):
+        for num in ("task/lirlc", "adaptive/lirlc", "low-pass/lirlc"):
             r = ratios(result, task, num, "task/i2rlc")
             if r:
                 lines.append(
@@ -485,10 +499,16 @@ def methods_table(result: dict) -> str:
                 )
         if task != "peg-in-hole":
             worse = {k: v for k, v in below_playback(result, task).items() if v}
+            shown = result.get("demonstrations", {}).get(task, {})
             lines.append(
                 f"\n{task}: erased less than the naive playback (held out, > 1 point): "
                 + ("; ".join(f"{k} on demos {', '.join(map(str, v))}" for k, v in worse.items()) or "none")
             )
+            flagged = sorted({d for v in worse.values() for d in v})
+            if flagged and shown:
+                erased = {d: shown[str(d)].get("erased_fraction") for d in flagged if str(d) in shown}
+                said = ", ".join(f"demo {d} {e:.3f}" for d, e in erased.items() if e is not None)
+                lines.append(f"  the demonstrations themselves erased: {said}")
     return "\n".join(lines)
 
 
@@ -500,7 +520,7 @@ def results_file(result: dict, command: str) -> dict:
     ratio = {
         f"{task}/{num}": ratios(result, task, num, "task/i2rlc")
         for task in sorted({k.split("/")[0] for k in result["summary"]})
-        for num in ("task/lirlc", "adaptive/lirlc")
+        for num in ("task/lirlc", "adaptive/lirlc", "low-pass/lirlc")
     }
     return {
         **provenance(command),
@@ -513,6 +533,7 @@ def results_file(result: dict, command: str) -> dict:
         "summary": result["summary"],
         "per_seed": result["per_seed"],
         "ratios_over_i2rlc": {k: v for k, v in ratio.items() if v},
+        "demonstrations": result.get("demonstrations", {}),
         "erased_below_playback": {
             task: below_playback(result, task)
             for task in sorted({k.split("/")[0] for k in result["summary"]})
