@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from core.io.config_files import file_exists, read_toml
 from core.keys import validate_namespace
-from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, LeadConfig, RefinementConfig, TaskBound, lirlc_schedule
+from core.refine.settings import METHODS, SPEEDS, SPHERE_BOUND, LeadConfig, RefinementConfig, TaskBound
 from core.rollouts import RolloutConfig, RolloutNoise
 from core.sim.profile import DEFAULT_PROFILE, RigProfile, get_profile
 from core.tasks import MAX_TASK_OFFSET_M, TASKS, parse_offset
@@ -204,7 +204,7 @@ class SchedulerParams:
     lirlc_iterations: int = LeadConfig.iterations  # playbacks per stage
     lirlc_gain: float = LeadConfig.gain
     lirlc_lead: bool = LeadConfig.lead  # the update on the error one lag ahead (off: the same sample's)
-    lirlc_adaptive: bool = LeadConfig.adaptive  # the adaptive schedule (core.refine.settings.ADAPTIVE_SCHEDULE)
+    lirlc_adaptive: bool = LeadConfig.adaptive  # the playbacks per stage chosen from each one's error (LeadConfig)
     out: str = ""  # results folder ("" = next to the session: <session dir>/<task>/)
     wait_for: tuple[str, ...] = ("follower",)
     start_timeout_s: float = 60.0
@@ -218,12 +218,12 @@ class SchedulerParams:
 
     def lead_config(self) -> LeadConfig:
         """LIRLC's settings as core.refine takes them (ValueError naming a bad one)."""
-        return lirlc_schedule(
-            self.lirlc_adaptive,
+        return LeadConfig(
             speeds=tuple(self.lirlc_speeds),
             iterations=self.lirlc_iterations,
             gain=self.lirlc_gain,
             lead=self.lirlc_lead,
+            adaptive=self.lirlc_adaptive,
         )
 
 

@@ -93,18 +93,6 @@ def test_the_update_learns_below_its_cutoff_and_delays_nothing():
         LeadConfig(learn_below_hz=0.0)
 
 
-def test_the_adaptive_schedule_is_one_setting_wherever_it_is_asked_for():
-    from core.config import SchedulerParams
-    from core.refine.settings import ADAPTIVE_SCHEDULE, lirlc_schedule
-    from tools.studies.method_arms import ARMS
-
-    adaptive = lirlc_schedule(True)
-    assert adaptive.adaptive and adaptive.learn_below_hz == ADAPTIVE_SCHEDULE["learn_below_hz"]
-    assert lirlc_schedule(False) == LeadConfig()
-    assert SchedulerParams(lirlc_adaptive=True).lead_config() == adaptive
-    assert dataclasses.replace(LeadConfig(), **dict(ARMS["adaptive"].lead)) == adaptive
-
-
 def test_on_a_delayed_arm_the_lead_update_converges_where_the_same_sample_one_does_not():
     desired = line(300)
     plant = DelayPlant(5)

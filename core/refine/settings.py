@@ -81,7 +81,7 @@ class LeadConfig:
     `learn_below_hz` (off: None): the update learns the error below this frequency only (`low_pass`,
     zero-phase). Above it is what one playback does not repeat: a peg rattling between the hole's
     walls at ~6 Hz, which the update would feed back in, larger at each playback, until the stop.
-    On in the adaptive schedule (ADAPTIVE_SCHEDULE).
+    5 Hz: 99 % of a naive playback's error energy lies below 4 Hz at 10x on erasing.
 
     `adaptive` (off: each stage `iterations` playbacks): how many playbacks a stage gets is chosen
     from what each one measured (`replay_stage`), within a budget of `playbacks_per_stage` times the
@@ -102,7 +102,7 @@ class LeadConfig:
     max_lag: int = 25
     force_backoff: float | None = 25.0  # N: half the follower's 50 N protective stop
     backoff_m_per_n: float = 1.0 / 300.0  # FDCC's compliance along a contact, 1/K_c (the paper's 300 N/m)
-    learn_below_hz: float | None = None  # Hz
+    learn_below_hz: float | None = 5.0  # Hz
     adaptive: bool = False
     accept_mm: float = 1.0  # adaptive: a stage whose playback tracked within this needs no replay
     playbacks_per_stage: int = 2  # adaptive: the budget, this many times the stages
@@ -135,17 +135,6 @@ class LeadConfig:
         below = {as_speed(n) for n in self.speeds if n < top}
         beyond = {as_speed(n) for n in asked if max(self.speeds) < n < top}
         return replace(self, speeds=tuple(sorted(below | beyond)) + (as_speed(top),))
-
-
-# LIRLC's adaptive schedule, as `--lirlc-adaptive`, the scheduler's `lirlc_adaptive` and the bench's
-# arms take it: the playbacks per stage from each one's error, the update learning below 5 Hz (99 % of
-# a naive playback's error energy lies below 4 Hz at 10x on erasing; the peg's rattle is at ~6 Hz).
-ADAPTIVE_SCHEDULE: dict[str, object] = {"adaptive": True, "learn_below_hz": 5.0}
-
-
-def lirlc_schedule(adaptive: bool = False, **fields: object) -> LeadConfig:
-    """LeadConfig of `fields`, with the adaptive schedule's settings on top where `adaptive`."""
-    return LeadConfig(**fields, **(ADAPTIVE_SCHEDULE if adaptive else {}))  # type: ignore[arg-type]
 
 
 METHODS = ("playback", "irlc", "i2rlc", "lirlc")

@@ -71,8 +71,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
     import sys as _sys
 
     from actors.refine_files import write_refinement
-    from core.refine import Demonstration, RefinementConfig, SessionClock, compare_methods, task_bound
-    from core.refine.settings import lirlc_schedule
+    from core.refine import Demonstration, LeadConfig, RefinementConfig, SessionClock, compare_methods, task_bound
     from core.sim.plant import arm_for
     from core.sim.playback import SimFollower
     from core.sim.teleop import demonstrate
@@ -86,7 +85,7 @@ def cmd_refine(args: argparse.Namespace) -> int:
             bound=bound,
             methods=args.methods,
             heldout=args.heldout,
-            lead=lirlc_schedule(args.lirlc_adaptive),
+            lead=LeadConfig(adaptive=args.lirlc_adaptive),
         )
 
     config_for(TASKS[0])  # a bad combination fails here, before any demonstration
@@ -297,7 +296,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
         "--lirlc-adaptive",
         action="store_true",
         default=SchedulerParams.lirlc_adaptive,
-        help="LIRLC's adaptive schedule: the playbacks per stage from each one's error, learning below 5 Hz (docs/refinement.md)",
+        help="LIRLC's adaptive schedule: the playbacks per stage from each one's error (docs/refinement.md)",
     )
     refine.add_argument("--demo", type=int, default=0, help="which of the simulated operator's demonstrations (default 0)")
     refine.add_argument("--out", default="runs/refine", help="writes OUT/<task>/results.json and table.md")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from core.refine.settings import ADAPTIVE_SCHEDULE, METHODS
+from core.refine.settings import METHODS
 
 
 @dataclass(frozen=True)
@@ -23,12 +23,10 @@ ARMS = {
     "sphere": Arm("sphere", ("i2rlc", "lirlc"), label="sphere 30 mm"),
     # the paper's own protocol: gain 0.4, 3 playbacks per stage (RefinementConfig's defaults), no bound
     "paper": Arm("none", ("i2rlc",), label="the paper's protocol (gain 0.4, I = 3, unbounded)"),
-    "adaptive": Arm("task", ("lirlc",), tuple(ADAPTIVE_SCHEDULE.items()), label="task bound, adaptive schedule"),
-    "adaptive-sphere": Arm("sphere", ("lirlc",), tuple(ADAPTIVE_SCHEDULE.items()), label="sphere 30 mm, adaptive schedule"),
-    # the fixed schedule with the adaptive one's learning filter: what the filter does alone
-    "low-pass": Arm(
-        "task", ("lirlc",), (("learn_below_hz", ADAPTIVE_SCHEDULE["learn_below_hz"]),), label="task bound, learning below 5 Hz"
-    ),
+    "adaptive": Arm("task", ("lirlc",), (("adaptive", True),), label="task bound, adaptive schedule"),
+    "adaptive-sphere": Arm("sphere", ("lirlc",), (("adaptive", True),), label="sphere 30 mm, adaptive schedule"),
+    # LIRLC's update learning the error at every frequency, as it did before its 5 Hz low-pass
+    "unfiltered": Arm("task", ("lirlc",), (("learn_below_hz", None),), label="task bound, learning every frequency"),
 }
-DEFAULT_ARMS = ("task", "sphere", "paper", "adaptive", "low-pass")
-PEG_ARMS = ("task", "sphere", "adaptive", "adaptive-sphere", "low-pass")  # the peg: either bound, fixed and adaptive
+DEFAULT_ARMS = ("task", "sphere", "paper", "adaptive", "unfiltered")
+PEG_ARMS = ("task", "sphere", "adaptive", "adaptive-sphere", "unfiltered")  # the peg: either bound, fixed and adaptive

@@ -53,6 +53,7 @@ ABLATIONS = {
     f"the paper's gain {RefinementConfig.gain}": {"gain": RefinementConfig.gain},
     f"I2RLC's schedule ({SPEEDS[0]}..{SPEEDS[-1]}x, {len(SPEEDS) * RefinementConfig.iterations} playbacks)": {"speeds": SPEEDS},
     "no force back-off": {"force_backoff": None},
+    "no learning filter (every frequency)": {"learn_below_hz": None},
 }
 
 
@@ -490,7 +491,7 @@ def methods_table(result: dict) -> str:
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     tasks = sorted({k.split("/")[0] for k in result["summary"]})
     for task in tasks:
-        for num in ("task/lirlc", "adaptive/lirlc", "low-pass/lirlc"):
+        for num in ("task/lirlc", "adaptive/lirlc", "unfiltered/lirlc"):
             r = ratios(result, task, num, "task/i2rlc")
             if r:
                 lines.append(
@@ -520,7 +521,7 @@ def results_file(result: dict, command: str) -> dict:
     ratio = {
         f"{task}/{num}": ratios(result, task, num, "task/i2rlc")
         for task in sorted({k.split("/")[0] for k in result["summary"]})
-        for num in ("task/lirlc", "adaptive/lirlc", "low-pass/lirlc")
+        for num in ("task/lirlc", "adaptive/lirlc", "unfiltered/lirlc")
     }
     return {
         **provenance(command),
