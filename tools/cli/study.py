@@ -1,6 +1,6 @@
 """`hasten study`: measurements whose output is a results table: the method comparison, the plant's
 method-free checks, the hold, LeRobot's ACT beside hasten's, robustness, sweeps of the plant, a run
-beside the paper."""
+beside the paper, the imitation-learning tables of a run."""
 
 from __future__ import annotations
 
@@ -208,7 +208,7 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     rob.add_argument("--json", action="store_true", help=json_help)
     rob.set_defaults(func=cmd_study_robustness)
 
-    from tools.studies import paper, sweep, tune  # light imports: their parsers only
+    from tools.studies import imitation, paper, sweep, tune  # light imports: their parsers only
 
     tune_p = sub.add_parser("tune", help="search LIRLC's gain, schedule and bound for held-out DTW per playback (Optuna; --ray)")
     tune.add_arguments(tune_p)
@@ -220,3 +220,6 @@ def add_parsers(sub: argparse._SubParsersAction, json_help: str) -> None:
     paper_p = study_sub.add_parser("paper", help="a hasten demo run's tables beside the paper's, its claims tested")
     paper.add_arguments(paper_p)
     paper_p.set_defaults(func=paper.run)
+    imitation_p = study_sub.add_parser("imitation", help="a hasten demo --with-policy run's IL tables (refinement, policies)")
+    imitation.add_arguments(imitation_p)
+    imitation_p.set_defaults(func=imitation.run)
