@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.studies.imitation import playbacks_to, tables
+from tools.studies.imitation import tables
 
 
 def _method(speeds: list[float], dtw: float, stops: int = 0) -> dict:
@@ -51,13 +51,6 @@ def _peg_run(root: Path) -> Path:
         }
         _write(task / f"eval_{name}.json", {"task": "peg-in-hole", "positions": pos})
     return root
-
-
-def test_playbacks_count_up_to_the_speed_asked() -> None:
-    m = {"curve_speeds": [2, 2, 2, 4, 4, 4, 6, 6, 6, 10, 10, 10]}
-    assert playbacks_to(m, 6) == 9
-    assert playbacks_to(m, 10) == 12
-    assert playbacks_to({"playbacks_to_top_speed": 27}, 10) == 27
 
 
 def test_the_peg_tables_state_counts_stops_and_success(tmp_path: Path) -> None:

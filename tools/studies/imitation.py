@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from core.refine.settings import LABELS
+from tools.studies.methods import playbacks_to
 
 TOP = "10"  # the refinement table's speed: the refinements run to 10x
 IL_TASKS = ("peg-in-hole", "flat-erase")
@@ -30,14 +31,6 @@ def _read(path: Path) -> dict:
         raise ValueError(f"{path}: missing (hasten demo --with-policy writes it)") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc})") from None
-
-
-def playbacks_to(method: dict, speed: float) -> int:
-    """Playbacks a method ran up to and including its final at `speed` (the speed of each is in
-    `curve_speeds`; IRLC's and the playback's are their own count)."""
-    if "curve_speeds" in method:
-        return sum(1 for s in method["curve_speeds"] if float(s) <= speed)
-    return int(method["playbacks_to_top_speed"])
 
 
 def _mean_sd(figure: dict, speed: str) -> str:
@@ -85,7 +78,7 @@ def refinement_table(task: str, results: dict) -> dict:
             tail = str(stops)
         adapted = _mean(x.get("heldout_new_sitting_dtw_mm", {}), TOP)
         new = f"{adapted} / {_mean(x.get('heldout_new_sitting_unadapted_dtw_mm', {}), TOP)}"
-        rows.append([LABELS.get(name, name), str(playbacks_to(x, 10)), _mean_sd(x.get("heldout_dtw_mm", {}), TOP), new, tail])
+        rows.append([LABELS.get(name, name), str(playbacks_to(x, TOP)), _mean_sd(x.get("heldout_dtw_mm", {}), TOP), new, tail])
     return {"columns": columns, "rows": rows}
 
 
@@ -121,7 +114,7 @@ def peg_policies(task_dir: Path, results: dict) -> tuple[dict, dict]:
         times = [p["duration_s"] for p in pos.values() if p.get("duration_s") is not None]
         rows.append(
             [
-                f"{LABELS.get(name, name)}'s ({playbacks_to(results['methods'][name], 10)} playbacks to 10x)",
+                f"{LABELS.get(name, name)}'s ({playbacks_to(results['methods'][name], TOP)} playbacks to 10x)",
                 inserted,
                 " / ".join(f"{100 * p['success_rate']:.0f}" for p in pos.values()) + " %",
                 " / ".join(f"{p['rms_force_n'][0]:.2f}" for p in pos.values()),
@@ -183,7 +176,7 @@ def erase_policies(task_dir: Path, results: dict) -> tuple[dict, dict]:
         stops = sum(r["stopped"] for r in rolled)
         rows.append(
             [
-                f"{LABELS.get(name, name)}'s ({playbacks_to(refined[ERASE_SEEN[0]], speed)} playbacks to {speed}x each)",
+                f"{LABELS.get(name, name)}'s ({playbacks_to(refined[ERASE_SEEN[0]], key)} playbacks to {speed}x each)",
                 " / ".join(_mean(refined[p].get("heldout_dtw_mm", {}), key, "{:.3f}") for p in ERASE_SEEN),
                 _range([100 * h for h in held if h is not None], "{:.1f}") + " %",
                 f"{sum(r['count'] for r in rolled) - stops} of {sum(r['count'] for r in rolled)}",

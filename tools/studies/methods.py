@@ -274,6 +274,9 @@ def seed_figures(m: dict, at: float | None) -> dict:
         "heldout_stops": sum(m.get("heldout_protective_stops", {}).values())
         + sum(m.get("heldout_new_sitting_protective_stops", {}).values())
         + sum(m.get("heldout_new_sitting_unadapted_protective_stops", {}).values()),
+        # of those, the new sittings' (adapted; as they are), which the sitting goal is about
+        "new_sitting_stops": sum(m.get("heldout_new_sitting_protective_stops", {}).values()),
+        "new_sitting_unadapted_stops": sum(m.get("heldout_new_sitting_unadapted_protective_stops", {}).values()),
         "max_peak_force_n": m.get("max_peak_force_n"),
     }
 
@@ -363,6 +366,8 @@ def summarise(runs: list[dict], at: float | None = None, resamples: int = 10_000
         row["reached_speed"] = sum(x["heldout_dtw_mm"] is not None for x in rows)
         row["stops"] = sum(x["stops"] for x in rows)
         row["heldout_stops"] = sum(x["heldout_stops"] for x in rows)
+        for f in ("new_sitting_stops", "new_sitting_unadapted_stops"):
+            row[f] = sum(x.get(f, 0) for x in rows)
         row["stopped_demos"] = sorted(int(d) for d, x in by_demo.items() if x["stops"])
         row["max_peak_force_n"] = max((x["max_peak_force_n"] or 0.0) for x in rows)
         row["demos"] = len(rows)
