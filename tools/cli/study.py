@@ -99,7 +99,7 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
     tasks = {"tasks": (args.task,)} if args.task else {}
     with stdout_to_stderr(args.json):
         if args.ablations:
-            result = bench_ablations(**tasks, **given(args, "demos", "heldout"))
+            result = bench_ablations(**tasks, **given(args, "demos", "heldout", "out", "ray", "parallel"))
         else:
             try:
                 result = bench_methods(
@@ -111,6 +111,7 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
     print_json(result) if args.json else print((ablations_table if args.ablations else methods_table)(result))
     if args.results and args.ablations:
         command = command_as_typed(args, f"hasten {args.command_name} methods", ("task", "demos", "heldout", "ablations"))
+        command += " --out runs/<name>" if args.out else ""
         args.results.write_text(json.dumps(ablations_results_file(result, command), indent=1, ensure_ascii=False) + "\n")
     elif args.results:
         options = ("task", "demos", "heldout", "speeds", "arms", "methods", "at")

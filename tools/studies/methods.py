@@ -93,24 +93,47 @@ def run_one(
 
 
 def bench_ablations(
-    tasks: tuple[str, ...] = ("flat-erase", "curved-erase"), demos: int = 3, heldout: int = RefinementConfig.heldout
+    tasks: tuple[str, ...] = ("flat-erase", "curved-erase"),
+    demos: int = 3,
+    heldout: int = RefinementConfig.heldout,
+    out: Path | None = None,
+    ray: str | None = None,
+    parallel: int = 1,
 ) -> dict:
-    """lirlc with each part switched off alone, task bound, held-out DTW at 10x."""
+    """lirlc with each part switched off alone, task bound, held-out DTW at 10x. Each (task, variant,
+    demonstration) is a study point, as the bench's are: kept in `out` (resumable), `parallel` at once
+    here or as Ray tasks at `ray`."""
+    points = []
+    for task in tasks:
+        for v, (name, change) in enumerate(ABLATIONS.items()):
+            for d in range(demos):
+                args = {"task": task, "bound": "task", "demo": d, "heldout": heldout, "methods": ["lirlc"], "speeds": None}
+                args["lead"] = dict(change)
+                points.append(((task, name), Point(f"{task}-ablation{v}-demo{d}", "tools.studies.methods:method_point", args)))
+    with tempfile.TemporaryDirectory(prefix="hasten-ablations-") as scratch:
+        folder = Path(out) if out else Path(scratch)
+        outcomes = run_study([p for _, p in points], folder, ray=ray, parallel=parallel, label="ablations")
     rows = []
     for task in tasks:
         for name, change in ABLATIONS.items():
             lead = dataclasses.replace(LeadConfig(), **change)
             held, final, erased = [], [], []
-            for d in range(demos):
-                m = run_one(task, d, "task", heldout=heldout, methods=("lirlc",), lead=lead)["methods"]["lirlc"]
+            for which, p in points:
+                result = outcomes[p.key].result
+                if which != (task, name) or result is None:
+                    continue
+                m = result["methods"]["lirlc"]
                 top = max(m["heldout_dtw_mm"], key=float)
                 held.append(m["heldout_dtw_mm"][top]["mean"])
                 final.append(m["dtw_mm"][top])
                 erased.append(m.get("heldout_erased_fraction", {}).get(top, {}).get("mean"))
+            if not held:
+                continue  # every demonstration failed: `failed` below names them
             rows.append(
                 {
                     "task": task,
                     "variant": name,
+                    "demos": len(held),
                     "playbacks_to_top_speed": lead.playbacks,
                     "heldout_dtw_mm": statistics.fmean(held),
                     "heldout_dtw_mm_range": [min(held), max(held)],
@@ -118,7 +141,7 @@ def bench_ablations(
                     "heldout_erased_fraction": statistics.fmean([e for e in erased if e is not None] or [float("nan")]),
                 }
             )
-    return {"ablations": rows}
+    return {"ablations": rows, "failed": failed(outcomes)}
 
 
 def ablations_table(result: dict) -> str:
@@ -159,7 +182,9 @@ def ablations_results_file(result: dict, command: str) -> dict:
 
 def method_point(args: dict, workdir: Path) -> dict:
     """One (task, arm, demonstration) of the bench as a study point (tools/studies/engine.py)."""
-    lead = dataclasses.replace(LeadConfig(), **dict(args.get("lead", {})))
+    # (a point's args went through JSON: a schedule's speeds come back as a list)
+    change = {k: tuple(v) if isinstance(v, list) else v for k, v in dict(args.get("lead", {})).items()}
+    lead = dataclasses.replace(LeadConfig(), **change)
     return run_one(
         args["task"],
         args["demo"],
