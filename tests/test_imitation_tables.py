@@ -79,3 +79,18 @@ def test_a_run_without_its_evaluation_is_an_error_naming_the_file(tmp_path: Path
         tables(run, "peg-in-hole")
     with pytest.raises(ValueError, match="curved-erase"):
         tables(run, "curved-erase")
+
+
+def test_a_policy_trained_again_on_the_same_data_is_a_row_of_its_own(tmp_path: Path) -> None:
+    run = _peg_run(tmp_path)
+    task = run / "peg-in-hole"
+    again = json.loads((task / "eval_lirlc.json").read_text())
+    again["positions"]["-0.030"]["success_rate"] = 0.4
+    _write(task / "eval_lirlc_seed1.json", again)
+    rows = [r for r in tables(run, "peg-in-hole")["tables"]["policies"]["rows"] if r[0].startswith("LIRLC")]
+    label = "LIRLC's (12 playbacks to 10x), training seed"
+    assert [r[0] for r in rows] == [f"{label} 0", f"{label} 1"]
+    assert rows[1][2] == "40 / 100 / 100 %"
+    _write(task / "eval_lirlc_seedx.json", again)
+    with pytest.raises(ValueError, match="eval_lirlc_seedx.json: the training seed"):
+        tables(run, "peg-in-hole")

@@ -82,6 +82,26 @@ def refinement_table(task: str, results: dict) -> dict:
     return {"columns": columns, "rows": rows}
 
 
+def evaluations(task_dir: Path, method: str) -> list[tuple[int, dict]]:
+    """(training seed, report) of each policy trained on `method`'s dataset: `eval_<method>.json`
+    (what `hasten demo --with-policy` trains, the recipe's seed 0) and `eval_<method>_seed<k>.json` (the
+    same dataset trained again: `hasten train --seed k`, then `hasten eval --out`)."""
+    out = []
+    if (task_dir / f"eval_{method}.json").exists():
+        out.append((0, _read(task_dir / f"eval_{method}.json")))
+    for path in sorted(task_dir.glob(f"eval_{method}_seed*.json")):
+        seed = path.stem.rsplit("_seed", 1)[1]
+        if not seed.isdigit():
+            raise ValueError(f"{path}: the training seed in its name is not a number")
+        out.append((int(seed), _read(path)))
+    return out
+
+
+def _trained_on(name: str, playbacks: int, speed: float, seed: int, evals: list, each: str = "") -> str:
+    label = f"{LABELS.get(name, name)}'s ({playbacks} playbacks to {speed:g}x{each})"
+    return label if len(evals) == 1 else f"{label}, training seed {seed}"
+
+
 def _rollouts(path: Path) -> dict:
     rows = _read(path)["rollouts"]
     return {
@@ -101,26 +121,29 @@ def peg_policies(task_dir: Path, results: dict) -> tuple[dict, dict]:
     """The peg's policies table (rollouts inserted, success and RMS force per start, time to insert)."""
     rows, counts = [], {}
     for name in results["methods_run"]:
-        path = task_dir / f"eval_{name}.json"
-        if name == "playback" or not path.exists():
+        evals = evaluations(task_dir, name) if name != "playback" else []
+        if not evals:
             continue
-        report, rolled = _read(path), _rollouts(task_dir / f"rollouts_{name}" / "rollouts.json")
-        pos = report["positions"]
-        evals = {p["rollouts"] for p in pos.values()}
-        counts = {"rollouts_per_method": rolled["count"], "evaluation_rollouts_per_position": max(evals)}
+        rolled = _rollouts(task_dir / f"rollouts_{name}" / "rollouts.json")
         inserted = f"{rolled['inserted']} of {rolled['count']}"
         if rolled["stopped"]:
             inserted += f" ({rolled['stopped']} stopped, left out)"
-        times = [p["duration_s"] for p in pos.values() if p.get("duration_s") is not None]
-        rows.append(
-            [
-                f"{LABELS.get(name, name)}'s ({playbacks_to(results['methods'][name], TOP)} playbacks to 10x)",
-                inserted,
-                " / ".join(f"{100 * p['success_rate']:.0f}" for p in pos.values()) + " %",
-                " / ".join(f"{p['rms_force_n'][0]:.2f}" for p in pos.values()),
-                _range(times, "{:.2f}") if times else "–",
-            ]
-        )
+        for seed, report in evals:
+            pos = report["positions"]
+            counts = {
+                "rollouts_per_method": rolled["count"],
+                "evaluation_rollouts_per_position": max(p["rollouts"] for p in pos.values()),
+            }
+            times = [p["duration_s"] for p in pos.values() if p.get("duration_s") is not None]
+            rows.append(
+                [
+                    _trained_on(name, playbacks_to(results["methods"][name], TOP), float(TOP), seed, evals),
+                    inserted,
+                    " / ".join(f"{100 * p['success_rate']:.0f}" for p in pos.values()) + " %",
+                    " / ".join(f"{p['rms_force_n'][0]:.2f}" for p in pos.values()),
+                    _range(times, "{:.2f}") if times else "–",
+                ]
+            )
     if not rows:
         raise ValueError(f"{task_dir}: no eval_<method>.json (hasten demo --with-policy writes them)")
     n, e = counts["rollouts_per_method"], counts["evaluation_rollouts_per_position"]
@@ -153,38 +176,37 @@ def erase_policies(task_dir: Path, results: dict) -> tuple[dict, dict]:
     key = str(speed)
     rows, counts = [], {}
     for name in results["methods_run"]:
-        path = task_dir / f"eval_{name}.json"
-        if not path.exists():
+        evals = evaluations(task_dir, name)
+        if not evals:
             continue
-        report = _read(path)
         refined = {p: _pattern_refinement(task_dir, p, name)["methods"][name] for p in ERASE_SEEN}
         rolled = []
         for p in ERASE_SEEN:
             pdir = task_dir if ERASE_PATTERNS[p] == 0.0 else task_dir / f"pattern{p}"
             pdir = pdir / "lirlc-6x" if name == "lirlc" else pdir
             rolled.append(_rollouts(pdir / f"rollouts_pattern{p}_{name}" / "rollouts.json"))
-        pos = report["positions"]
-        per_pattern = {int(k.split()[1]): v for k, v in pos.items()}
-        seen = [100 * per_pattern[p]["erased_fraction"][0] for p in per_pattern if p in ERASE_SEEN]
-        unseen = [100 * per_pattern[p]["erased_fraction"][0] for p in per_pattern if p not in ERASE_SEEN]
-        counts = {
-            "rollouts_per_pattern": rolled[0]["count"],
-            "evaluation_rollouts_per_pattern": max(v["rollouts"] for v in pos.values()),
-        }
-        forces = [v["rms_force_n"][0] for v in pos.values()]
         held = [refined[p].get("heldout_erased_fraction", {}).get(key, {}).get("mean") for p in ERASE_SEEN]
         stops = sum(r["stopped"] for r in rolled)
-        rows.append(
-            [
-                f"{LABELS.get(name, name)}'s ({playbacks_to(refined[ERASE_SEEN[0]], key)} playbacks to {speed}x each)",
-                " / ".join(_mean(refined[p].get("heldout_dtw_mm", {}), key, "{:.3f}") for p in ERASE_SEEN),
-                _range([100 * h for h in held if h is not None], "{:.1f}") + " %",
-                f"{sum(r['count'] for r in rolled) - stops} of {sum(r['count'] for r in rolled)}",
-                *(f"{100 * per_pattern[p]['erased_fraction'][0]:.0f}" for p in sorted(per_pattern)),
-                f"{sum(seen) / len(seen):.0f} / {sum(unseen) / len(unseen):.0f} %",
-                _range(forces, "{:.2f}"),
-            ]
-        )
+        for seed, report in evals:
+            pos = report["positions"]
+            per_pattern = {int(k.split()[1]): v for k, v in pos.items()}
+            seen = [100 * per_pattern[p]["erased_fraction"][0] for p in per_pattern if p in ERASE_SEEN]
+            unseen = [100 * per_pattern[p]["erased_fraction"][0] for p in per_pattern if p not in ERASE_SEEN]
+            counts = {
+                "rollouts_per_pattern": rolled[0]["count"],
+                "evaluation_rollouts_per_pattern": max(v["rollouts"] for v in pos.values()),
+            }
+            rows.append(
+                [
+                    _trained_on(name, playbacks_to(refined[ERASE_SEEN[0]], key), speed, seed, evals, " each"),
+                    " / ".join(_mean(refined[p].get("heldout_dtw_mm", {}), key, "{:.3f}") for p in ERASE_SEEN),
+                    _range([100 * h for h in held if h is not None], "{:.1f}") + " %",
+                    f"{sum(r['count'] for r in rolled) - stops} of {sum(r['count'] for r in rolled)}",
+                    *(f"{100 * per_pattern[p]['erased_fraction'][0]:.0f}" for p in sorted(per_pattern)),
+                    f"{sum(seen) / len(seen):.0f} / {sum(unseen) / len(unseen):.0f} %",
+                    _range([v["rms_force_n"][0] for v in pos.values()], "{:.2f}"),
+                ]
+            )
     if not rows:
         raise ValueError(f"{task_dir}: no eval_<method>.json (hasten demo --with-policy writes them)")
     n, e = counts["rollouts_per_pattern"], counts["evaluation_rollouts_per_pattern"]
@@ -209,10 +231,12 @@ def tables(run_dir: Path, task: str) -> dict:
     policies, counts = (peg_policies if task == "peg-in-hole" else erase_policies)(task_dir, results)
     from core.sim.evaluate import ERASE_SEEN
 
+    seeds = {m: [k for k, _ in evaluations(task_dir, m)] for m in results["methods_run"] if m != "playback"}
     return {
         "demonstrations": 1 if task == "peg-in-hole" else len(ERASE_SEEN),
         "heldout_replays": results["heldout_replays"],
         **counts,
+        "training_seeds": {m: k for m, k in seeds.items() if k},  # the methods with a policy
         "tables": {"refinement": refinement_table(task, results), "policies": policies},
     }
 
@@ -237,9 +261,16 @@ def run(a: argparse.Namespace) -> int:
             print("| " + " | ".join(row) + " |")
         print()
     if a.results:
-        commands = [
-            f"hasten demo --task {a.task} --with-policy --out runs/<id>",
-            f"hasten study imitation runs/<id> --task {a.task}",
-        ]
+        commands = [f"hasten demo --task {a.task} --with-policy --out runs/<id>"]
+        rollouts = out.get("evaluation_rollouts_per_position", out.get("evaluation_rollouts_per_pattern"))
+        for m, seeds in out["training_seeds"].items():
+            d = f"runs/<id>/{a.task}"
+            for k in seeds[1:]:  # (seed 0: what hasten demo trained)
+                commands += [
+                    f"hasten train {d}/dataset_{m} --out {d}/policy_{m}_seed{k} --recipe short --seed {k}",
+                    f"hasten eval {d}/policy_{m}_seed{k}/policy.pt --task {a.task} --rollouts {rollouts}"
+                    f" --out {d}/eval_{m}_seed{k}.json",
+                ]
+        commands.append(f"hasten study imitation runs/<id> --task {a.task}")
         a.results.write_text(json.dumps({**provenance(commands), **out}, indent=1, ensure_ascii=False) + "\n")
     return 0
