@@ -280,16 +280,7 @@ class FollowerController:
         A sensor so noisy that its equilibrium never holds still for the rule (3 N a sample: ~2 mm
         of jitter after the filter) is held the move's whole time allowance, then the playback starts."""
         first_step_index = self.step_index
-        move = MoveTo(self, pose, 0.0, 0.0)
-        k = 0
-        while True:
-            self.step(k * self.dt, watchdog=False)
-            k += 1
-            try:
-                if move.advance(k * self.dt):
-                    break
-            except TimeoutError:
-                break
+        MoveTo(self, pose, 0.0, 0.0).run(0.0, watchdog=False)  # settled, or held its whole allowance
         self.step_index = first_step_index
         self._hold = None
         self.gate.reset(np.array(pose.translation, float), np.array(pose.rotation, float), now_s)
@@ -636,3 +627,16 @@ class MoveTo:
                 f" {self.duration_s:.1f} s ({err:.1f} mm off)"
             )
         return False
+
+    def run(self, start_s: float, watchdog: bool = True) -> bool:
+        """Step the controller from `start_s` until the move has settled (True) or its time allowance
+        ran out (False): an in-process reset (the simulator's, a study's), which no control loop drives."""
+        c, k = self.controller, 0
+        while True:
+            c.step(start_s + k * c.dt, watchdog=watchdog)
+            k += 1
+            try:
+                if self.advance(start_s + k * c.dt):
+                    return True
+            except TimeoutError:
+                return False

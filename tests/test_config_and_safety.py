@@ -327,14 +327,7 @@ def test_a_move_to_the_start_pose_settles_where_the_sensors_bias_rests_the_tool(
     error = follower.arm.sensor_error()
     assert np.linalg.norm(error[:3]) > 2.0  # the sitting's bias, as drawn
     target = pin.SE3(c.pose.rotation, c.pose.translation + np.array([0.0, 0.03, 0.0]))
-    now = c.step_index * c.dt
-    move = MoveTo(c, target, 0.0, now)
-    done = False
-    while not done and now < move.deadline_s:
-        c.step(now, watchdog=True)
-        now = c.step_index * c.dt
-        done = move.advance(now)
-    assert done, "the move to the start pose did not settle"
+    assert MoveTo(c, target, 0.0, c.step_index * c.dt).run(c.step_index * c.dt), "the move to the start pose did not settle"
     force_base = c.to_tcp.base(error, c.pose.rotation)[:3]
     expected = target.translation + force_base / np.asarray(c.fdcc.gains.stiffness[:3])  # x = x_ref + K^-1 F at rest
     off = np.linalg.norm(c.pose.translation - target.translation)

@@ -64,13 +64,8 @@ def reset_rest_errors(task: str, demo_index: int, sittings: int = 3) -> list[dic
         for kind, label in RESETS.items():
             where = pin.SE3(start.rotation, start.translation + AWAY_M) if kind == "moved" else start
             c.reset_scene(where, hold.noise_run(0), 0.0, session=sitting, session_time_s=SITTING_TIME_S, settle=kind != "set")
-            if kind == "moved":
-                move, k = MoveTo(c, start, FollowerParams().reset_lift_m, 0.0), 0
-                while True:
-                    c.step(k * c.dt)
-                    k += 1
-                    if move.advance(k * c.dt):
-                        break
+            if kind == "moved" and not MoveTo(c, start, FollowerParams().reset_lift_m, 0.0).run(0.0):
+                raise RuntimeError(f"{task} demonstration {demo_index}: the move to the start pose did not settle")
             c.step_index = 0
             p = execute(c, hold, start=False).measured.positions
             rest = p[k_rest:].mean(axis=0)
