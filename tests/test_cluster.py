@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.studies.engine import Point, StudyError, execute, run_study
+from tools.studies.engine import Point, StudyError, code_fingerprint, execute, mixed_code, run_study
 from tools.studies.ray_nodes import LocalCluster, wait_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -185,6 +185,27 @@ def test_a_failing_point_is_reported_and_retried_once_and_a_second_failure_is_ke
     assert "injected failure (1 left)" in (out / "twice" / "error.txt").read_text()
     assert not (out / "twice" / "result.json").exists() and (out / "once" / "note.txt").read_text() == "ran"
     assert json.loads((out / "once" / "run.json").read_text())["failures"] == ["RuntimeError: injected failure (1 left)"]
+
+
+def test_a_resumed_point_made_by_other_code_is_named(tmp_path, capsys):
+    """A study resumed from its --out keeps the results there; one that other code made (its run.json's
+    `code`) is said on stderr and listed by `mixed_code`, so a table of mixed commits is not silent."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    try:
+        marker = str(tmp_path / "none")
+        points = [Point(k, "test_cluster:flaky_point", {"marker": marker, "value": v}) for k, v in (("a", 1), ("b", 2))]
+        out = tmp_path / "study"
+        first = run_study(points, out, parallel=1)
+        assert mixed_code(first) == [] and first["a"].code == code_fingerprint()
+        run = json.loads((out / "b" / "run.json").read_text())
+        (out / "b" / "run.json").write_text(json.dumps({**run, "code": "0" * 16}))
+        capsys.readouterr()
+        again = run_study(points, out, parallel=1)
+    finally:
+        sys.path.remove(str(ROOT / "tests"))
+    assert again["b"].result == {"value": 2} and again["b"].done_before
+    assert mixed_code(again) == ["b"]
+    assert "1 point(s) done before by other code than this (b)" in capsys.readouterr().err
 
 
 def test_a_node_with_other_code_is_refused(tmp_path):

@@ -67,6 +67,7 @@ class Outcome:
     wall_s: float | None = None  # the point's function, on its node
     latency_s: float | None = None  # submit to result on the driver, the last attempt
     done_before: bool = False  # its result.json was there at the start
+    code: str | None = None  # the code_fingerprint it ran with (None: not recorded, an older run.json)
     history: list[str] = field(default_factory=list)  # each failed attempt's one-line reason
 
 
@@ -240,17 +241,26 @@ def run_study(
             stored = out / p.key / "args.json"
             if stored.exists() and json.loads(stored.read_text()) != json.loads(json.dumps(p.args)):
                 raise StudyError(f"{out / p.key}: a result of other settings than this study's (args.json); use another --out")
-            outcomes[p.key] = Outcome(p.key, result=json.loads(path.read_text()), done_before=True)
+            run = out / p.key / "run.json"
+            code = json.loads(run.read_text()).get("code") if run.exists() else None
+            outcomes[p.key] = Outcome(p.key, result=json.loads(path.read_text()), done_before=True, code=code)
         else:
             outcomes[p.key] = Outcome(p.key)
             todo.append(p)
     bar = _Bar(label, len(points), stream)
     done = len(points) - len(todo)
+    fingerprint = code_fingerprint()
+    # A resumed point keeps its result whatever code made it: said here, and in `mixed_code`
+    other = sorted(k for k, o in outcomes.items() if o.done_before and o.code != fingerprint)
+    if other:
+        bar.say(
+            f"{len(other)} point(s) done before by other code than this ({', '.join(other[:3])}"
+            f"{', ...' if len(other) > 3 else ''}): their results are kept; another --out runs them again"
+        )
     if not todo:
         bar.draw(done, "all done before")
         return outcomes
     pool: _LocalPool | _RayPool = _RayPool(ray, todo) if ray else _LocalPool(parallel)
-    fingerprint = code_fingerprint()
     bar.say(f"{len(todo)} point(s) to run, {done} done before; on {pool.description}")
     bar.draw(done, "starting")
     submitted: dict[Any, tuple[Point, float]] = {}
@@ -282,13 +292,14 @@ def run_study(
                     done += 1
                     bar.draw(done, f"{p.key} failed")
                     continue
-                o.latency_s = time.perf_counter() - t_submit
+                o.latency_s, o.code = time.perf_counter() - t_submit, fingerprint
                 folder = out / p.key
                 folder.mkdir(parents=True, exist_ok=True)
                 (folder / "error.txt").unlink(missing_ok=True)
                 _write_json(folder / "args.json", p.args)
                 _write_json(
-                    folder / "run.json", {"node": o.node, "wall_s": o.wall_s, "attempts": o.attempts, "failures": o.history}
+                    folder / "run.json",
+                    {"node": o.node, "wall_s": o.wall_s, "attempts": o.attempts, "failures": o.history, "code": o.code},
                 )
                 _write_json(folder / "result.json", o.result)
                 done += 1
@@ -310,3 +321,9 @@ def add_engine_arguments(p: Any, parallel_default: int = 1) -> None:
 
 def failed(outcomes: dict[str, Outcome]) -> list[str]:
     return [k for k, o in outcomes.items() if o.result is None]
+
+
+def mixed_code(outcomes: dict[str, Outcome]) -> list[str]:
+    """The points whose result was made by other code than this (resumed from an older run)."""
+    here = code_fingerprint()
+    return sorted(k for k, o in outcomes.items() if o.result is not None and o.code != here)

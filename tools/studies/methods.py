@@ -38,7 +38,7 @@ from core.sim.plant import arm_for
 from core.sim.playback import SimFollower
 from core.sim.profile import get_profile
 from core.sim.teleop import demonstrate
-from tools.studies.engine import Point, failed, run_study
+from tools.studies.engine import Point, failed, mixed_code, run_study
 from tools.studies.method_arms import ARMS, DEFAULT_ARMS, PEG_ARMS
 
 BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound, "none": lambda task: None}
@@ -141,7 +141,7 @@ def bench_ablations(
                     "heldout_erased_fraction": statistics.fmean([e for e in erased if e is not None] or [float("nan")]),
                 }
             )
-    return {"ablations": rows, "failed": failed(outcomes)}
+    return {"ablations": rows, "failed": failed(outcomes), "mixed_code": mixed_code(outcomes)}
 
 
 def ablations_table(result: dict) -> str:
@@ -247,6 +247,7 @@ def bench_methods(
         "demos": demos,
         "heldout": heldout,
         "failed": failed(outcomes),
+        "mixed_code": mixed_code(outcomes),  # resumed points made by other code: a table of mixed commits
     }
 
 
@@ -571,4 +572,5 @@ def results_file(result: dict, command: str) -> dict:
             if task != "peg-in-hole"
         },
         "wall_s": round(sum(r["wall_s"] for r in result["runs"]), 1),
+        "points_by_other_code": result.get("mixed_code", []),
     }
