@@ -108,7 +108,6 @@ def _rollouts(path: Path) -> dict:
         "count": len(rows),
         "inserted": sum(bool(r.get("inserted")) for r in rows),
         "stopped": sum(bool(r.get("protective_stop")) for r in rows),
-        "erased": [float(r["erased_fraction"]) for r in rows if "erased_fraction" in r],
     }
 
 
