@@ -397,3 +397,15 @@ def test_the_adaptive_schedule_replays_where_the_error_or_the_force_says_within_
     assert not replay_stage(plan, dataclasses.replace(it, forces=pressed), 1, later_stages=2, budget_left=3)
     assert replay_stage(plan, it, 1, later_stages=0, budget_left=2)  # the top: once more
     assert not replay_stage(plan, it, 2, later_stages=0, budget_left=2)  # ... then while above accept_mm
+
+
+def test_the_energy_cutoff_of_an_error_names_where_its_energy_lies():
+    """tools/studies/error_spectrum.energy_below, what the learning filter's cutoff was set from: a
+    1 Hz error with a 6 Hz rattle of a tenth its amplitude has 99 % of its energy at 1 Hz, not all."""
+    from tools.studies.error_spectrum import energy_below
+
+    t = np.arange(0, 10, 1 / 500)
+    one = np.sin(2 * np.pi * 1.0 * t)
+    error = np.stack([one + 0.1 * np.sin(2 * np.pi * 6.0 * t), 0.5 * one, np.zeros_like(t)], axis=1)
+    assert energy_below(error, 500.0, 0.99) == pytest.approx(1.0, abs=0.15)
+    assert energy_below(error, 500.0, 0.999) == pytest.approx(6.0, abs=0.15)
