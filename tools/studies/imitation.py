@@ -18,7 +18,6 @@ import sys
 from pathlib import Path
 
 from core.refine.settings import LABELS
-from tools.studies.methods import playbacks_to
 
 TOP = "10"  # the refinement table's speed: the refinements run to 10x
 IL_TASKS = ("peg-in-hole", "flat-erase")
@@ -31,6 +30,13 @@ def _read(path: Path) -> dict:
         raise ValueError(f"{path}: missing (hasten demo --with-policy writes it)") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc})") from None
+
+
+def playbacks_to(method: dict, speed: str) -> int | None:
+    """The bench's count (tools/studies/methods.py), imported here: `hasten --help` loads no simulator."""
+    from tools.studies.methods import playbacks_to as count
+
+    return count(method, speed)
 
 
 def _mean_sd(figure: dict, speed: str) -> str:
