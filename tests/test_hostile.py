@@ -165,6 +165,7 @@ def pose_cmd(position, rotvec, tick: int) -> bytes:
 
 
 @pytest.mark.wallclock
+@pytest.mark.alone  # a 50 Hz stream on the wall clock beside a flood: beside the rest, once 4 of its 200 were not taken
 def test_a_flood_neither_starves_the_stream_nor_goes_uncounted(tmp_path, actor_process):
     """Once, its input ring silently overwrote commands under load and a flood from another session
     starved the 50 Hz stream; a 10 MB payload stalled the control loop while it was decoded."""
