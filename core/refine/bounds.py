@@ -103,7 +103,7 @@ def back_off(
     `anchor` (the demonstration's reference at this speed): the draw-back at a sample goes no further
     than the anchor along F, undoing what refinement pressed into the contact and never more. A
     force the reference's depth does not explain (a peg rattling between a hole's walls, ~1 mm apart)
-    would otherwise move it by the excess over K_c, 45 mm for 38 N, into the opposite wall."""
+    would otherwise move it by the excess over K_c, 43 mm for 38 N, into the opposite wall."""
     forces = np.asarray(forces, float)
     n = len(updated)
     if len(played) != n:

@@ -251,7 +251,7 @@ def run_study(
     done = len(points) - len(todo)
     fingerprint = code_fingerprint()
     # A resumed point keeps its result whatever code made it: said here, and in `mixed_code`
-    other = sorted(k for k, o in outcomes.items() if o.done_before and o.code != fingerprint)
+    other = mixed_code(outcomes)  # (only the resumed points have a result yet)
     if other:
         bar.say(
             f"{len(other)} point(s) done before by other code than this ({', '.join(other[:3])}"

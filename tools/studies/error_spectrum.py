@@ -14,12 +14,7 @@ import argparse
 
 import numpy as np
 
-from core.refine import Demonstration
-from core.sim.plant import arm_for
-from core.sim.playback import SimFollower
-from core.sim.profile import get_profile
 from core.sim.scenes import TASKS
-from core.sim.teleop import demonstrate
 
 
 def energy_below(error: np.ndarray, rate_hz: float, fraction: float = 0.99) -> float:
@@ -33,10 +28,9 @@ def energy_below(error: np.ndarray, rate_hz: float, fraction: float = 0.99) -> f
 
 def naive_error_cutoff(task: str, speed: float, demo_index: int, profile_name: str = "rig") -> tuple[float, float]:
     """(99 % energy frequency in Hz, RMS error in mm) of demonstration `demo_index`'s naive playback."""
-    profile = get_profile(profile_name).with_overrides({"seed": demo_index})
-    follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
-    ref, ex = demonstrate(follower, profile, demo_index=demo_index)
-    demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
+    from tools.studies.methods import demonstration_on_plant
+
+    follower, demo, _, _ = demonstration_on_plant(task, demo_index, profile_name)
     desired, reference = demo.at_speed(speed)
     played = follower.execute(reference)
     n = min(len(played.measured), len(desired))

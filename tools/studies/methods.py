@@ -57,6 +57,16 @@ ABLATIONS = {
 }
 
 
+def demonstration_on_plant(task: str, demo_index: int, profile_name: str = "rig") -> tuple:
+    """(follower, Demonstration, its execution, profile) of demonstration d on plant seed d: each run's
+    sittings draw their own sensor bias and drift, so that a method is not judged on one lucky or
+    unlucky sitting."""
+    profile = get_profile(profile_name).with_overrides({"seed": demo_index})
+    follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
+    ref, ex = demonstrate(follower, profile, demo_index=demo_index)
+    return follower, Demonstration(reference=ref, measured=ex.measured, forces=ex.forces), ex, profile
+
+
 def run_one(
     task: str,
     demo_index: int,
@@ -69,12 +79,7 @@ def run_one(
     bound_limits: dict[str, float] | None = None,
     bound_shape: Bound = None,
 ) -> dict:
-    # demonstration d on plant seed d: each run's sittings draw their own sensor bias and drift, so that a
-    # method is not judged on one lucky or unlucky sitting (each method has a sitting of its own)
-    profile = get_profile(profile_name).with_overrides({"seed": demo_index})
-    follower = SimFollower(arm_for(task, (0.0, 0.0), profile))
-    ref, ex = demonstrate(follower, profile, demo_index=demo_index)
-    demo = Demonstration(reference=ref, measured=ex.measured, forces=ex.forces)
+    follower, demo, ex, profile = demonstration_on_plant(task, demo_index, profile_name)
     config = RefinementConfig(
         speeds=list(speeds or SPEEDS),
         bound=bound_shape
