@@ -349,7 +349,7 @@ def test_lockstep_results_do_not_depend_on_the_follower_s_history(tmp_path, acto
 # --- the recorder ---------------------------------------------------------------------------------
 
 
-RECORDER_RIG = {"supervisor.stop_timeout_s": 5.0, "actors.recorder.backoff_s": 0.2}  # and sim-refine's follower
+RECORDER_RIG = {"supervisor.stop_timeout_s": 5.0, "actors.recorder.backoff_s": 0.2, "actors.recorder.flush_s": 1.0}  # and sim-refine's follower
 
 
 @pytest.mark.wallclock
@@ -359,14 +359,34 @@ def test_a_restarted_recorder_continues_the_session_and_never_overwrites_one(tmp
     cfg = config(tmp_path, ns, port, "realtime", ["recorder", "follower"], RECORDER_RIG)
     log = tmp_path / "launch.log"
     proc = start_launch(cfg, "s1", log)
+    keys = RigKeys(ns)
+    accepted: list[tuple[int, int]] = []  # (status time, follower states the recorder accepted), as the recorder says
+
+    def on_status(sample: zenoh.Sample) -> None:
+        st = decode(sample.payload.to_bytes())
+        accepted.append((st.header.t_ns, st.inputs.get(keys.follower_state, [0, 0])[1]))
+
+    def recorded_since(t_ns: int, n: int, timeout: float = 90.0) -> None:
+        """Until a status the recorder sent after `t_ns` counts `n` accepted follower states, and a
+        flush period more: fixed sleeps were too short under load (once, 3 of them before the kill)."""
+        deadline = time.monotonic() + timeout
+        while not any(t > t_ns and a >= n for t, a in list(accepted)):
+            assert time.monotonic() < deadline and proc.poll() is None, accepted[-3:]
+            time.sleep(0.1)
+        time.sleep(2 * RECORDER_RIG["actors.recorder.flush_s"])
+
+    first = wait_for_event(log, lambda e: e.get("event") == "recording")
+    client = zenoh.open(zenoh_config(ZenohConfig(mode="client", connect=(f"tcp/127.0.0.1:{port}",))))
     try:
-        first = wait_for_event(log, lambda e: e.get("event") == "recording")
-        time.sleep(3.0)
+        client.declare_subscriber(keys.status("recorder"), on_status)
+        recorded_since(0, 200)
         pid = wait_for_event(log, lambda e: e.get("event") == "spawned" and e.get("name") == "recorder")["pid"]
+        killed_ns = time.time_ns()
         os.kill(pid, signal.SIGKILL)
         wait_for_event(log, lambda e: e.get("event") == "recording" and e.get("part") == 1)
-        time.sleep(4.0)  # the restarted recorder has subscribed and written (on a loaded machine that takes a while)
+        recorded_since(killed_ns, 200)  # the restarted recorder has subscribed and written
     finally:
+        client.close()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     path = Path(first["path"])
