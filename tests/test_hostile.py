@@ -349,7 +349,8 @@ def test_lockstep_results_do_not_depend_on_the_follower_s_history(tmp_path, acto
 # --- the recorder ---------------------------------------------------------------------------------
 
 
-RECORDER_RIG = {"supervisor.stop_timeout_s": 5.0, "actors.recorder.backoff_s": 0.2, "actors.recorder.flush_s": 1.0}  # and sim-refine's follower
+# and sim-refine's follower
+RECORDER_RIG = {"supervisor.stop_timeout_s": 5.0, "actors.recorder.backoff_s": 0.2, "actors.recorder.flush_s": 1.0}
 
 
 @pytest.mark.wallclock
