@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 TASKS = ("flat-erase", "curved-erase", "peg-in-hole")
+HOLE_DEPTH_M = 0.040  # the peg's hole (core/sim/scenes.py builds it; the task bound guards its walls)
 MAX_TASK_OFFSET_M = 0.10  # the scenes are laid out for fixtures within +-10 cm of the nominal centre
 
 

@@ -131,18 +131,28 @@ def test_task_bound_clips_pressing_into_the_surface_but_not_leading_along_the_pa
 
 
 def test_the_pegs_bound_holds_sideways_moves_in_contact_as_the_boards_does_not():
-    """In a hole every lateral direction is a wall: leading 40 mm sideways at the hole's floor (force
-    up, as on a board) is kept on the board and clipped to 20 mm for the peg; free space is 30 mm."""
-    anchor = line(100)
-    forces = np.zeros((100, 3))
-    forces[40:80, 2] = 5.0
+    """In a hole every lateral direction is a wall: leading 40 mm sideways where the tool touches (force
+    up, as on a board) is kept on the board and clipped to 20 mm for the peg, free space is 30 mm; and
+    in the hole (the last 60 mm of the descent), whatever the force, 5 mm."""
+    n = 100
+    anchor = line(n)
+    anchor.positions[:, 2] = np.linspace(0.2, 0.0, n)  # descending 200 mm: the last 30 samples in the hole
+    forces = np.zeros((n, 3))
+    forces[40:60, 2] = 5.0  # touching above the hole
+    forces[90:, 2] = 5.0  # at the hole's floor
     sideways = anchor.positions + [0.04, 0.0, 0.0]
     board = limit_shaped(PoseTrajectory(sideways, anchor.rotations), anchor, forces, task_bound("flat-erase"))
     peg = limit_shaped(PoseTrajectory(sideways, anchor.rotations), anchor, forces, task_bound("peg-in-hole"))
-    assert np.allclose((board.positions - anchor.positions)[40:80, 0], 0.04)
-    assert np.allclose((peg.positions - anchor.positions)[40:80, 0], 0.02)
-    assert np.allclose(np.linalg.norm(peg.positions[:30] - anchor.positions[:30], axis=1), 0.03)
+    side = (peg.positions - anchor.positions)[:, 0]
+    guided = anchor.positions[:, 2] < 0.06
+    assert guided.sum() == 30 and np.allclose((board.positions - anchor.positions)[:, 0], 0.04)
+    assert np.allclose(side[40:60], 0.02) and np.allclose(side[:30], 0.03)  # in contact / free, above the hole
+    assert np.allclose(side[guided], 0.005)  # in the hole, touching its floor or not
+    deeper = anchor.positions + [0.0, 0.0, -0.025]  # down the hole's axis is not what the guided part holds
+    assert np.allclose(limit_shaped(PoseTrajectory(deeper, anchor.rotations), anchor, forces, task_bound("peg-in-hole"))
+                       .positions[70:80], deeper[70:80])  # fmt: skip
     assert task_bound("peg-in-hole", normal_m=0.01).normal_m == 0.01 and task_bound("curved-erase") == TaskBound()
+    assert task_bound("flat-erase").guided_depth_m is None
 
 
 def test_contact_normals_reads_the_force_direction_and_marks_the_approach():

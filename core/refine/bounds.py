@@ -77,6 +77,11 @@ def limit_shaped(
     f = ~c
     dist = np.linalg.norm(d[f], axis=1)
     d[f] *= np.minimum(1.0, bound.free_m / np.maximum(dist, 1e-12))[:, None]
+    if bound.guided_depth_m is not None:  # in the hole: sideways within guided_m, whatever the force
+        z = anchor.positions[:, 2]
+        guided = z < z.min() + bound.guided_depth_m
+        side = np.linalg.norm(d[guided, :2], axis=1)
+        d[guided, :2] *= np.minimum(1.0, bound.guided_m / np.maximum(side, 1e-12))[:, None]
     pos = anchor.positions + d
     rot = limit_deviation(reference, anchor, np.inf, bound.max_rad).rotations
     return PoseTrajectory(pos, rot, reference.rate_hz)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from core.tasks import HOLE_DEPTH_M
+
 
 def as_speed(x: float) -> int | float:
     """A speed as results.json keys it: 3 (not 3.0) for an integer, 2.5 for a fractional one."""
@@ -28,7 +30,12 @@ class TaskBound:
     along the path is what speed needs. In free space it may go `free_m` in any direction, except in
     the `near_s` of playback time before a touch-down and after a lift-off, where it may not go
     deeper than `normal_m` past the demonstration's reference along that contact's normal, so that a
-    leading reference cannot ram the surface. Rotations: `max_rad`, as the sphere."""
+    leading reference cannot ram the surface. Rotations: `max_rad`, as the sphere.
+
+    `guided_depth_m` (None: no such part): where the demonstration's reference is within this of its
+    lowest point (a peg in its hole), the deviation across the vertical is held within `guided_m`,
+    whatever the force: there the walls guide the tool, a sideways reference cannot move it, only press
+    it into a wall, and past 8-12 mm it wedges the peg (`python -m tools.studies.peg_wedge`)."""
 
     normal_m: float = 0.02
     tangent_m: float = 0.06
@@ -36,13 +43,17 @@ class TaskBound:
     max_rad: float = 0.3
     near_s: float = 0.2
     contact_n: float = 3.0
+    guided_depth_m: float | None = None
+    guided_m: float = 0.005
 
     def __post_init__(self) -> None:
-        for name in ("normal_m", "tangent_m", "free_m", "max_rad", "contact_n"):
+        for name in ("normal_m", "tangent_m", "free_m", "max_rad", "contact_n", "guided_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"task bound: {name} must be > 0, got {getattr(self, name)}")
         if self.near_s < 0:
             raise ValueError(f"task bound: near_s must be >= 0, got {self.near_s}")
+        if self.guided_depth_m is not None and not self.guided_depth_m > 0:
+            raise ValueError(f"task bound: guided_depth_m must be > 0 or None, got {self.guided_depth_m}")
 
 
 # The shape per task where it is not the board's. A peg in a hole has no "along the surface": the walls
@@ -51,7 +62,14 @@ class TaskBound:
 # "free space" there is held to the 30 mm sphere's radius: FDCC presses a wall with K_c times the
 # deviation (~0.3 N/mm), 9 N at 30 mm. (Measured: with the board's 60 mm, LIRLC's reference led the
 # peg 12-18 mm sideways and 51 mm down in the hole at 10x, and tripped the stop on 3 of 3 demonstrations.)
-TASK_BOUND_SHAPES: dict[str, dict[str, float]] = {"peg-in-hole": {"tangent_m": 0.02, "free_m": 0.03}}
+# In the hole sideways is held to 5 mm whatever the force: the last HOLE_DEPTH_M of the peg's descent,
+# and 20 mm more for the depth the reference goes past the bottom (the operator pushes on, 15 mm in the
+# simulated one) and an entry margin. The
+# demonstration's own reference offset sideways there, without any method, presses a wall with ~1 N/mm
+# up to 8 mm and wedges the peg (60-75 N, the stop) at 12 mm, at 2x (tools/studies/peg_wedge.py).
+TASK_BOUND_SHAPES: dict[str, dict[str, float]] = {
+    "peg-in-hole": {"tangent_m": 0.02, "free_m": 0.03, "guided_depth_m": HOLE_DEPTH_M + 0.02},
+}
 
 
 def task_bound(task: str, **overrides: float) -> TaskBound:

@@ -20,7 +20,7 @@ import pinocchio as pin
 from core.robot import UR5E_MJCF
 from core.sim.ink import InkArc, InkGrid
 from core.sim.surfaces import Surface
-from core.tasks import TASKS
+from core.tasks import HOLE_DEPTH_M, TASKS
 
 NOMINAL_CENTER_XY = (-0.45, -0.13)  # in front of the base, where the arm has good manipulability
 
@@ -37,7 +37,7 @@ HOLDER_TRAVEL = 0.015
 
 PEG_RADIUS = 0.010
 HOLE_RADIUS = 0.011  # 2 mm diametral clearance
-HOLE_DEPTH = 0.040
+HOLE_DEPTH = HOLE_DEPTH_M
 PEG_LENGTH = 0.080
 PEG_MOUNT_LENGTH = 0.040
 PEG_HOLDER_SPRING_N_PER_M = 2000.0
