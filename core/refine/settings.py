@@ -35,7 +35,7 @@ class TaskBound:
     `guided_depth_m` (None: no such part): where the demonstration's reference is within this of its
     lowest point (a peg in its hole), the deviation across the vertical is held within `guided_m`,
     whatever the force: there the walls guide the tool, a sideways reference cannot move it, only press
-    it into a wall, and past 8-12 mm it wedges the peg (`python -m tools.studies.peg_wedge`)."""
+    it into a wall, and from about 10 mm on it can wedge the peg (`python -m tools.studies.peg_wedge`)."""
 
     normal_m: float = 0.02
     tangent_m: float = 0.06
@@ -62,11 +62,11 @@ class TaskBound:
 # "free space" there is held to the 30 mm sphere's radius: FDCC presses a wall with K_c times the
 # deviation (~0.3 N/mm), 9 N at 30 mm. (Measured: with the board's 60 mm, LIRLC's reference led the
 # peg 12-18 mm sideways and 51 mm down in the hole at 10x, and tripped the stop on 3 of 3 demonstrations.)
-# In the hole sideways is held to 5 mm whatever the force: the last HOLE_DEPTH_M of the peg's descent,
-# and 20 mm more for the depth the reference goes past the bottom (the operator pushes on, 15 mm in the
-# simulated one) and an entry margin. The
-# demonstration's own reference offset sideways there, without any method, presses a wall with ~1 N/mm
-# up to 8 mm and wedges the peg (60-75 N, the stop) at 12 mm, at 2x (tools/studies/peg_wedge.py).
+# In the hole sideways is held to 5 mm whatever the force, over the last HOLE_DEPTH_M of the descent and
+# 20 mm more (the reference goes on past the bottom: the operator pushes, 15 mm the simulated one; and
+# an entry margin). Measured without any method (`python -m tools.studies.peg_wedge --demos 0,7,10,11,12`):
+# the demonstration's own reference offset sideways there presses the wall with at most 14 N up to 8 mm,
+# at 2x and 15x; at 10 mm one of the ten playbacks wedged the peg (70 N, the protective stop).
 TASK_BOUND_SHAPES: dict[str, dict[str, float]] = {
     "peg-in-hole": {"tangent_m": 0.02, "free_m": 0.03, "guided_depth_m": HOLE_DEPTH_M + 0.02},
 }

@@ -97,13 +97,17 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
     )
 
     tasks = {"tasks": (args.task,)} if args.task else {}
+    if args.first_demo is not None and (args.ablations or args.first_demo < 0):
+        print(f"hasten study methods: --first-demo {args.first_demo}: must be >= 0, and not with --ablations", file=sys.stderr)
+        return 2
     with stdout_to_stderr(args.json):
         if args.ablations:
             result = bench_ablations(**tasks, **given(args, "demos", "heldout", "out", "ray", "parallel"))
         else:
             try:
                 result = bench_methods(
-                    **tasks, **given(args, "demos", "heldout", "speeds", "arms", "methods", "at", "out", "ray", "parallel")
+                    **tasks,
+                    **given(args, "demos", "first_demo", "heldout", "speeds", "arms", "methods", "at", "out", "ray", "parallel"),
                 )
             except (StudyError, ValueError) as exc:
                 print(f"hasten study methods: {exc}", file=sys.stderr)
@@ -114,7 +118,7 @@ def cmd_study_methods(args: argparse.Namespace) -> int:
         command += " --out runs/<name>" if args.out else ""
         args.results.write_text(json.dumps(ablations_results_file(result, command), indent=1, ensure_ascii=False) + "\n")
     elif args.results:
-        options = ("task", "demos", "heldout", "speeds", "arms", "methods", "at")
+        options = ("task", "demos", "first_demo", "heldout", "speeds", "arms", "methods", "at")
         command = command_as_typed(args, f"hasten {args.command_name} methods", options)
         command += " --out runs/<name>" if args.out else ""
         args.results.write_text(json.dumps(results_file(result, command), indent=1) + "\n")
@@ -132,6 +136,11 @@ def add_methods_parser(sub: argparse._SubParsersAction, json_help: str, command_
     p.add_argument("--task", choices=TASKS, help="one task (default: all three)")
     p.add_argument(
         "--demos", type=positive_int, help="demonstrations per task, operator and plant seeds 0..N-1 (default 10; --ablations 3)"
+    )
+    p.add_argument(
+        "--first-demo",
+        type=int,
+        help="the first demonstration (default 0): K..K+N-1, e.g. 10 for a development set the tables never use",
     )
     p.add_argument("--heldout", type=positive_int, help=f"fresh-noise replays per final (default {RefinementConfig.heldout})")
     p.add_argument("--speeds", type=speeds_arg, help=f"refined speeds (default {speeds_text(list(SPEEDS))}), e.g. 2-10,12,15")

@@ -25,6 +25,11 @@ ARMS = {
     "paper": Arm("none", ("i2rlc",), label="the paper's protocol (gain 0.4, I = 3, unbounded)"),
     "adaptive": Arm("task", ("lirlc",), (("adaptive", True),), label="task bound, adaptive schedule"),
     "adaptive-sphere": Arm("sphere", ("lirlc",), (("adaptive", True),), label="sphere 30 mm, adaptive schedule"),
+    # the peg's task bound without its guided part (sideways in the hole as free space or contact)
+    "unguided": Arm("task-unguided", ("i2rlc", "lirlc"), label="task bound, not guided in the hole"),
+    "unguided-adaptive": Arm(
+        "task-unguided", ("lirlc",), (("adaptive", True),), label="task bound, not guided in the hole, adaptive schedule"
+    ),
     # LIRLC's update learning the error at every frequency, as it did before its 5 Hz low-pass
     "unfiltered": Arm("task", ("lirlc",), (("learn_below_hz", None),), label="task bound, learning every frequency"),
 }

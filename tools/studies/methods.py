@@ -41,7 +41,13 @@ from core.sim.teleop import demonstrate
 from tools.studies.engine import Point, failed, mixed_code, run_study
 from tools.studies.method_arms import ARMS, DEFAULT_ARMS, PEG_ARMS
 
-BOUNDS = {"sphere": lambda task: SPHERE_BOUND, "task": task_bound, "none": lambda task: None}
+BOUNDS = {
+    "sphere": lambda task: SPHERE_BOUND,
+    "task": task_bound,
+    # the task bound without its guided part (the peg's hole held within 5 mm sideways): the ablation
+    "task-unguided": lambda task: task_bound(task, guided_depth_m=None),
+    "none": lambda task: None,
+}
 
 
 # Each part of lirlc switched off alone (LeadConfig's fields), for `--ablations`.
@@ -213,8 +219,9 @@ def bench_methods(
     ray: str | None = None,
     parallel: int = 1,
     resamples: int = 10_000,
+    first_demo: int = 0,
 ) -> dict:
-    """Every (task, arm, demonstration 0..demos-1) refined over `speeds` (default 2..10); the summary
+    """Every (task, arm, demonstration first_demo..first_demo+demos-1) refined over `speeds` (default 2..10); the summary
     at speed `at` (default: each method's top). `arms`: names in ARMS (default DEFAULT_ARMS, the peg's
     PEG_ARMS); `methods` keeps only those methods of each arm. Each is a study point: in `out`
     (resumable; None: a scratch folder), `parallel` at once here or as Ray tasks on the cluster at `ray`."""
@@ -228,7 +235,7 @@ def bench_methods(
             ms = [m for m in arm.methods if methods is None or m in methods]
             if not ms:
                 continue
-            for d in range(demos):
+            for d in range(first_demo, first_demo + demos):
                 args = {"task": task, "bound": arm.bound, "demo": d, "heldout": heldout, "methods": ms, "speeds": speeds}
                 if arm.lead:
                     args["lead"] = dict(arm.lead)

@@ -70,7 +70,7 @@ def wedge_rows(demos: list[int], speeds: list[float], offsets_mm: tuple[float, .
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m tools.studies.peg_wedge", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--demos", default="10,11,12", help="demonstrations (operator and plant seeds), e.g. 10,11,12")
+    ap.add_argument("--demos", default="0,7,10,11,12", help="demonstrations (operator and plant seeds)")
     ap.add_argument("--speeds", default="2,15")
     args = ap.parse_args(argv)
     wedge_rows([int(x) for x in args.demos.split(",")], [float(x) for x in args.speeds.split(",")])
