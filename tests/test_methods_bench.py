@@ -72,3 +72,17 @@ def test_bootstrap_interval_and_first_within():
     m = {"curve_dtw_mm": {"10": [2.0, 1.6]}, "curve_speeds": [10, 10]}
     assert first_within(m, "10", 1.5) is None
     assert first_within({"dtw_mm": {"10": 1.2}}, "10", 1.5) == 1  # the naive playback: one playback
+
+
+def test_the_bench_runs_a_development_set_from_first_demo_and_its_arms_name_their_bound(tmp_path):
+    """--first-demo 12: demonstration 12 (operator and plant seed 12), its column named so; the arm
+    `unguided` is the task bound without its guided part."""
+    from core.refine.settings import task_bound
+    from tools.studies.method_arms import ARMS
+    from tools.studies.methods import BOUNDS, bench_methods
+
+    result = bench_methods(("flat-erase",), demos=1, first_demo=12, heldout=1, speeds=[2], arms=("adaptive",), out=tmp_path)
+    assert [r["demo"] for r in result["runs"]] == [12] and list(result["per_seed"]["flat-erase/adaptive/lirlc"]) == ["12"]
+    assert results_file(result, "hasten bench methods")["tables"]["per-seed"]["columns"] == ["task / arm / method", "demo 12"]
+    assert BOUNDS[ARMS["unguided"].bound]("peg-in-hole") == task_bound("peg-in-hole", guided_depth_m=None)
+    assert task_bound("peg-in-hole").guided_depth_m is not None
