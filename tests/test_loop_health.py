@@ -112,8 +112,9 @@ def test_a_starved_realtime_follower_reports_degraded_with_the_rate_it_achieved(
             time.sleep(0.1)
         degraded = next(s for s in statuses if s.health == "degraded")
         # Late periods are caught up (CycleTimer resyncs only past a whole period), so the achieved
-        # rate can stay at 500 Hz while the share missed is what says degraded.
-        assert degraded.missed_share > DEGRADED_MISSED_SHARE and 0 < degraded.rate_hz <= 1.01 * CONTROL_RATE_HZ
+        # rate can stay at 500 Hz while the share missed is what says degraded. The status rounds the
+        # share to 4 places: a window judged on 1.004 % reads 0.01.
+        assert degraded.missed_share >= DEGRADED_MISSED_SHARE and 0 < degraded.rate_hz <= 1.01 * CONTROL_RATE_HZ
     finally:
         for h in hogs:
             h.kill()
