@@ -251,7 +251,7 @@ def run_study(
     done = len(points) - len(todo)
     fingerprint = code_fingerprint()
     # A resumed point keeps its result whatever code made it: said here, and in `mixed_code`
-    other = mixed_code(outcomes)  # (only the resumed points have a result yet)
+    other = mixed_code(outcomes, fingerprint)  # (only the resumed points have a result yet)
     if other:
         bar.say(
             f"{len(other)} point(s) done before by other code than this ({', '.join(other[:3])}"
@@ -323,7 +323,8 @@ def failed(outcomes: dict[str, Outcome]) -> list[str]:
     return [k for k, o in outcomes.items() if o.result is None]
 
 
-def mixed_code(outcomes: dict[str, Outcome]) -> list[str]:
-    """The points whose result was made by other code than this (resumed from an older run)."""
-    here = code_fingerprint()
+def mixed_code(outcomes: dict[str, Outcome], here: str | None = None) -> list[str]:
+    """The points whose result was made by other code than this (`here`, default the current
+    code_fingerprint): resumed from an older run."""
+    here = here or code_fingerprint()
     return sorted(k for k, o in outcomes.items() if o.result is not None and o.code != here)
